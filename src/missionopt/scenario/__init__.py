@@ -1,0 +1,25 @@
+"""Scenario model and file format: UAVs, targets, obstacles, parameters."""
+
+from .io import (
+    ScenarioError,
+    load_scenario,
+    save_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+    write_atomic,
+)
+from .model import UAV, Obstacle, Params, Scenario, Target
+
+__all__ = [
+    "UAV",
+    "Obstacle",
+    "Params",
+    "Scenario",
+    "ScenarioError",
+    "Target",
+    "load_scenario",
+    "save_scenario",
+    "scenario_from_dict",
+    "scenario_to_dict",
+    "write_atomic",
+]

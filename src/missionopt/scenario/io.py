@@ -1,0 +1,455 @@
+"""Reading, validating and writing scenario files (TOML and JSON).
+
+Every problem raises :class:`ScenarioError` with one line naming the file, the field
+(zero-based, e.g. ``uavs[3].resources``) and the problem. The format is documented in
+``docs/scenario-format.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import tomllib
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .model import UAV, Obstacle, Params, Scenario, Target
+
+
+class ScenarioError(ValueError):
+    """A scenario file or record is invalid. ``str(err)`` is one line: file: field: problem."""
+
+    def __init__(self, source: str, field: str, problem: str) -> None:
+        self.source = source
+        self.field = field
+        self.problem = problem
+        where = f"{source}: {field}" if field else source
+        super().__init__(f"{where}: {problem}".replace("\n", " "))
+
+
+_TOP_KEYS = {"name", "description", "params", "defaults", "region", "uavs", "targets",
+             "obstacles", "meta"}
+_PARAM_KEYS = {"beta", "w1", "w2", "length_unit", "smooth_weight", "serve_all", "safety_margin"}
+_DEFAULT_KEYS = {"speed", "min_turn_radius", "max_range"}
+_UAV_KEYS = {"id", "position", "heading", "resources"} | _DEFAULT_KEYS
+_TARGET_KEYS = {"id", "position", "requirement", "value", "entry_sector"}
+_OBSTACLE_KEYS = {"polygon", "circle", "id"}
+
+
+class _Reader:
+    """Walks the raw document, converting fields and naming them in errors."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, field: str, problem: str) -> ScenarioError:
+        return ScenarioError(self.source, field, problem)
+
+    def table(self, value: Any, field: str, allowed: set[str]) -> Mapping[str, Any]:
+        if not isinstance(value, Mapping):
+            raise self.fail(field, f"must be a table, got {_kind(value)}")
+        for key in value:
+            if key not in allowed:
+                raise self.fail(f"{field}.{key}" if field else key,
+                                f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        return value
+
+    def number(self, value: Any, field: str, *, minimum: float | None = None,
+               positive: bool = False, maximum: float | None = None) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.fail(field, f"must be a number, got {_kind(value)}")
+        number = float(value)
+        if not math.isfinite(number):
+            raise self.fail(field, f"must be finite, got {value}")
+        if positive and number <= 0:
+            raise self.fail(field, f"must be positive, got {value}")
+        if minimum is not None and number < minimum:
+            raise self.fail(field, f"must be >= {minimum:g}, got {value}")
+        if maximum is not None and number > maximum:
+            raise self.fail(field, f"must be <= {maximum:g}, got {value}")
+        return number
+
+    def string(self, value: Any, field: str) -> str:
+        if not isinstance(value, str) or not value.strip():
+            raise self.fail(field, f"must be a non-empty string, got {_kind(value)}")
+        return value
+
+    def boolean(self, value: Any, field: str) -> bool:
+        if not isinstance(value, bool):
+            raise self.fail(field, f"must be true or false, got {_kind(value)}")
+        return value
+
+    def array(self, value: Any, field: str, length: int | None = None) -> list[Any]:
+        if not isinstance(value, list | tuple):
+            raise self.fail(field, f"must be an array, got {_kind(value)}")
+        if length is not None and len(value) != length:
+            raise self.fail(field, f"must have {length} entries, got {len(value)}")
+        return list(value)
+
+    def point(self, value: Any, field: str) -> tuple[float, float]:
+        x, y = self.array(value, field, 2)
+        return (self.number(x, f"{field}[0]"), self.number(y, f"{field}[1]"))
+
+    def counts(self, value: Any, field: str) -> tuple[int, ...]:
+        items = self.array(value, field)
+        if not items:
+            raise self.fail(field, "must list at least one resource type")
+        out = []
+        for k, item in enumerate(items):
+            amount = self.number(item, f"{field}[{k}]")
+            if amount != int(amount):
+                raise self.fail(f"{field}[{k}]", f"must be a whole number, got {item}")
+            if amount < 0:
+                raise self.fail(f"{field}[{k}]", f"must be >= 0, got {item}")
+            out.append(int(amount))
+        return tuple(out)
+
+
+def _kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if isinstance(value, str):
+        return f"string {value[:30]!r}"
+    if isinstance(value, Mapping):
+        return "a table"
+    if isinstance(value, list | tuple):
+        return "an array"
+    return f"{type(value).__name__} {value!r}"[:60]
+
+
+def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
+    """Build and validate a :class:`Scenario` from a parsed document."""
+    read = _Reader(source)
+    doc = read.table(data, "", _TOP_KEYS)
+
+    name = read.string(doc.get("name", Path(source).stem or "scenario"), "name")
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        raise read.fail("description", f"must be a string, got {_kind(description)}")
+
+    params = _read_params(read, doc.get("params", {}))
+    defaults = read.table(doc.get("defaults", {}), "defaults", _DEFAULT_KEYS)
+    default_values = {
+        "speed": read.number(defaults.get("speed", 50.0), "defaults.speed", positive=True),
+        "min_turn_radius": read.number(defaults.get("min_turn_radius", 50.0),
+                                       "defaults.min_turn_radius", positive=True),
+        "max_range": read.number(defaults.get("max_range", 1e9), "defaults.max_range",
+                                 positive=True),
+    }
+
+    if "region" not in doc:
+        raise read.fail("region", "missing (give region.bounds = [xmin, ymin, xmax, ymax])")
+    region_table = read.table(doc["region"], "region", {"bounds"})
+    if "bounds" not in region_table:
+        raise read.fail("region.bounds", "missing")
+    bounds = read.array(region_table["bounds"], "region.bounds", 4)
+    region = tuple(read.number(b, f"region.bounds[{k}]") for k, b in enumerate(bounds))
+    if not (region[0] < region[2] and region[1] < region[3]):
+        raise read.fail("region.bounds", "must satisfy xmin < xmax and ymin < ymax")
+
+    uavs = tuple(_read_uav(read, raw, i, default_values)
+                 for i, raw in enumerate(_records(read, doc, "uavs")))
+    targets = tuple(_read_target(read, raw, j)
+                    for j, raw in enumerate(_records(read, doc, "targets")))
+    obstacles = tuple(_read_obstacle(read, raw, k)
+                      for k, raw in enumerate(_records(read, doc, "obstacles", required=False)))
+    meta_raw = read.table(doc.get("meta", {}), "meta", set(doc.get("meta", {}) or {}))
+    meta = tuple(sorted((str(k), read.string(v, f"meta.{k}")) for k, v in meta_raw.items()))
+
+    _check_ids(read, "uavs", [u.id for u in uavs])
+    _check_ids(read, "targets", [t.id for t in targets])
+    n_types = len(uavs[0].resources)
+    for i, uav in enumerate(uavs):
+        if len(uav.resources) != n_types:
+            raise read.fail(f"uavs[{i}].resources", f"has {len(uav.resources)} resource types, "
+                            f"uavs[0] has {n_types}")
+    for j, target in enumerate(targets):
+        if len(target.requirement) != n_types:
+            raise read.fail(f"targets[{j}].requirement", f"has {len(target.requirement)} "
+                            f"resource types, the UAVs carry {n_types}")
+
+    scenario = Scenario(name=name, params=params, region=region,  # type: ignore[arg-type]
+                        uavs=uavs, targets=targets, obstacles=obstacles,
+                        description=description, meta=meta)
+    _check_placement(read, scenario)
+    return scenario
+
+
+def _records(read: _Reader, doc: Mapping[str, Any], key: str,
+             required: bool = True) -> list[Any]:
+    if key not in doc:
+        if required:
+            raise read.fail(key, f"missing: a scenario needs at least one entry in [[{key}]]")
+        return []
+    items = read.array(doc[key], key)
+    if required and not items:
+        raise read.fail(key, f"is empty: a scenario needs at least one entry in [[{key}]]")
+    return items
+
+
+def _read_params(read: _Reader, raw: Any) -> Params:
+    table = read.table(raw, "params", _PARAM_KEYS)
+    base = Params()
+    return Params(
+        beta=read.number(table.get("beta", base.beta), "params.beta", minimum=0.0),
+        w1=read.number(table.get("w1", base.w1), "params.w1", minimum=0.0),
+        w2=read.number(table.get("w2", base.w2), "params.w2", minimum=0.0),
+        length_unit=read.number(table.get("length_unit", base.length_unit),
+                                "params.length_unit", positive=True),
+        smooth_weight=read.number(table.get("smooth_weight", base.smooth_weight),
+                                  "params.smooth_weight", minimum=0.0, maximum=1.0),
+        serve_all=read.boolean(table.get("serve_all", base.serve_all), "params.serve_all"),
+        safety_margin=read.number(table.get("safety_margin", base.safety_margin),
+                                  "params.safety_margin", minimum=0.0),
+    )
+
+
+def _read_uav(read: _Reader, raw: Any, i: int, defaults: Mapping[str, float]) -> UAV:
+    field = f"uavs[{i}]"
+    table = read.table(raw, field, _UAV_KEYS)
+    for key in ("id", "position", "heading", "resources"):
+        if key not in table:
+            raise read.fail(f"{field}.{key}", "missing")
+    return UAV(
+        id=read.string(table["id"], f"{field}.id"),
+        position=read.point(table["position"], f"{field}.position"),
+        heading=read.number(table["heading"], f"{field}.heading"),
+        resources=read.counts(table["resources"], f"{field}.resources"),
+        speed=read.number(table.get("speed", defaults["speed"]), f"{field}.speed",
+                          positive=True),
+        min_turn_radius=read.number(table.get("min_turn_radius", defaults["min_turn_radius"]),
+                                    f"{field}.min_turn_radius", positive=True),
+        max_range=read.number(table.get("max_range", defaults["max_range"]),
+                              f"{field}.max_range", positive=True),
+    )
+
+
+def _read_target(read: _Reader, raw: Any, j: int) -> Target:
+    field = f"targets[{j}]"
+    table = read.table(raw, field, _TARGET_KEYS)
+    for key in ("id", "position", "requirement", "value"):
+        if key not in table:
+            raise read.fail(f"{field}.{key}", "missing")
+    sector = None
+    if "entry_sector" in table:
+        lo, hi = read.array(table["entry_sector"], f"{field}.entry_sector", 2)
+        sector = (read.number(lo, f"{field}.entry_sector[0]"),
+                  read.number(hi, f"{field}.entry_sector[1]"))
+        if not sector[0] <= sector[1] <= sector[0] + 2 * math.pi:
+            raise read.fail(f"{field}.entry_sector", "must satisfy lo <= hi <= lo + 2*pi")
+    return Target(
+        id=read.string(table["id"], f"{field}.id"),
+        position=read.point(table["position"], f"{field}.position"),
+        requirement=read.counts(table["requirement"], f"{field}.requirement"),
+        value=read.number(table["value"], f"{field}.value", minimum=0.0),
+        entry_sector=sector,
+    )
+
+
+def _read_obstacle(read: _Reader, raw: Any, k: int) -> Obstacle:
+    import shapely
+
+    field = f"obstacles[{k}]"
+    table = read.table(raw, field, _OBSTACLE_KEYS)
+    ident = read.string(table["id"], f"{field}.id") if "id" in table else None
+    if ("polygon" in table) == ("circle" in table):
+        raise read.fail(field, "must give exactly one of polygon or circle")
+    if "circle" in table:
+        circle = read.table(table["circle"], f"{field}.circle", {"center", "radius"})
+        for key in ("center", "radius"):
+            if key not in circle:
+                raise read.fail(f"{field}.circle.{key}", "missing")
+        return Obstacle(center=read.point(circle["center"], f"{field}.circle.center"),
+                        radius=read.number(circle["radius"], f"{field}.circle.radius",
+                                           positive=True), id=ident)
+    vertices = read.array(table["polygon"], f"{field}.polygon")
+    if len(vertices) < 3:
+        raise read.fail(f"{field}.polygon", f"needs at least 3 vertices, got {len(vertices)}")
+    points = tuple(read.point(v, f"{field}.polygon[{n}]") for n, v in enumerate(vertices))
+    polygon = shapely.Polygon(points)
+    if polygon.area <= 0 or not polygon.is_valid:
+        raise read.fail(f"{field}.polygon", "must be a simple polygon with positive area "
+                        "(no self-intersection)")
+    return Obstacle(vertices=points, id=ident)
+
+
+def _check_ids(read: _Reader, key: str, ids: list[str]) -> None:
+    seen: dict[str, int] = {}
+    for n, ident in enumerate(ids):
+        if ident in seen:
+            raise read.fail(f"{key}[{n}].id", f"duplicate id {ident!r} (also {key}[{seen[ident]}])")
+        seen[ident] = n
+
+
+def _check_placement(read: _Reader, scenario: Scenario) -> None:
+    """Every UAV and target lies in the region, outside obstacles, and every target is
+    reachable from some UAV through free space."""
+    import shapely
+
+    xmin, ymin, xmax, ymax = scenario.region
+    groups = (("uavs", np.array([u.position for u in scenario.uavs])),
+              ("targets", np.array([t.position for t in scenario.targets])))
+    for key, xy in groups:
+        outside = (xy[:, 0] < xmin) | (xy[:, 0] > xmax) | (xy[:, 1] < ymin) | (xy[:, 1] > ymax)
+        if outside.any():
+            n = int(np.argmax(outside))
+            raise read.fail(f"{key}[{n}].position", f"{tuple(xy[n])} lies outside the region "
+                            f"{scenario.region}")
+    if not scenario.obstacles:
+        return
+    shapes = [o.shape() for o in scenario.obstacles]
+    for key, xy in groups:
+        for k, shape in enumerate(shapes):
+            inside = shapely.contains_xy(shape, xy[:, 0], xy[:, 1])
+            if inside.any():
+                n = int(np.argmax(inside))
+                raise read.fail(f"{key}[{n}].position", f"{tuple(xy[n])} lies inside "
+                                f"obstacles[{k}]")
+    free = shapely.box(*scenario.region).difference(shapely.union_all(shapes))
+    components = list(getattr(free, "geoms", [free]))
+    if len(components) <= 1:
+        return
+    uav_xy, target_xy = groups[0][1], groups[1][1]
+    reachable = np.zeros(len(target_xy), dtype=bool)
+    for component in components:
+        if shapely.intersects_xy(component, uav_xy[:, 0], uav_xy[:, 1]).any():
+            reachable |= shapely.intersects_xy(component, target_xy[:, 0], target_xy[:, 1])
+    if not reachable.all():
+        n = int(np.argmin(reachable))
+        raise read.fail(f"targets[{n}].position", f"{tuple(target_xy[n])} is enclosed by "
+                        "obstacles: no UAV can reach it")
+
+
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
+    """Read a ``.toml`` or ``.json`` scenario file, validating every field."""
+    path = Path(path)
+    source = str(path)
+    try:
+        raw_bytes = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(source, "", f"cannot read file ({exc.strerror or exc})") from None
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".toml":
+            data = tomllib.loads(raw_bytes.decode("utf-8"))
+        elif suffix == ".json":
+            data = json.loads(raw_bytes.decode("utf-8"), parse_constant=_reject_constant)
+        else:
+            raise ScenarioError(source, "", f"unknown file type {suffix!r} (use .toml or .json)")
+    except UnicodeDecodeError:
+        raise ScenarioError(source, "", "is not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, "", f"invalid TOML: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ScenarioError(source, "", f"invalid JSON: {exc}") from None
+    except ValueError as exc:
+        raise ScenarioError(source, "", f"invalid JSON: {exc}") from None
+    return scenario_from_dict(data, source)
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"non-finite number {name} is not allowed")
+
+
+def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
+    """The scenario as a plain document; every UAV carries its own speed, radius and range."""
+    p = scenario.params
+    doc: dict[str, Any] = {"name": scenario.name}
+    if scenario.description:
+        doc["description"] = scenario.description
+    doc["params"] = {"beta": p.beta, "w1": p.w1, "w2": p.w2, "length_unit": p.length_unit,
+                     "smooth_weight": p.smooth_weight, "serve_all": p.serve_all,
+                     "safety_margin": p.safety_margin}
+    doc["region"] = {"bounds": list(scenario.region)}
+    doc["uavs"] = [{"id": u.id, "position": list(u.position), "heading": u.heading,
+                    "resources": list(u.resources), "speed": u.speed,
+                    "min_turn_radius": u.min_turn_radius, "max_range": u.max_range}
+                   for u in scenario.uavs]
+    targets = []
+    for t in scenario.targets:
+        entry: dict[str, Any] = {"id": t.id, "position": list(t.position),
+                                 "requirement": list(t.requirement), "value": t.value}
+        if t.entry_sector is not None:
+            entry["entry_sector"] = list(t.entry_sector)
+        targets.append(entry)
+    doc["targets"] = targets
+    obstacles = []
+    for o in scenario.obstacles:
+        entry = {"id": o.id} if o.id is not None else {}
+        if o.is_circle:
+            entry["circle"] = {"center": list(o.center or ()), "radius": o.radius}
+        else:
+            entry["polygon"] = [list(v) for v in o.vertices or ()]
+        obstacles.append(entry)
+    if obstacles:
+        doc["obstacles"] = obstacles
+    if scenario.meta:
+        doc["meta"] = dict(scenario.meta)
+    return doc
+
+
+def save_scenario(scenario: Scenario, path: str | os.PathLike[str]) -> None:
+    """Write ``scenario`` as ``.toml`` or ``.json`` (by suffix), atomically."""
+    path = Path(path)
+    doc = scenario_to_dict(scenario)
+    suffix = path.suffix.lower()
+    if suffix == ".json":
+        text = json.dumps(doc, indent=2) + "\n"
+    elif suffix == ".toml":
+        text = _to_toml(doc)
+    else:
+        raise ScenarioError(str(path), "", f"unknown file type {suffix!r} (use .toml or .json)")
+    write_atomic(path, text)
+
+
+def write_atomic(path: str | os.PathLike[str], text: str | bytes) -> None:
+    """Write to a temporary file beside ``path`` and rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = text.encode("utf-8") if isinstance(text, str) else text
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, Mapping):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, Iterable):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def _to_toml(doc: Mapping[str, Any]) -> str:
+    lines = []
+    for key, value in doc.items():
+        if not isinstance(value, Mapping | list):
+            lines.append(f"{key} = {_toml_value(value)}")
+    for key, value in doc.items():
+        if isinstance(value, Mapping):
+            lines.append(f"\n[{key}]")
+            lines.extend(f"{k} = {_toml_value(v)}" for k, v in value.items())
+    for key, value in doc.items():
+        if isinstance(value, list):
+            for item in value:
+                lines.append(f"\n[[{key}]]")
+                lines.extend(f"{k} = {_toml_value(v)}" for k, v in item.items())
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,130 @@
+"""The scenario model: frozen, typed records of UAVs, targets, obstacles and parameters.
+
+Units are SI throughout: metres, seconds, radians (x axis = 0, counter-clockwise).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+Point = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class UAV:
+    """One UAV: initial pose, carried resources and performance limits."""
+
+    id: str
+    position: Point
+    heading: float
+    resources: tuple[int, ...]
+    speed: float = 50.0
+    min_turn_radius: float = 50.0
+    max_range: float = 1e9
+
+    @property
+    def max_curvature(self) -> float:
+        return 1.0 / self.min_turn_radius
+
+
+@dataclass(frozen=True)
+class Target:
+    """One stationary target: resource requirement and initial value (Eqs. 1-2).
+
+    ``entry_sector`` optionally limits the arrival heading to ``[lo, hi]`` radians.
+    """
+
+    id: str
+    position: Point
+    requirement: tuple[int, ...]
+    value: float
+    entry_sector: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A polygon (``vertices``) or a circle (``center`` and ``radius``)."""
+
+    vertices: tuple[Point, ...] | None = None
+    center: Point | None = None
+    radius: float | None = None
+    id: str | None = None
+
+    @property
+    def is_circle(self) -> bool:
+        return self.center is not None
+
+    def shape(self, margin: float = 0.0):  # -> shapely.Geometry
+        """The obstacle as a shapely geometry, grown by ``margin`` metres."""
+        import shapely
+
+        if self.is_circle:
+            assert self.center is not None and self.radius is not None
+            return shapely.Point(self.center).buffer(self.radius + margin, quad_segs=32)
+        polygon = shapely.Polygon(self.vertices)
+        return polygon.buffer(margin, join_style="mitre") if margin > 0 else polygon
+
+
+@dataclass(frozen=True)
+class Params:
+    """Mission parameters (Table 3 and the settled points of the brief).
+
+    ``length_unit`` is the number of metres per cost unit of path length in Eq. 6;
+    ``safety_margin`` inflates every obstacle for path planning.
+    """
+
+    beta: float = 0.05
+    w1: float = 0.8
+    w2: float = 0.2
+    length_unit: float = 1000.0
+    smooth_weight: float = 0.8
+    serve_all: bool = True
+    safety_margin: float = 10.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete mission-planning instance."""
+
+    name: str
+    params: Params
+    region: tuple[float, float, float, float]
+    uavs: tuple[UAV, ...]
+    targets: tuple[Target, ...]
+    obstacles: tuple[Obstacle, ...] = ()
+    description: str = ""
+    meta: tuple[tuple[str, str], ...] = field(default=())
+
+    @property
+    def n_resources(self) -> int:
+        if self.uavs:
+            return len(self.uavs[0].resources)
+        return len(self.targets[0].requirement) if self.targets else 0
+
+    def uav(self, uav_id: str) -> UAV:
+        for uav in self.uavs:
+            if uav.id == uav_id:
+                return uav
+        raise KeyError(uav_id)
+
+    def target(self, target_id: str) -> Target:
+        for target in self.targets:
+            if target.id == target_id:
+                return target
+        raise KeyError(target_id)
+
+    def total_resources(self) -> np.ndarray:
+        return np.sum([u.resources for u in self.uavs], axis=0, dtype=np.int64)
+
+    def total_requirement(self) -> np.ndarray:
+        return np.sum([t.requirement for t in self.targets], axis=0, dtype=np.int64)
+
+    def with_params(self, **changes: object) -> Scenario:
+        return replace(self, params=replace(self.params, **changes))  # type: ignore[arg-type]
+
+
+def heading_vector(heading: float) -> Point:
+    return (math.cos(heading), math.sin(heading))
