@@ -1,0 +1,282 @@
+"""Allocation data: the problem (a table of leg lengths, no geometry), a plan, and solver results.
+
+Indices are used inside the layer (UAV ``i`` in ``range(N)``, target ``j`` in ``range(M)``);
+ids appear only at the edges (``to_ids``/``from_ids``) where files and users meet it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from ..scenario import Scenario
+
+
+@dataclass(frozen=True)
+class LegTable:
+    """Leg lengths in metres: ``start_leg[i, j]`` from UAV i's start pose to target j and
+    ``leg[i, m, j]`` from target m to target j for UAV i (the diagonal is unused)."""
+
+    start_leg: np.ndarray
+    leg: np.ndarray
+    estimator: str = "custom"
+
+    def __post_init__(self) -> None:
+        n, m = self.start_leg.shape
+        if self.leg.shape != (n, m, m):
+            raise ValueError(f"leg table shape {self.leg.shape} does not match start legs "
+                             f"{self.start_leg.shape}: expected {(n, m, m)}")
+        if not (np.all(np.isfinite(self.start_leg)) and np.all(np.isfinite(self.leg))):
+            raise ValueError("leg table holds non-finite lengths")
+
+
+def straight_legs(scenario: Scenario) -> LegTable:
+    """Euclidean leg lengths, the paper's straight-line baseline."""
+    starts = np.array([u.position for u in scenario.uavs], dtype=float)
+    goals = np.array([t.position for t in scenario.targets], dtype=float)
+    start_leg = np.linalg.norm(starts[:, None, :] - goals[None, :, :], axis=-1)
+    between = np.linalg.norm(goals[:, None, :] - goals[None, :, :], axis=-1)
+    leg = np.broadcast_to(between, (len(starts), *between.shape)).copy()
+    return LegTable(start_leg, leg, "straight")
+
+
+@dataclass(frozen=True, eq=False)
+class AllocationProblem:
+    """Everything an allocator sees: resources, speeds, ranges, values, weights, leg lengths.
+
+    The objective (Eqs. 6-7 with synchronised arrival) is defined once, in :func:`evaluate`.
+    """
+
+    uav_ids: tuple[str, ...]
+    target_ids: tuple[str, ...]
+    resources: np.ndarray  # (N, K) integers carried
+    requirement: np.ndarray  # (M, K) integers required
+    value: np.ndarray  # (M,) initial values
+    speed: np.ndarray  # (N,) m/s
+    max_range: np.ndarray  # (N,) m
+    start_leg: np.ndarray  # (N, M) m
+    leg: np.ndarray  # (N, M, M) m
+    beta: float = 0.05
+    w1: float = 0.8
+    w2: float = 0.2
+    length_unit: float = 1000.0
+    serve_all: bool = True
+    name: str = "problem"
+    estimator: str = "custom"
+
+    def __post_init__(self) -> None:
+        n, m = len(self.uav_ids), len(self.target_ids)
+        shapes = {"resources": (n, None), "requirement": (m, None), "value": (m,),
+                  "speed": (n,), "max_range": (n,), "start_leg": (n, m), "leg": (n, m, m)}
+        for name, shape in shapes.items():
+            actual = getattr(self, name).shape
+            if len(actual) != len(shape) or any(s is not None and s != a
+                                                for s, a in zip(shape, actual, strict=True)):
+                raise ValueError(f"AllocationProblem.{name} has shape {actual}, expected {shape}")
+        if self.resources.shape[1] != self.requirement.shape[1]:
+            raise ValueError("resources and requirement list different numbers of types")
+
+    @property
+    def n_uavs(self) -> int:
+        return len(self.uav_ids)
+
+    @property
+    def n_targets(self) -> int:
+        return len(self.target_ids)
+
+    @property
+    def n_types(self) -> int:
+        return int(self.requirement.shape[1])
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario,
+                      legs: LegTable | Callable[[Scenario], LegTable] | None = None
+                      ) -> AllocationProblem:
+        """Build from a scenario and a leg table (or a function making one; default straight)."""
+        if legs is None:
+            legs = straight_legs(scenario)
+        elif callable(legs):
+            legs = legs(scenario)
+        p = scenario.params
+        return cls(
+            uav_ids=tuple(u.id for u in scenario.uavs),
+            target_ids=tuple(t.id for t in scenario.targets),
+            resources=np.array([u.resources for u in scenario.uavs], dtype=np.int64),
+            requirement=np.array([t.requirement for t in scenario.targets], dtype=np.int64),
+            value=np.array([t.value for t in scenario.targets], dtype=float),
+            speed=np.array([u.speed for u in scenario.uavs], dtype=float),
+            max_range=np.array([u.max_range for u in scenario.uavs], dtype=float),
+            start_leg=np.asarray(legs.start_leg, dtype=float),
+            leg=np.asarray(legs.leg, dtype=float),
+            beta=p.beta, w1=p.w1, w2=p.w2, length_unit=p.length_unit, serve_all=p.serve_all,
+            name=scenario.name, estimator=legs.estimator,
+        )
+
+    def with_legs(self, start_leg: np.ndarray, leg: np.ndarray,
+                  estimator: str | None = None) -> AllocationProblem:
+        return replace(self, start_leg=np.asarray(start_leg, float), leg=np.asarray(leg, float),
+                       estimator=estimator or self.estimator)
+
+    def travel_time(self, i: int, previous: int | None, j: int) -> float:
+        """Flight time of UAV i from its start (``previous=None``) or from target ``previous``."""
+        length = self.start_leg[i, j] if previous is None else self.leg[i, previous, j]
+        return float(length / self.speed[i])
+
+    def shortfall(self) -> dict[str, Any]:
+        """Why the mission cannot serve every target, if it cannot: per resource type the total
+        short, and the targets that need more than all UAVs hold together."""
+        total = self.resources.sum(axis=0)
+        short_types = {int(k): int(need - have) for k, (need, have)
+                       in enumerate(zip(self.requirement.sum(axis=0), total, strict=True))
+                       if need > have}
+        too_big = [self.target_ids[j] for j in range(self.n_targets)
+                   if np.any(self.requirement[j] > total)]
+        return {"short_types": short_types, "unservable_targets": too_big}
+
+
+@dataclass(frozen=True)
+class Allocation:
+    """A plan: who serves which target, in what order, consuming what.
+
+    ``coalitions[j]`` lists target j's members in the allocator's order (for the negotiation
+    heuristic: descending reward, Eq. 19); ``sequences[i]`` is UAV i's task sequence;
+    ``consumption[j][i]`` the resource vector member i spends on j; ``unserved`` the rest.
+    """
+
+    coalitions: Mapping[int, tuple[int, ...]]
+    sequences: tuple[tuple[int, ...], ...]
+    consumption: Mapping[int, Mapping[int, tuple[int, ...]]]
+    unserved: tuple[int, ...] = ()
+
+    @classmethod
+    def empty(cls, problem: AllocationProblem) -> Allocation:
+        return cls({}, tuple(() for _ in range(problem.n_uavs)), {},
+                   tuple(range(problem.n_targets)))
+
+    @classmethod
+    def from_sequences(cls, problem: AllocationProblem, sequences: Sequence[Sequence[int]],
+                       consumption: Mapping[int, Mapping[int, Sequence[int]]] | None = None
+                       ) -> Allocation:
+        """Coalitions read off the sequences (members by UAV index); consumption, if not
+        given, is found by an exact per-resource transportation problem."""
+        members: dict[int, list[int]] = {}
+        for i, seq in enumerate(sequences):
+            for j in seq:
+                members.setdefault(int(j), []).append(i)
+        coalitions = {j: tuple(m) for j, m in sorted(members.items())}
+        if consumption is None:
+            found = assign_consumption(problem, coalitions)
+            consumption = found if found is not None else {}
+        return cls(
+            coalitions=coalitions,
+            sequences=tuple(tuple(int(j) for j in seq) for seq in sequences),
+            consumption={int(j): {int(i): tuple(int(a) for a in c) for i, c in row.items()}
+                         for j, row in consumption.items()},
+            unserved=tuple(j for j in range(problem.n_targets) if j not in coalitions),
+        )
+
+    def to_ids(self, problem: AllocationProblem) -> dict[str, Any]:
+        """The JSON fields ``coalitions``, ``sequences``, ``unserved``, ``consumption``."""
+        u, t = problem.uav_ids, problem.target_ids
+        return {
+            "coalitions": {t[j]: [u[i] for i in members]
+                           for j, members in sorted(self.coalitions.items())},
+            "sequences": {u[i]: [t[j] for j in seq] for i, seq in enumerate(self.sequences)},
+            "unserved": [t[j] for j in sorted(self.unserved)],
+            "consumption": {t[j]: {u[i]: list(c) for i, c in row.items()}
+                            for j, row in sorted(self.consumption.items())},
+        }
+
+    @classmethod
+    def from_ids(cls, problem: AllocationProblem, data: Mapping[str, Any]) -> Allocation:
+        """Inverse of :meth:`to_ids` (coalitions and sequences; consumption optional)."""
+        ui = {k: n for n, k in enumerate(problem.uav_ids)}
+        ti = {k: n for n, k in enumerate(problem.target_ids)}
+        seqs = data.get("sequences", {})
+        sequences = tuple(tuple(ti[t] for t in seqs.get(uid, [])) for uid in problem.uav_ids)
+        consumption = {ti[t]: {ui[u]: tuple(c) for u, c in row.items()}
+                       for t, row in data.get("consumption", {}).items()}
+        coalitions = {ti[t]: tuple(ui[u] for u in m)
+                      for t, m in data.get("coalitions", {}).items()}
+        return cls(coalitions=coalitions, sequences=sequences, consumption=consumption,
+                   unserved=tuple(j for j in range(problem.n_targets) if j not in coalitions))
+
+
+def assign_consumption(problem: AllocationProblem, coalitions: Mapping[int, Sequence[int]]
+                       ) -> dict[int, dict[int, tuple[int, ...]]] | None:
+    """A consumption meeting every served target's requirement from its members within each
+    UAV's resources, or None if there is none. Per resource type this is a transportation
+    problem (UAVs supply, targets demand, arcs member -> target), solved exactly by max flow."""
+    import networkx as nx
+
+    result: dict[int, dict[int, list[int]]] = {
+        j: {i: [0] * problem.n_types for i in members} for j, members in coalitions.items()}
+    for k in range(problem.n_types):
+        graph = nx.DiGraph()
+        demand = 0
+        for j, members in coalitions.items():
+            need = int(problem.requirement[j, k])
+            if need == 0:
+                continue
+            demand += need
+            graph.add_edge(("t", j), "sink", capacity=need)
+            for i in members:
+                graph.add_edge("source", ("u", i), capacity=int(problem.resources[i, k]))
+                graph.add_edge(("u", i), ("t", j), capacity=need)
+        if demand == 0:
+            continue
+        flow_value, flow = nx.maximum_flow(graph, "source", "sink")
+        if flow_value < demand:
+            return None
+        for j, members in coalitions.items():
+            for i in members:
+                result[j][i][k] = int(flow.get(("u", i), {}).get(("t", j), 0))
+    return {j: {i: tuple(c) for i, c in row.items()} for j, row in result.items()}
+
+
+class RoundFeedback(Protocol):
+    """Algorithm 1, line 12: after a round allocates ``target`` to ``coalition``, a path planner
+    returns each member's planned length of the leg into the target (synchronised, so
+    lengthened where needed). The allocator uses these as the real L_before of later rounds."""
+
+    def __call__(self, target: int, coalition: tuple[int, ...],
+                 previous: Mapping[int, int | None]) -> Mapping[int, float]: ...
+
+
+@dataclass
+class AllocatorResult:
+    """What every allocator returns. Its utility comes from :func:`evaluate`, never from here.
+
+    ``status``: ``optimal`` (proven), ``time_limit`` (stopped by the budget), ``feasible``
+    (a heuristic's plan), ``infeasible`` (no plan meets the constraints) or ``error``.
+    ``bound`` is a certified upper bound on the utility where the solver has one.
+    """
+
+    allocation: Allocation
+    status: str
+    solver: str
+    bound: float | None = None
+    seed: int | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    rounds: list[dict[str, Any]] | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+    message: str = ""
+
+
+AllocatorFunction = Callable[..., AllocatorResult]
+ALLOCATORS: dict[str, AllocatorFunction] = {}
+
+
+def register_allocator(name: str) -> Callable[[AllocatorFunction], AllocatorFunction]:
+    """Register ``fn(problem, *, seed=None, time_limit=None, feedback=None, **options)``
+    under ``name`` so that ``allocate(problem, name)`` and the CLI find it."""
+
+    def decorate(fn: AllocatorFunction) -> AllocatorFunction:
+        ALLOCATORS[name] = fn
+        return fn
+
+    return decorate
