@@ -1,0 +1,293 @@
+"""Command-line interface: argument parsing and printing only; the work is in the Python API.
+
+Exit status: 0 success, 1 internal error, 2 bad input, 3 infeasible mission (or, for bench,
+a run that errored).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .scenario import ScenarioError, load_scenario
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
+
+
+class UsageError(Exception):
+    """Bad input that is not a scenario file (a flag value, a result file, a size limit)."""
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    have, need = scenario.total_resources(), scenario.total_requirement()
+    print(f"{args.scenario}: valid scenario {scenario.name!r}")
+    print(f"  {len(scenario.uavs)} UAVs, {len(scenario.targets)} targets, "
+          f"{len(scenario.obstacles)} obstacles, region {list(scenario.region)}")
+    print("  resource type   carried   required")
+    for k, (h, n) in enumerate(zip(have, need, strict=True)):
+        flag = "  SHORT" if h < n else ""
+        print(f"  {k:>13}   {h:>7}   {n:>8}{flag}")
+    if (have < need).any():
+        print("  warning: total resources fall short of the total requirement; with serve_all "
+              "= true the mission is infeasible")
+    return EXIT_OK
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from .plot import save_figure, scenario_figure
+
+    scenario = load_scenario(args.scenario)
+    save_figure(scenario_figure(scenario), args.out)
+    print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _cmd_versions(args: argparse.Namespace) -> int:
+    import importlib.metadata as md
+    import platform
+
+    print(f"missionopt {__version__}")
+    print(f"python {platform.python_version()} ({platform.platform()})")
+    for package in ("numpy", "scipy", "shapely", "networkx", "pyomo", "highspy", "casadi",
+                    "cvxpy", "matplotlib", "dask", "distributed"):
+        try:
+            print(f"{package} {md.version(package)}")
+        except md.PackageNotFoundError:
+            print(f"{package} not installed")
+    return EXIT_OK
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    from .pipeline import SolveOptions, plan, summary_text
+
+    scenario = load_scenario(args.scenario)
+    options = SolveOptions(estimator=args.estimator, allocator=args.allocator,
+                           planner=args.planner, seed=args.seed, time_limit=args.time_limit,
+                           follow=args.follow)
+    try:
+        mission = plan(scenario, options)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    print(summary_text(mission, trace=args.trace))
+    if args.json:
+        mission.write_json(args.json)
+        print(f"wrote {args.json}")
+    if args.plot:
+        from .plot import mission_figure, save_figure
+
+        save_figure(mission_figure(mission.to_json(), scenario), args.plot)
+        print(f"wrote {args.plot}")
+    return EXIT_OK if mission.feasible else EXIT_INFEASIBLE
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import mission_figure, save_figure
+
+    result = _read_result(args.result)
+    scenario = None
+    if args.scenario:
+        scenario = load_scenario(args.scenario)
+    save_figure(mission_figure(result, scenario), args.out)
+    print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _cmd_follow(args: argparse.Namespace) -> int:
+    from .follow import follow_result, follow_summary
+
+    result = _read_result(args.result)
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    report = follow_result(result, scenario, controller=args.controller)
+    print(follow_summary(report))
+    if args.json:
+        from .scenario import write_atomic
+
+        result = {**result, "tracks": report.tracks_json(), "following": report.summary_json()}
+        write_atomic(args.json, json.dumps(result, indent=1) + "\n")
+        print(f"wrote {args.json}")
+    return EXIT_OK
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from .bench import generate_suite
+
+    try:
+        written = generate_suite(args.out, uavs=args.uavs, targets=args.targets,
+                                 count=args.count, seed=args.seed, obstacles=args.obstacles,
+                                 coalitions=args.coalitions)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {len(written)} scenarios to {args.out}")
+    return EXIT_OK
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import BenchOptions, run_bench
+
+    try:
+        options = BenchOptions(
+            instances=Path(args.instances),
+            solvers=tuple(s.strip() for s in args.solvers.split(",") if s.strip()),
+            estimator=args.estimator, planner=args.planner, seeds=args.seeds,
+            jobs=args.jobs, scheduler=args.scheduler, time_limit=args.time_limit,
+            out=Path(args.out), resume=args.resume, root_seed=args.seed,
+            progress=not args.no_progress)
+        report = run_bench(options)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return EXIT_INFEASIBLE if report.errors else EXIT_OK
+
+
+def _read_result(path: str) -> dict[str, Any]:
+    try:
+        with open(path, encoding="utf-8") as handle:
+            data = json.load(handle)
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read file ({exc.strerror or exc})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{path}: invalid JSON: {exc}") from None
+    if not isinstance(data, dict) or "coalitions" not in data:
+        raise UsageError(f"{path}: not a missionopt result (no 'coalitions' key)")
+    return data
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="missionopt",
+        description="Multi-UAV coalition mission planning: estimate, allocate, plan, evaluate.")
+    parser.add_argument("--version", action="version", version=f"missionopt {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, handler: Callable[[argparse.Namespace], int],
+                help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(handler=handler)
+        return p
+
+    p = command("validate", _cmd_validate, "check a scenario file and summarise it")
+    p.add_argument("scenario")
+
+    p = command("show", _cmd_show, "draw a scenario: region, obstacles, UAV poses, targets")
+    p.add_argument("scenario")
+    p.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
+
+    command("versions", _cmd_versions, "print versions of missionopt and its solvers")
+
+    p = command("solve", _cmd_solve, "plan a mission: estimate, allocate, plan, evaluate")
+    p.add_argument("scenario")
+    p.add_argument("--estimator", default="ph-pso",
+                   help="leg-length estimator: straight, visgraph, ph-pso, ph-ipopt")
+    p.add_argument("--allocator", default="negotiation",
+                   help="negotiation, milp, brute, pso, welfare, lns (or a registered one)")
+    p.add_argument("--planner", default="cpso", help="coalition path planner: none, cpso, ipopt")
+    p.add_argument("--seed", type=_nonnegative_int, default=0)
+    p.add_argument("--time-limit", type=_positive_float, default=None,
+                   help="wall-time budget in seconds for the whole solve")
+    p.add_argument("--json", metavar="OUT", help="write the result as JSON")
+    p.add_argument("--plot", metavar="OUT.png", help="write the mission figure")
+    p.add_argument("--trace", action="store_true", help="print every negotiation round")
+    p.add_argument("--follow", action="store_true",
+                   help="simulate NMPC path following and add the tracks")
+
+    p = command("plot", _cmd_plot, "redraw a saved result")
+    p.add_argument("result")
+    p.add_argument("--out", required=True)
+    p.add_argument("--scenario", help="scenario file, to draw obstacles (default: from result)")
+
+    p = command("follow", _cmd_follow, "simulate path following of a saved plan")
+    p.add_argument("result")
+    p.add_argument("--scenario", help="scenario file (default: the one named in the result)")
+    p.add_argument("--controller", default="nmpc", choices=["nmpc", "pure-pursuit"])
+    p.add_argument("--json", metavar="OUT", help="write the result with tracks added")
+
+    p = command("generate", _cmd_generate, "write random scenario files")
+    p.add_argument("--uavs", type=_positive_int, required=True)
+    p.add_argument("--targets", type=_positive_int, required=True)
+    p.add_argument("--count", type=_positive_int, default=1)
+    p.add_argument("--seed", type=_nonnegative_int, default=0)
+    p.add_argument("--obstacles", type=_nonnegative_int, default=4)
+    p.add_argument("--coalitions", action="store_true",
+                   help="coalition-forcing distribution (requirements above one UAV's load)")
+    p.add_argument("--out", required=True)
+
+    p = command("bench", _cmd_bench, "benchmark allocators against exact solutions")
+    p.add_argument("--instances", required=True, help="a scenario file, a folder or a tree")
+    p.add_argument("--solvers", default="negotiation,milp,pso,welfare")
+    p.add_argument("--estimator", default="straight")
+    p.add_argument("--planner", default="none")
+    p.add_argument("--seeds", type=_positive_int, default=1)
+    p.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed")
+    p.add_argument("--jobs", type=_positive_int, default=1)
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT")
+    p.add_argument("--time-limit", type=_positive_float, default=60.0)
+    p.add_argument("--out", default="bench-out")
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args))
+    except ScenarioError as exc:
+        print(f"missionopt: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except UsageError as exc:
+        print(f"missionopt: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except BrokenPipeError:  # output piped into a reader that stopped early, e.g. head
+        sys.stderr.close()
+        return EXIT_OK
+    except KeyboardInterrupt:
+        print("missionopt: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if os.environ.get("MISSIONOPT_DEBUG"):
+            raise
+        message = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+        print(f"missionopt: internal error: {message} (set MISSIONOPT_DEBUG=1 for a traceback)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+"""Scenario drawing: region, obstacles (raw and inflated), UAV poses, targets."""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from ..scenario import Scenario  # noqa: E402
+
+
+def draw_obstacles(ax: Axes, scenario: Scenario, margin: float | None = None) -> None:
+    """Obstacles filled grey, their safety-inflated outline dashed."""
+    margin = scenario.params.safety_margin if margin is None else margin
+    for obstacle in scenario.obstacles:
+        for shape, style in ((obstacle.shape(), {"fc": "0.75", "ec": "0.4", "lw": 1.0}),
+                             (obstacle.shape(margin), {"fc": "none", "ec": "0.5", "lw": 0.6,
+                                                       "ls": "--"})):
+            if margin == 0 and style["fc"] == "none":
+                continue
+            x, y = shape.exterior.xy
+            ax.fill(x, y, zorder=1, **style)
+
+
+def draw_scenario(ax: Axes, scenario: Scenario, *, labels: bool = True) -> None:
+    """Region, obstacles, UAVs with heading arrows and targets with requirement and value."""
+    xmin, ymin, xmax, ymax = scenario.region
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_aspect("equal")
+    draw_obstacles(ax, scenario)
+    arrow = 0.04 * max(xmax - xmin, ymax - ymin)
+    for uav in scenario.uavs:
+        x, y = uav.position
+        ax.plot(x, y, marker="^", color="tab:blue", zorder=4)
+        ax.annotate("", xy=(x + arrow * math.cos(uav.heading), y + arrow * math.sin(uav.heading)),
+                    xytext=(x, y), arrowprops={"arrowstyle": "->", "color": "tab:blue"},
+                    zorder=4)
+        if labels:
+            ax.annotate(f"{uav.id} {list(uav.resources)}", (x, y), textcoords="offset points",
+                        xytext=(4, -10), fontsize=7, color="tab:blue")
+    for target in scenario.targets:
+        x, y = target.position
+        ax.plot(x, y, marker="*", markersize=12, color="tab:red", zorder=5)
+        if labels:
+            ax.annotate(f"{target.id} {list(target.requirement)} v={target.value:g}", (x, y),
+                        textcoords="offset points", xytext=(6, 4), fontsize=7, color="tab:red")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
+def scenario_figure(scenario: Scenario, **kwargs: Any) -> Figure:
+    fig, ax = plt.subplots(figsize=(7, 7))
+    draw_scenario(ax, scenario, **kwargs)
+    ax.set_title(scenario.name)
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 130) -> None:
+    """Save atomically (temporary file, then rename), in the format the suffix names."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi, format=fmt)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
