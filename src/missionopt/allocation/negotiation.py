@@ -1,0 +1,360 @@
+"""The paper's negotiation heuristic (Algorithms 1-2, Eqs. 14-19).
+
+One target is allocated per round:
+
+1. Every UAV with resources left scores every open target with
+   Reward(i, j) = Value_j exp(-beta ETA(i, j)) (Eq. 14), where
+   ETA(i, j) = (L_before_i + leg_i(position_i, j)) / V_i (Eq. 15); ``position_i`` is the UAV's
+   last target (its start before its first one) and ``L_before_i`` the real length flown so far
+   (V_i t_prev under synchronised arrival, or what the planner hook returned).
+2. Each UAV pre-allocates its best target (Eq. 16; ties go to the lower target index); the UAV
+   of highest reward is the manager (Eq. 17; ties go to the lower UAV index) and its target is
+   this round's target.
+3. Applicants are the UAVs holding some resource the target needs (every UAV with resources
+   left when it needs none). Among all coalitions of applicants, of every size, whose summed
+   remaining resources cover the requirement, the manager takes the one of highest utility
+   (Eq. 18), utility = the target's term of Eq. 6 with synchronised arrival at the latest
+   member's ETA (:func:`~missionopt.allocation.evaluate.term_utility`).
+4. Members consume greedily in descending order of reward, i.e. ascending ETA, ties by UAV
+   index (Eq. 19); the target joins their sequences; each member is next available at the
+   target's position and arrival time. The optional planner hook (Algorithm 1, line 12) then
+   returns the real lengths of the legs into the target.
+
+A target no coalition can cover is dropped for good and the round starts again without it:
+remaining resources only shrink and ETAs only grow, so it cannot become coverable later.
+With ``serve_all = false`` a target whose best coalition has negative utility is dropped the same
+way (with legs obeying the triangle inequality its best utility can only fall later). A member
+must also stay within its range (Eq. 8): it flies V_i t_j to reach the target at t_j.
+
+Coalition search (exact, see :func:`best_coalition`): for a fixed arrival time the utility falls
+linearly in the members' summed speed, and the arrival time is the latest member's ETA. So the
+applicants are taken in ascending ETA order, each in turn as the latest member, and a dynamic
+programme over resource coverage (each type capped at the requirement) holds, for every coverage
+state, the least summed speed of a subset of the earlier applicants reaching it. This is exact
+(equal to enumerating all subsets) and costs O(applicants x prod_k (R_jk + 1)) per round.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .evaluate import term_utility
+from .problem import (
+    Allocation,
+    AllocationProblem,
+    AllocatorResult,
+    RoundFeedback,
+    register_allocator,
+)
+
+# Coverage states above this make the dynamic programme too large to hold in memory.
+MAX_COVERAGE_STATES = 2_000_000
+_RANGE_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class CoalitionChoice:
+    """The best coalition for one target: members in Eq. 19 order (ascending ETA, then index),
+    their synchronised arrival time, the target's utility term and how many feasible coalitions
+    there were to choose from."""
+
+    members: tuple[int, ...]
+    arrival_time: float
+    utility: float
+    candidates: int
+
+
+def best_coalition(problem: AllocationProblem, target: int, eta: np.ndarray,
+                   remaining: np.ndarray, applicants: Sequence[int], *,
+                   max_size: int | None = None) -> CoalitionChoice | None:
+    """The feasible coalition of highest utility for ``target`` among ``applicants``.
+
+    ``eta[i]`` is UAV i's ETA to the target and ``remaining[i]`` its resources left. A coalition
+    is feasible when its summed remaining resources cover the requirement, it has at most
+    ``max_size`` members, and every member i keeps V_i t <= its range at the arrival time t.
+    Returns None when no coalition is feasible. Ties in utility go to the coalition found first:
+    the earliest latest member, then the dynamic programme's fixed order. ``candidates`` counts
+    every feasible coalition (exactly, as a float sum while below 2**53).
+    """
+    if problem.w2 < 0:
+        raise ValueError(f"negotiation needs w2 >= 0, got {problem.w2}")
+    need = np.asarray(problem.requirement[target], dtype=np.int64)
+    needed_types = np.flatnonzero(need > 0)
+    caps = need[needed_types]
+    n_states = int(np.prod(caps + 1))
+    if n_states > MAX_COVERAGE_STATES:
+        raise ValueError(f"target {problem.target_ids[target]}: requirement {need.tolist()} gives "
+                         f"{n_states} coverage states, above the limit {MAX_COVERAGE_STATES}")
+    # Row-major strides; a target needing nothing has one state, already full.
+    strides = np.cumprod(np.concatenate([[1], (caps + 1)[::-1]]))[:-1][::-1].astype(np.int64)
+    coords = (np.arange(n_states)[:, None] // strides) % (caps + 1)
+    full = n_states - 1
+    buckets = 1 if max_size is None else max_size
+    if buckets < 1:
+        raise ValueError(f"max_coalition_size must be at least 1, got {max_size}")
+
+    order = sorted(applicants, key=lambda i: (float(eta[i]), i))
+    transition = {i: np.minimum(coords + remaining[i, needed_types], caps) @ strides
+                  for i in order}
+
+    def fresh() -> tuple[np.ndarray, np.ndarray]:
+        speed_sum = np.full((buckets, n_states), np.inf)
+        count = np.zeros((buckets, n_states))
+        speed_sum[0, 0] = 0.0
+        count[0, 0] = 1.0
+        return speed_sum, count
+
+    def add(state: tuple[np.ndarray, np.ndarray], i: int) -> tuple[np.ndarray, np.ndarray]:
+        speed_sum, count = state
+        new_speed, new_count = speed_sum.copy(), count.copy()
+        moves = transition[i]
+        speed = float(problem.speed[i])
+        if max_size is None:
+            np.minimum.at(new_speed[0], moves, speed_sum[0] + speed)
+            np.add.at(new_count[0], moves, count[0])
+        else:
+            rows = np.arange(1, buckets)[:, None]
+            np.minimum.at(new_speed, (rows, moves[None, :]), speed_sum[:-1] + speed)
+            np.add.at(new_count, (rows, moves[None, :]), count[:-1])
+        return new_speed, new_count
+
+    def reconstruct(items: list[int], history: list[np.ndarray], bucket: int, state: int
+                    ) -> list[int]:
+        """Walk back through the programme: history[k] is the table before items[k] joined,
+        history[-1] the table after the last item."""
+        chosen: list[int] = []
+        for k in range(len(items) - 1, -1, -1):
+            value = history[k + 1][bucket, state]
+            before = history[k]
+            if before[bucket, state] == value:
+                continue
+            i = items[k]
+            source_bucket = 0 if max_size is None else bucket - 1
+            sources = np.flatnonzero((transition[i] == state)
+                                     & (before[source_bucket] + float(problem.speed[i]) == value))
+            chosen.append(i)
+            bucket, state = source_bucket, int(sources[0])
+        return chosen
+
+    def in_range(i: int, arrival: float) -> bool:
+        return problem.speed[i] * arrival <= problem.max_range[i] * (1 + _RANGE_TOLERANCE)
+
+    items: list[int] = []
+    table = fresh()
+    history = [table[0]]
+    best: tuple[float, float, list[int]] | None = None
+    candidates = 0.0
+    value_term = problem.w1 * float(problem.value[target])
+    for latest in order:
+        arrival = float(eta[latest])
+        if not in_range(latest, arrival):
+            continue
+        if any(not in_range(i, arrival) for i in items):
+            # Members that can no longer reach this late a target leave the programme for good.
+            items = [i for i in items if in_range(i, arrival)]
+            table = fresh()
+            history = [table[0]]
+            for i in items:
+                table = add(table, i)
+                history.append(table[0])
+        speed_sum, count = table
+        closing = transition[latest] == full
+        candidates += float(count[:, closing].sum())
+        reachable = speed_sum[:, closing]
+        if np.isfinite(reachable).any():
+            bucket, column = np.unravel_index(int(np.argmin(reachable)), reachable.shape)
+            total_speed = float(reachable[bucket, column]) + float(problem.speed[latest])
+            utility = (value_term * math.exp(-problem.beta * arrival)
+                       - problem.w2 * total_speed * arrival / problem.length_unit)
+            if best is None or utility > best[0]:
+                state = int(np.flatnonzero(closing)[column])
+                members = [*reconstruct(items, history, int(bucket), state), latest]
+                best = (utility, arrival, members)
+        table = add(table, latest)
+        items.append(latest)
+        history.append(table[0])
+    if best is None:
+        return None
+    _, arrival, members = best
+    ordered = tuple(sorted(members, key=lambda i: (float(eta[i]), i)))
+    return CoalitionChoice(ordered, arrival, term_utility(problem, target, arrival, ordered),
+                           int(candidates))
+
+
+def greedy_consumption(problem: AllocationProblem, target: int, members: Sequence[int],
+                       remaining: np.ndarray) -> dict[int, tuple[int, ...]]:
+    """Eq. 19: members in the given order each give what the target still lacks, up to what
+    they hold."""
+    lacking = np.asarray(problem.requirement[target], dtype=np.int64).copy()
+    consumption: dict[int, tuple[int, ...]] = {}
+    for i in members:
+        given = np.minimum(remaining[i], lacking)
+        lacking -= given
+        consumption[i] = tuple(int(a) for a in given)
+    return consumption
+
+
+@register_allocator("negotiation")
+def negotiation(problem: AllocationProblem, *, seed: int | None = None,
+                time_limit: float | None = None, feedback: RoundFeedback | None = None,
+                max_coalition_size: int | None = None, **options: Any) -> AllocatorResult:
+    """Algorithm 1 with Algorithm 2 as the coalition formation (see the module docstring).
+
+    ``feedback(target, coalition, previous)`` is called after each round with ``previous``
+    mapping every member to its previous target (None for its start); it returns each
+    member's planned length (m) of the leg into the target, which becomes part of its real
+    L_before. Without it, member i's length after target j is V_i t_j (synchronised waiting).
+    The heuristic is deterministic; ``seed`` is only recorded. ``time_limit`` (s) stops it
+    between rounds, leaving the rest unserved with status ``time_limit``.
+    """
+    if options:
+        raise ValueError(f"negotiation: unknown options {', '.join(sorted(options))}")
+    started = time.perf_counter()
+    n, m = problem.n_uavs, problem.n_targets
+    uid, tid = problem.uav_ids, problem.target_ids
+    speed = problem.speed.astype(float)
+    remaining = problem.resources.astype(np.int64).copy()
+    position: list[int | None] = [None] * n
+    flown = np.zeros(n)
+    available = np.zeros(n)
+    sequences: list[list[int]] = [[] for _ in range(n)]
+    coalitions: dict[int, tuple[int, ...]] = {}
+    consumption: dict[int, dict[int, tuple[int, ...]]] = {}
+    open_targets = list(range(m))
+    dropped: dict[str, str] = {}
+    rounds: list[dict[str, Any]] = []
+    stopped = False
+
+    while open_targets:
+        if time_limit is not None and time.perf_counter() - started > time_limit:
+            stopped = True
+            break
+        active = [i for i in range(n) if remaining[i].any()]
+        if not active:
+            for j in open_targets:
+                dropped[tid[j]] = "no UAV has resources left"
+            break
+        legs = np.array([problem.start_leg[i] if position[i] is None
+                         else problem.leg[i, position[i]] for i in range(n)])
+        eta = (flown[:, None] + legs) / speed[:, None]  # Eq. 15, (N, M)
+        reward = problem.value[None, :] * np.exp(-problem.beta * eta)  # Eq. 14
+        excluded: list[str] = []
+        choice: CoalitionChoice | None = None
+        while open_targets:
+            pre = {i: open_targets[int(np.argmax(reward[i, open_targets]))] for i in active}
+            manager = max(active, key=lambda i: (reward[i, pre[i]], -i))  # Eq. 17
+            target = pre[manager]
+            need = problem.requirement[target] > 0
+            applicants = ([i for i in active if (remaining[i][need] > 0).any()] if need.any()
+                          else active)
+            choice = best_coalition(problem, target, eta[:, target], remaining, applicants,
+                                    max_size=max_coalition_size)
+            if choice is None:
+                reason = "no coalition of the remaining resources covers its requirement"
+            elif not problem.serve_all and choice.utility < 0:
+                reason = f"best coalition has negative utility {choice.utility:.6g}"
+            else:
+                break
+            dropped[tid[target]] = f"{reason} (round {len(rounds) + 1})"
+            excluded.append(tid[target])
+            open_targets.remove(target)
+            choice = None
+        if choice is None:
+            break
+
+        members = choice.members
+        spent = greedy_consumption(problem, target, members, remaining)
+        previous = {i: position[i] for i in members}
+        for i in members:
+            remaining[i] -= np.asarray(spent[i], dtype=np.int64)
+            sequences[i].append(target)
+        coalitions[target] = members
+        consumption[target] = spent
+        open_targets.remove(target)
+        record: dict[str, Any] = {
+            "round": len(rounds) + 1,
+            "target": tid[target],
+            "manager": uid[manager],
+            "pre_allocations": {uid[i]: [tid[j], float(reward[i, j])] for i, j in pre.items()},
+            "candidates": choice.candidates,
+            "coalition": [uid[i] for i in members],
+            "utility": choice.utility,
+            "arrival_time": choice.arrival_time,
+            "consumption": {uid[i]: list(c) for i, c in spent.items()},
+        }
+        if excluded:
+            record["dropped"] = excluded
+        if feedback is not None:
+            planned = feedback(target, members, previous)
+            for i in members:
+                length = planned.get(i) if isinstance(planned, Mapping) else None
+                if length is None or not math.isfinite(length) or length < 0:
+                    raise ValueError(f"feedback for {tid[target]} gave no valid leg length for "
+                                     f"{uid[i]} (got {length!r})")
+                flown[i] += float(length)
+                available[i] = flown[i] / speed[i]
+            record["planned_lengths"] = {uid[i]: float(planned[i]) for i in members}
+        else:
+            for i in members:
+                available[i] = choice.arrival_time
+                flown[i] = speed[i] * choice.arrival_time
+        for i in members:
+            position[i] = target
+        rounds.append(record)
+
+    served = set(coalitions)
+    unserved = tuple(j for j in range(m) if j not in served)
+    allocation = Allocation(
+        coalitions=dict(sorted(coalitions.items())),
+        sequences=tuple(tuple(seq) for seq in sequences),
+        consumption=dict(sorted(consumption.items())),
+        unserved=unserved,
+    )
+    if stopped:
+        status, message = "time_limit", f"stopped after {len(rounds)} rounds by the time limit"
+    elif unserved and problem.serve_all:
+        status = "infeasible"
+        message = "; ".join(f"{t}: {why}" for t, why in dropped.items())
+    else:
+        status, message = "feasible", ""
+    return AllocatorResult(
+        allocation=allocation,
+        status=status,
+        solver="negotiation",
+        seed=seed,
+        timings={"allocate": time.perf_counter() - started},
+        rounds=rounds,
+        info={"dropped": dropped, "flown": {uid[i]: float(flown[i]) for i in range(n)},
+              "available": {uid[i]: float(available[i]) for i in range(n)},
+              "remaining": {uid[i]: remaining[i].tolist() for i in range(n)},
+              "feedback": feedback is not None, "max_coalition_size": max_coalition_size},
+        message=message,
+    )
+
+
+def format_rounds(problem: AllocationProblem, rounds: Sequence[Mapping[str, Any]]) -> str:
+    """A readable table of the negotiation rounds (for ``--trace``)."""
+    if not rounds:
+        return "no negotiation rounds"
+    header = (f"{'round':>5}  {'target':<8} {'manager':<8} {'coalition':<24} {'arrival s':>10} "
+              f"{'utility':>10} {'cands':>7}  consumption")
+    lines = [header, "-" * len(header)]
+    for r in rounds:
+        spent = ", ".join(f"{u}:{c}" for u, c in r["consumption"].items())
+        lines.append(f"{r['round']:>5}  {r['target']:<8} {r['manager']:<8} "
+                     f"{' '.join(r['coalition']):<24} {r['arrival_time']:>10.2f} "
+                     f"{r['utility']:>10.4f} {r['candidates']:>7}  {spent}")
+        pre = ", ".join(f"{u}->{t} ({w:.3f})" for u, (t, w) in r["pre_allocations"].items())
+        lines.append(f"{'':>7}pre-allocations: {pre}")
+        if "planned_lengths" in r:
+            planned = ", ".join(f"{u}:{length:.1f} m" for u, length in r["planned_lengths"].items())
+            lines.append(f"{'':>7}planned legs: {planned}")
+        if r.get("dropped"):
+            lines.append(f"{'':>7}dropped before this round: {', '.join(r['dropped'])}")
+    return "\n".join(lines)
