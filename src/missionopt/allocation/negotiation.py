@@ -30,8 +30,10 @@ Coalition search (exact, see :func:`best_coalition`): for a fixed arrival time t
 linearly in the members' summed speed, and the arrival time is the latest member's ETA. So the
 applicants are taken in ascending ETA order, each in turn as the latest member, and a dynamic
 programme over resource coverage (each type capped at the requirement) holds, for every coverage
-state, the least summed speed of a subset of the earlier applicants reaching it. This is exact
-(equal to enumerating all subsets) and costs O(applicants x prod_k (R_jk + 1)) per round.
+state, the least summed speed of a subset of the earlier applicants reaching it (and, with
+``max_coalition_size``, per coalition size). This is exact (equal to enumerating all subsets) and
+costs O(applicants x prod_k (R_jk + 1)) per round; it refuses, with a message, requirements whose
+tables would exceed ``MAX_TABLE_CELLS``.
 """
 
 from __future__ import annotations
@@ -53,8 +55,9 @@ from .problem import (
     register_allocator,
 )
 
-# Coverage states above this make the dynamic programme too large to hold in memory.
-MAX_COVERAGE_STATES = 2_000_000
+# The programme keeps one table of (size buckets x coverage states) per applicant so that the
+# chosen coalition can be read back; beyond this many cells (160 MB) it refuses.
+MAX_TABLE_CELLS = 20_000_000
 _RANGE_TOLERANCE = 1e-9
 
 
@@ -88,16 +91,17 @@ def best_coalition(problem: AllocationProblem, target: int, eta: np.ndarray,
     needed_types = np.flatnonzero(need > 0)
     caps = need[needed_types]
     n_states = int(np.prod(caps + 1))
-    if n_states > MAX_COVERAGE_STATES:
-        raise ValueError(f"target {problem.target_ids[target]}: requirement {need.tolist()} gives "
-                         f"{n_states} coverage states, above the limit {MAX_COVERAGE_STATES}")
+    buckets = 1 if max_size is None else max_size
+    if buckets < 1:
+        raise ValueError(f"max_coalition_size must be at least 1, got {max_size}")
+    if n_states * buckets * len(applicants) > MAX_TABLE_CELLS:
+        raise ValueError(f"target {problem.target_ids[target]}: requirement {need.tolist()} with "
+                         f"{len(applicants)} applicants needs more than {MAX_TABLE_CELLS} "
+                         "coalition-table cells")
     # Row-major strides; a target needing nothing has one state, already full.
     strides = np.cumprod(np.concatenate([[1], (caps + 1)[::-1]]))[:-1][::-1].astype(np.int64)
     coords = (np.arange(n_states)[:, None] // strides) % (caps + 1)
     full = n_states - 1
-    buckets = 1 if max_size is None else max_size
-    if buckets < 1:
-        raise ValueError(f"max_coalition_size must be at least 1, got {max_size}")
 
     order = sorted(applicants, key=lambda i: (float(eta[i]), i))
     transition = {i: np.minimum(coords + remaining[i, needed_types], caps) @ strides
