@@ -225,7 +225,7 @@ def test_coincident_end_points_make_a_loop():
 
 @pytest.mark.parametrize("h0,h1", [(0.0, 1.0), (1.0, -2.0), (float("nan"), 1.0)])
 def test_nonpositive_moduli_raise(h0, h1):
-    with pytest.raises(ValueError, match="h0|finite"):
+    with pytest.raises(ValueError, match=r"h0|finite"):
         hermite([0.0, 0.0], 0.0, h0, [1.0, 0.0], 0.0, h1)
 
 

@@ -51,23 +51,14 @@ FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 
 _BINOM5 = np.array([1.0, 5.0, 10.0, 10.0, 5.0, 1.0])
-# Composite Gauss-Legendre rule on [0, 1] (16 panels x 8 nodes) for the bending energy: exact for
-# polynomials of degree 15 on each panel; the integrand N^2 / sigma^3 is smooth when sigma > 0.
-_GL_PANELS = 16
-_GL_ORDER = 8
-
-
-def _composite_gauss() -> tuple[FloatArray, FloatArray]:
-    x, wt = np.polynomial.legendre.leggauss(_GL_ORDER)
-    edges = np.linspace(0.0, 1.0, _GL_PANELS + 1)
-    half = 0.5 * np.diff(edges)
-    mid = 0.5 * (edges[:-1] + edges[1:])
-    nodes = (mid[:, None] + half[:, None] * x[None, :]).ravel()
-    weights = (half[:, None] * wt[None, :]).ravel()
-    return nodes, weights
-
-
-_GL_T, _GL_W = _composite_gauss()
+# Bending-energy quadrature: 8-node Gauss-Legendre panels on a partition of [0, 1] made of 8
+# uniform panels plus panels graded geometrically (widths delta * 2^j, j >= -1) towards the points
+# of [0, 1] nearest to the two complex zeros of w, delta being their distance from [0, 1]. The
+# integrand N^2 / sigma^3 peaks there (sigma = |w|^2), so near-cusp curves are integrated
+# accurately too; curves are grouped by how many grading levels they need (at most _MAX_LEVELS).
+_GL_X, _GL_WT = np.polynomial.legendre.leggauss(8)
+_UNIFORM_EDGES = np.linspace(0.0, 1.0, 9)
+_MAX_LEVELS = 12
 # Relative size below which a coefficient of the curvature-extremum polynomial counts as zero.
 _DEGREE_TOL = 1e-12
 
@@ -183,13 +174,51 @@ def _lengths(w: ComplexArray) -> FloatArray:
     ) / 5.0
 
 
-def _bending_energy(w: ComplexArray) -> FloatArray:
-    """Integral of kappa^2 ds = integral of N^2 / sigma^3 dt (composite Gauss-Legendre)."""
-    t = np.broadcast_to(_GL_T, (w.shape[0], _GL_T.size))
+def _w_zeros(w: ComplexArray) -> ComplexArray:
+    """The two complex zeros (B, 2) of w(t); a missing zero (degree drop) is put far away."""
+    a0, a1, a2 = _power_w(w)
+    disc = np.sqrt(a1 * a1 - 4.0 * a0 * a2)
+    # Cancellation-free quadratic formula: pick the sign that makes |a1 + disc| large.
+    disc = np.where((np.conj(a1) * disc).real >= 0.0, disc, -disc)
+    q = -0.5 * (a1 + disc)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zeros = np.stack([q / a2, a0 / q], axis=1)
+    return np.where(np.isfinite(zeros), zeros, 1e6 + 0j)
+
+
+def _graded_energy(
+    w: ComplexArray, centre: FloatArray, delta: FloatArray, levels: int
+) -> FloatArray:
+    """Bending energy of curves whose integrand peaks need `levels` grading levels."""
+    offsets = delta[:, :, None] * 2.0 ** np.arange(-1, levels - 1)
+    graded = np.concatenate(
+        [centre[:, :, None], centre[:, :, None] - offsets, centre[:, :, None] + offsets], axis=2
+    ).reshape(w.shape[0], -1)
+    edges = np.broadcast_to(_UNIFORM_EDGES, (w.shape[0], _UNIFORM_EDGES.size))
+    edges = np.sort(np.concatenate([edges, np.clip(graded, 0.0, 1.0)], axis=1), axis=1)
+    half = 0.5 * np.diff(edges, axis=1)
+    mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
+    t = (mid[:, :, None] + half[:, :, None] * _GL_X).reshape(w.shape[0], -1)
+    weights = (half[:, :, None] * _GL_WT).reshape(w.shape[0], -1)
     num = _polyval(_numerator_power(w), t)
     sig = _polyval(_sigma_power(w), t)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        energy = (num**2 / sig**3) @ _GL_W
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return np.sum(num**2 / sig**3 * weights, axis=1)
+
+
+def _bending_energy(w: ComplexArray) -> FloatArray:
+    """Integral of kappa^2 ds = integral of N^2 / sigma^3 dt (graded Gauss-Legendre)."""
+    zeros = _w_zeros(w)
+    centre = np.clip(zeros.real, 0.0, 1.0)
+    delta = np.abs(zeros - centre)
+    # Grade until the panel width delta * 2^j reaches the uniform panel width 1/8.
+    with np.errstate(divide="ignore"):
+        need = np.ceil(np.log2(0.125 / np.maximum(np.min(delta, axis=1), 1e-300))) + 2
+    levels = np.clip(need, 0, _MAX_LEVELS).astype(int)
+    energy = np.empty(w.shape[0])
+    for n_levels in np.unique(levels):
+        rows = np.flatnonzero(levels == n_levels)
+        energy[rows] = _graded_energy(w[rows], centre[rows], delta[rows], int(n_levels))
     return np.where(np.isfinite(energy), energy, np.inf)
 
 
@@ -432,7 +461,7 @@ class PHQuintic:
         return float(_max_abs_curvature(self._w)[1][0])
 
     def bending_energy(self) -> float:
-        """Integral of kappa^2 ds (composite Gauss-Legendre, 128 nodes)."""
+        """Integral of kappa^2 ds (Gauss-Legendre graded towards the peaks of the integrand)."""
         return float(_bending_energy(self._w)[0])
 
     def sample(self, n: int) -> FloatArray:
