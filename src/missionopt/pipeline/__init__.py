@@ -1,0 +1,7 @@
+"""The hierarchical planner: ``plan(scenario, SolveOptions(...)) -> MissionPlan``."""
+
+from .core import MissionPlan, SolveOptions, estimate_legs, flight_order, plan, planned_problem
+from .report import summary_text
+
+__all__ = ["MissionPlan", "SolveOptions", "estimate_legs", "flight_order", "plan",
+           "planned_problem", "summary_text"]

@@ -1,0 +1,361 @@
+"""The hierarchical planner (the paper's Figure 1): estimate -> allocate -> plan -> evaluate."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..allocation import (
+    Allocation,
+    AllocationProblem,
+    AllocatorResult,
+    Evaluation,
+    LegTable,
+    allocate,
+    evaluate,
+    straight_legs,
+)
+from ..scenario import Scenario, scenario_to_dict, write_atomic
+
+# Allocators that call the coalition planner after each round (Algorithm 1, line 12).
+ROUND_PLANNING_ALLOCATORS = frozenset({"negotiation", "welfare"})
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """How to solve: which estimator, allocator and planner, with what seed and budget.
+    ``planner = "none"`` scores the plan on estimated lengths only."""
+
+    estimator: str = "ph-pso"
+    allocator: str = "negotiation"
+    planner: str = "cpso"
+    seed: int | None = 0
+    time_limit: float | None = None
+    follow: bool = False
+    allocator_options: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class MissionPlan:
+    """A solved mission: the allocation, its two scores, and the planned paths."""
+
+    scenario: Scenario
+    options: SolveOptions
+    problem: AllocationProblem
+    result: AllocatorResult
+    estimated: Evaluation
+    planned: Evaluation | None = None
+    coalition_plans: dict[int, Any] = field(default_factory=dict)
+    member_arrivals: dict[int, dict[int, float]] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    tracks: dict[str, Any] | None = None
+    following: dict[str, Any] | None = None
+
+    @property
+    def allocation(self) -> Allocation:
+        return self.result.allocation
+
+    @property
+    def feasible(self) -> bool:
+        return self.estimated.feasible
+
+    @property
+    def status(self) -> str:
+        return "infeasible" if not self.estimated.feasible else self.result.status
+
+    @property
+    def gap(self) -> float | None:
+        bound, utility = self.result.bound, self.estimated.utility
+        if bound is None or utility is None:
+            return None
+        return float((bound - utility) / max(abs(bound), 1e-9))
+
+    def paths_json(self) -> dict[str, Any]:
+        """{uav id: {"legs": [{"target", "segments", "length", "arrival_time"}], "length"}}."""
+        out: dict[str, Any] = {}
+        problem = self.problem
+        for i, uav_id in enumerate(problem.uav_ids):
+            legs = []
+            for j in self.allocation.sequences[i]:
+                plan = self.coalition_plans.get(j)
+                if plan is None or i not in plan.paths:
+                    continue
+                legs.append({"target": problem.target_ids[j],
+                             "segments": plan.paths[i].to_list(),
+                             "length": float(plan.leg_lengths[i]),
+                             "arrival_time": float(plan.arrival_times[i])})
+            out[uav_id] = {"legs": legs, "length": float(sum(leg["length"] for leg in legs))}
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        problem, est = self.problem, self.estimated
+        doc: dict[str, Any] = dict(self.allocation.to_ids(problem))
+        doc.update({
+            "utility": est.utility,
+            "mission_time": est.mission_time,
+            "arrival_times": est.arrival_times_by_id(problem),
+            "feasible": est.feasible,
+            "violations": list(est.violations),
+            "status": self.status,
+            "bound": self.result.bound,
+            "gap": self.gap,
+            "rounds": _rounds_json(self.result.rounds),
+            "timings": dict(self.timings),
+            "estimated": _score_json(problem, est),
+            "planned": None if self.planned is None else {
+                **_score_json(problem, self.planned),
+                "member_arrival_times": {
+                    problem.target_ids[j]: {problem.uav_ids[i]: t for i, t in row.items()}
+                    for j, row in sorted(self.member_arrivals.items())},
+                "spread": {problem.target_ids[j]: float(p.spread)
+                           for j, p in sorted(self.coalition_plans.items())},
+                "synchronised": all(p.synchronised for p in self.coalition_plans.values()),
+            },
+            "planned_utility": None if self.planned is None else self.planned.utility,
+            "paths": self.paths_json() if self.coalition_plans else {},
+            "tracks": self.tracks,
+            "warnings": list(self.warnings),
+            "solver": {"estimator": self.options.estimator, "allocator": self.result.solver,
+                       "planner": self.options.planner, "seed": self.options.seed,
+                       "time_limit": self.options.time_limit, "message": self.result.message},
+            "scenario": scenario_to_dict(self.scenario),
+        })
+        if not est.feasible:
+            doc["reason"] = _infeasibility_reason(problem, est)
+        if self.following is not None:
+            doc["following"] = self.following
+        return doc
+
+    def write_json(self, path: str | os.PathLike[str]) -> None:
+        write_atomic(path, json.dumps(_finite(self.to_json()), indent=1) + "\n")
+
+
+def _score_json(problem: AllocationProblem, evaluation: Evaluation) -> dict[str, Any]:
+    return {"utility": evaluation.utility, "objective": evaluation.objective,
+            "mission_time": evaluation.mission_time,
+            "arrival_times": evaluation.arrival_times_by_id(problem),
+            "feasible": evaluation.feasible, "violations": list(evaluation.violations)}
+
+
+def _rounds_json(rounds: list[dict[str, Any]] | None) -> list[dict[str, Any]] | None:
+    if rounds is None:
+        return None
+    return [{k: v for k, v in r.items()} for r in rounds]
+
+
+def _infeasibility_reason(problem: AllocationProblem, evaluation: Evaluation) -> str:
+    short = problem.shortfall()
+    parts = []
+    if short["short_types"]:
+        parts.append("total resources short of the total requirement: " + ", ".join(
+            f"type {k} by {v}" for k, v in sorted(short["short_types"].items())))
+    if short["unservable_targets"]:
+        parts.append("targets needing more than all UAVs hold: "
+                     + ", ".join(short["unservable_targets"]))
+    parts.extend(evaluation.violations)
+    return "; ".join(parts)
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no NaN or infinity: write them as null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, np.generic):
+        return _finite(value.item())
+    return value
+
+
+class _Clock:
+    def __init__(self, time_limit: float | None) -> None:
+        self.start = time.perf_counter()
+        self.time_limit = time_limit
+
+    def remaining(self, share: float = 1.0) -> float | None:
+        if self.time_limit is None:
+            return None
+        left = self.time_limit - (time.perf_counter() - self.start)
+        return max(left * share, 0.05)
+
+
+def estimate_legs(scenario: Scenario, estimator: str, seed: int | None) -> LegTable:
+    """The leg table for ``estimator``; ``straight`` needs no geometry."""
+    if estimator == "straight":
+        return straight_legs(scenario)
+    from ..paths.tables import leg_table
+
+    table = leg_table(scenario, estimator, seed=seed)
+    return table if isinstance(table, LegTable) else table.table
+
+
+class _CoalitionPlanning:
+    """Plans coalitions in flight order, keeping each UAV's pose and planned length."""
+
+    def __init__(self, scenario: Scenario, planner_name: str, seed: int | None,
+                 clock: _Clock) -> None:
+        from ..geometry import World
+        from ..paths import get_planner
+
+        self.scenario = scenario
+        self.world = World.from_scenario(scenario)
+        self.planner = get_planner(planner_name)
+        self.seed = seed
+        self.clock = clock
+        self.pose = {i: (u.position, u.heading) for i, u in enumerate(scenario.uavs)}
+        self.length_before = dict.fromkeys(range(len(scenario.uavs)), 0.0)
+        self.plans: dict[int, Any] = {}
+        self.elapsed = 0.0
+
+    def plan_target(self, j: int, coalition: tuple[int, ...], budget: float | None) -> Any:
+        from ..paths import MemberState, spawn_seeds
+
+        target = self.scenario.targets[j]
+        members = [MemberState(uav=i, position=self.pose[i][0], heading=self.pose[i][1],
+                               length_before=self.length_before[i],
+                               speed=self.scenario.uavs[i].speed,
+                               min_turn_radius=self.scenario.uavs[i].min_turn_radius)
+                   for i in coalition]
+        seed = None if self.seed is None else spawn_seeds(self.seed + 7919 * j, 1)[0]
+        tic = time.perf_counter()
+        plan = self.planner.plan(j, target.position, members, self.world,
+                                 goal_sector=target.entry_sector,
+                                 smooth_weight=self.scenario.params.smooth_weight,
+                                 seed=seed, time_limit=budget)
+        self.elapsed += time.perf_counter() - tic
+        self.plans[j] = plan
+        for i in coalition:
+            self.length_before[i] += float(plan.leg_lengths[i])
+            self.pose[i] = (target.position, float(plan.arrival_headings[i]))
+        return plan
+
+    def feedback(self, n_targets: int):
+        def hook(target: int, coalition: tuple[int, ...],
+                 previous: Mapping[int, int | None]) -> dict[int, float]:
+            left = max(n_targets - len(self.plans), 1)
+            plan = self.plan_target(target, tuple(coalition), self.clock.remaining(0.5 / left))
+            return {i: float(plan.leg_lengths[i]) for i in coalition}
+
+        return hook
+
+
+def flight_order(allocation: Allocation, times: Mapping[int, float]) -> list[int]:
+    """Served targets in an order every member's sequence respects, earliest first."""
+    order: list[int] = []
+    done: set[int] = set()
+    pending = sorted(allocation.coalitions, key=lambda j: (times.get(j, math.inf), j))
+    while pending:
+        for j in pending:
+            if all(seq.index(j) == 0 or seq[seq.index(j) - 1] in done
+                   for seq in allocation.sequences if j in seq):
+                order.append(j)
+                done.add(j)
+                pending.remove(j)
+                break
+        else:  # cyclic waiting: the evaluator reports it; plan the rest in time order
+            order.extend(pending)
+            break
+    return order
+
+
+def planned_problem(problem: AllocationProblem, allocation: Allocation,
+                    plans: Mapping[int, Any]) -> AllocationProblem:
+    """The problem with every flown leg replaced by its planned length."""
+    start_leg, leg = problem.start_leg.copy(), problem.leg.copy()
+    for i, seq in enumerate(allocation.sequences):
+        previous: int | None = None
+        for j in seq:
+            plan = plans.get(j)
+            if plan is not None and i in plan.leg_lengths:
+                if previous is None:
+                    start_leg[i, j] = plan.leg_lengths[i]
+                else:
+                    leg[i, previous, j] = plan.leg_lengths[i]
+            previous = j
+    return problem.with_legs(start_leg, leg, estimator="planned")
+
+
+def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: Any
+         ) -> MissionPlan:
+    """Solve ``scenario``: estimate leg lengths, allocate, plan coalition paths, evaluate."""
+    from dataclasses import replace
+
+    from ..paths import spawn_seeds
+
+    options = replace(options or SolveOptions(), **overrides)
+    clock = _Clock(options.time_limit)
+    seeds = spawn_seeds(options.seed, 3) if options.seed is not None else [None] * 3
+    timings: dict[str, float] = {}
+
+    tic = time.perf_counter()
+    problem = AllocationProblem.from_scenario(
+        scenario, estimate_legs(scenario, options.estimator, seeds[0]))
+    timings["estimate"] = time.perf_counter() - tic
+
+    planning = None
+    if options.planner != "none":
+        planning = _CoalitionPlanning(scenario, options.planner, seeds[2], clock)
+    feedback = None
+    if planning is not None and options.allocator in ROUND_PLANNING_ALLOCATORS:
+        feedback = planning.feedback(problem.n_targets)
+
+    tic = time.perf_counter()
+    result = allocate(problem, options.allocator, seed=seeds[1],
+                      time_limit=clock.remaining(0.6), feedback=feedback,
+                      **dict(options.allocator_options))
+    timings["allocate"] = time.perf_counter() - tic - (planning.elapsed if planning else 0.0)
+    allocation = result.allocation
+
+    tic = time.perf_counter()
+    estimated = evaluate(problem, allocation)
+    timings["evaluate"] = time.perf_counter() - tic
+    mission = MissionPlan(scenario, options, problem, result, estimated, timings=timings)
+
+    if planning is not None:
+        order = flight_order(allocation, estimated.arrival_times)
+        # Round planning happened inside the allocator; plan whatever it did not.
+        planned_inside = {j for j, p in planning.plans.items()
+                          if set(p.paths) == set(allocation.coalitions.get(j, ()))}
+        if planned_inside != set(planning.plans):
+            planning = _CoalitionPlanning(scenario, options.planner, seeds[2], clock)
+            planned_inside = set()
+        for n, j in enumerate(order):
+            if j not in planned_inside:
+                planning.plan_target(j, allocation.coalitions[j],
+                                     clock.remaining(0.9 / max(len(order) - n, 1)))
+        timings["plan"] = planning.elapsed
+        mission.coalition_plans = dict(planning.plans)
+        mission.member_arrivals = {j: dict(p.arrival_times) for j, p in planning.plans.items()}
+        mission.planned = evaluate(planned_problem(problem, allocation, planning.plans),
+                                   allocation)
+        for j, p in sorted(planning.plans.items()):
+            if not p.synchronised or not p.feasible:
+                mission.warnings.append(
+                    f"{problem.target_ids[j]}: coalition paths "
+                    f"{'not synchronised' if not p.synchronised else 'infeasible'} "
+                    f"(spread {p.spread * 1000:.1f} ms) {p.message}".strip())
+    if not estimated.feasible:
+        mission.warnings.append("infeasible: " + _infeasibility_reason(problem, estimated))
+    if result.status == "time_limit":
+        mission.warnings.append("allocator stopped at its time limit: plan not proven optimal")
+
+    if options.follow and mission.coalition_plans:
+        from ..follow import follow_mission
+
+        tic = time.perf_counter()
+        report = follow_mission(mission)
+        mission.tracks = report.tracks_json()
+        mission.following = report.summary_json()
+        timings["follow"] = time.perf_counter() - tic
+    timings["total"] = time.perf_counter() - clock.start
+    return mission
