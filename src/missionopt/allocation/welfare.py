@@ -1,0 +1,273 @@
+"""Modified resource-welfare allocation, the paper's second baseline (Section 5.3).
+
+Algorithm 1's rounds with lines 9 and 11 replaced:
+
+* Rounds (kept): every UAV with resources left scores the open targets with
+  Reward(i, j) = Value_j exp(-beta ETA(i, j)) (Eqs. 14-15), pre-allocates its best (Eq. 16; ties
+  to the lower target index), the UAV of highest reward is the manager (Eq. 17; ties to the
+  lower UAV index) and its target is allocated this round. Applicants are the UAVs holding some
+  resource the target needs. A target no candidate can serve is dropped and the round restarts
+  without it. After the round each member is next available at the target's position at the
+  synchronised arrival time, or the planner hook (Algorithm 1, line 12) returns real leg lengths.
+* Line 11, the consumption: the *balanced split* of :func:`balanced_splits` — per required type
+  it minimises sum_i C_ik f_ik^2 with f_ik = (r_ik - x_ik) / C_ik the fraction of its initial
+  stock C_ik that member i keeps after giving x_ik of its remaining r_ik. Its continuous optimum
+  is water-filling: members keep equal fractions, those already poorer give nothing, so it
+  maximises the least remaining fraction (and, lexicographically, the next ones).
+* Line 9, the coalition: the candidate of highest *resource welfare*, the least remaining
+  fraction f_ik after its balanced split over its members and the target's required types
+  (members carrying none of a type at the start are left out of that type); ties go to the
+  higher utility (the target's term of Eq. 6 at the latest member's ETA), then to the
+  lexicographically smaller sorted member indices.
+
+Candidates (the bound): the applicants in ascending ETA order (ties by index), the first
+``max_applicants`` of them (more only while these cannot cover the requirement); every subset
+of this pool whose remaining resources cover the requirement and whose members all stay within
+range at the synchronised arrival time, of the least such size s and of sizes up to
+s + ``extra_members``. At most sum_{k=s}^{s+extra} C(pool, k) splits per round, solved in one
+batched convex program. With ``serve_all = false`` candidates of negative utility are left out.
+
+This module keeps its own round loop: negotiation.py's loop has no hook for replacing the
+coalition choice and the consumption, which are exactly what differs here.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from itertools import combinations
+from typing import Any
+
+import numpy as np
+from scipy.sparse import csr_matrix
+
+from .evaluate import term_utility
+from .problem import (
+    Allocation,
+    AllocationProblem,
+    AllocatorResult,
+    RoundFeedback,
+    register_allocator,
+)
+
+_RANGE_TOLERANCE = 1e-9
+# The QP solution is trusted to this accuracy when seeding the exact integer repair.
+_SOLVER_SLACK = 1e-6
+
+
+def candidate_coalitions(problem: AllocationProblem, target: int, eta: np.ndarray,
+                         remaining: np.ndarray, applicants: Sequence[int], *,
+                         max_applicants: int = 10, extra_members: int = 1
+                         ) -> list[tuple[int, ...]]:
+    """Covering, in-range coalitions for ``target`` (see the module docstring for the bound),
+    each ordered by ascending ETA then index, in a fixed enumeration order."""
+    order = sorted(applicants, key=lambda i: (float(eta[i]), i))
+    need = problem.requirement[target]
+    pool_size = min(max_applicants, len(order))
+    while pool_size < len(order) and np.any(remaining[order[:pool_size]].sum(axis=0) < need):
+        pool_size += 1
+    pool = np.array(order[:pool_size], dtype=np.int64)
+    found: list[tuple[int, ...]] = []
+    smallest: int | None = None
+    for size in range(1, pool_size + 1):
+        if smallest is not None and size > smallest + extra_members:
+            break
+        picks = pool[np.array(list(combinations(range(pool_size), size)), dtype=np.int64)]
+        covers = np.all(remaining[picks].sum(axis=1) >= need, axis=1)
+        arrival = eta[picks].max(axis=1)
+        in_range = np.all(problem.speed[picks] * arrival[:, None]
+                          <= problem.max_range[picks] * (1 + _RANGE_TOLERANCE), axis=1)
+        chosen = picks[covers & in_range]
+        if len(chosen) and smallest is None:
+            smallest = size
+        found.extend(tuple(int(i) for i in row) for row in chosen)
+    return found
+
+
+def balanced_splits(problem: AllocationProblem, target: int,
+                    coalitions: Sequence[Sequence[int]], remaining: np.ndarray
+                    ) -> list[np.ndarray]:
+    """The balanced integer consumption (members x types) of every covering coalition.
+
+    One convex QP over all coalitions and required types (cvxpy, Clarabel) gives the continuous
+    split minimising sum C_ik f_ik^2 subject to giving exactly the requirement. The integer
+    split is then exact: starting from max(0, ceil(x) - 1), below an integer optimum by the
+    proximity theorem for separable convex resource allocation (Hochbaum 1994), units go one by
+    one to the cheapest marginal cost (1 - 2 (r - x)) / C, ties to the earlier member; greedy
+    filling from a lower bound of an optimum is optimal for this separable convex problem.
+    """
+    import cvxpy as cp
+
+    need = problem.requirement[target]
+    needed = np.flatnonzero(need > 0)
+    splits = [np.zeros((len(members), problem.n_types), dtype=np.int64) for members in coalitions]
+    # One entry per (coalition, member position, type) that can give something.
+    entries = [(c, a, int(k)) for c, members in enumerate(coalitions)
+               for a, i in enumerate(members) for k in needed if remaining[i, k] > 0]
+    if not entries:
+        return splits
+    coal, pos, kind = (np.array(col, dtype=np.int64) for col in zip(*entries, strict=True))
+    uav = np.array([coalitions[c][a] for c, a, _ in entries], dtype=np.int64)
+    stock = remaining[uav, kind].astype(float)
+    initial = problem.resources[uav, kind].astype(float)
+    keys, group = np.unique(coal * problem.n_types + kind, return_inverse=True)
+    demand = need[keys % problem.n_types].astype(float)
+    incidence = csr_matrix((np.ones(len(entries)), (group, np.arange(len(entries)))),
+                           shape=(len(keys), len(entries)))
+
+    x = cp.Variable(len(entries))
+    qp = cp.Problem(cp.Minimize(cp.sum_squares(cp.multiply(1 / np.sqrt(initial), stock - x))),
+                    [x >= 0, x <= stock, incidence @ x == demand])
+    qp.solve(solver=cp.CLARABEL)
+    continuous = x.value if x.value is not None else np.zeros(len(entries))
+    given = np.clip(np.ceil(continuous - _SOLVER_SLACK) - 1, 0, stock).astype(np.int64)
+
+    stock_int = remaining[uav, kind].astype(np.int64)
+    for g in range(len(keys)):
+        members = np.flatnonzero(group == g)
+        if given[members].sum() > demand[g]:  # a wrong QP answer: restart this group from 0
+            given[members] = 0
+        for _ in range(int(demand[g]) - int(given[members].sum())):
+            left = stock_int[members] - given[members]
+            cost = np.where(left > 0, (1 - 2 * left) / initial[members], np.inf)
+            given[members[int(np.argmin(cost))]] += 1
+    for n in range(len(entries)):
+        splits[coal[n]][pos[n], kind[n]] = given[n]
+    return splits
+
+
+def resource_welfare(problem: AllocationProblem, target: int, members: Sequence[int],
+                     remaining: np.ndarray, split: np.ndarray) -> float:
+    """Least fraction of initial stock any member keeps, over the target's required types
+    (1.0 when the target needs nothing)."""
+    needed = problem.requirement[target] > 0
+    rows = np.asarray(members, dtype=np.int64)
+    initial = problem.resources[rows][:, needed]
+    kept = (remaining[rows][:, needed] - split[:, needed]) / np.where(initial > 0, initial, 1)
+    carried = initial > 0
+    return float(kept[carried].min()) if carried.any() else 1.0
+
+
+@register_allocator("welfare")
+def welfare_allocate(problem: AllocationProblem, *, seed: int | None = None,
+                     time_limit: float | None = None, feedback: RoundFeedback | None = None,
+                     max_applicants: int = 10, extra_members: int = 1) -> AllocatorResult:
+    """The modified resource-welfare allocation (module docstring). Deterministic; ``seed`` is
+    only recorded. ``time_limit`` (s) stops it between rounds with status ``time_limit``.
+    ``feedback(target, coalition, previous)`` returns the members' planned leg lengths into the
+    target, added to their real flown length (L_before of later rounds)."""
+    if max_applicants < 1 or extra_members < 0:
+        raise ValueError("welfare needs max_applicants >= 1 and extra_members >= 0")
+    started = time.perf_counter()
+    n, m = problem.n_uavs, problem.n_targets
+    uid, tid = problem.uav_ids, problem.target_ids
+    remaining = problem.resources.astype(np.int64).copy()
+    last: list[int | None] = [None] * n
+    flown = np.zeros(n)
+    sequences: list[list[int]] = [[] for _ in range(n)]
+    coalitions: dict[int, tuple[int, ...]] = {}
+    consumption: dict[int, dict[int, tuple[int, ...]]] = {}
+    unallocated = list(range(m))
+    dropped: dict[str, str] = {}
+    rounds: list[dict[str, Any]] = []
+    stopped = False
+
+    while unallocated:
+        if time_limit is not None and time.perf_counter() - started > time_limit:
+            stopped = True
+            break
+        bidders = [i for i in range(n) if remaining[i].any()]
+        to_target = np.array([problem.start_leg[i] if last[i] is None
+                              else problem.leg[i, last[i]] for i in range(n)])
+        eta = (flown[:, None] + to_target) / problem.speed[:, None]
+        reward = problem.value[None, :] * np.exp(-problem.beta * eta)
+        decision = None
+        while unallocated and bidders and decision is None:
+            pre = {i: unallocated[int(np.argmax(reward[i, unallocated]))] for i in bidders}
+            manager = max(bidders, key=lambda i: (reward[i, pre[i]], -i))
+            target = pre[manager]
+            decision = _welfare_choice(problem, target, eta[:, target], remaining, bidders,
+                                       max_applicants, extra_members)
+            if decision is None:
+                dropped[tid[target]] = (f"no candidate coalition can serve it "
+                                        f"(round {len(rounds) + 1})")
+                unallocated.remove(target)
+        if decision is None:
+            for j in unallocated:
+                dropped[tid[j]] = "no UAV has resources left"
+            break
+
+        members, split, arrival, utility, welfare, count = decision
+        previous = {i: last[i] for i in members}
+        spent = {i: tuple(int(a) for a in split[row]) for row, i in enumerate(members)}
+        for i in members:
+            remaining[i] -= np.asarray(spent[i], dtype=np.int64)
+            sequences[i].append(target)
+            last[i] = target
+        coalitions[target], consumption[target] = members, spent
+        unallocated.remove(target)
+        record: dict[str, Any] = {
+            "round": len(rounds) + 1, "target": tid[target], "manager": uid[manager],
+            "pre_allocations": {uid[i]: [tid[j], float(reward[i, j])] for i, j in pre.items()},
+            "candidates": count, "coalition": [uid[i] for i in members], "utility": utility,
+            "welfare": welfare, "arrival_time": arrival,
+            "consumption": {uid[i]: list(c) for i, c in spent.items()},
+        }
+        if feedback is None:
+            flown[list(members)] = problem.speed[list(members)] * arrival
+        else:
+            planned = feedback(target, members, previous)
+            for i in members:
+                length = planned.get(i) if isinstance(planned, Mapping) else None
+                if length is None or not math.isfinite(length) or length < 0:
+                    raise ValueError(f"feedback for {tid[target]} gave no valid leg length for "
+                                     f"{uid[i]} (got {length!r})")
+                flown[i] += float(length)
+            record["planned_lengths"] = {uid[i]: float(planned[i]) for i in members}
+        rounds.append(record)
+
+    allocation = Allocation(coalitions=dict(sorted(coalitions.items())),
+                            sequences=tuple(tuple(s) for s in sequences),
+                            consumption=dict(sorted(consumption.items())),
+                            unserved=tuple(j for j in range(m) if j not in coalitions))
+    if stopped:
+        status, message = "time_limit", f"stopped after {len(rounds)} rounds by the time limit"
+    elif allocation.unserved and problem.serve_all:
+        status = "infeasible"
+        message = "; ".join(f"{t}: {why}" for t, why in dropped.items())
+    else:
+        status, message = "feasible", ""
+    return AllocatorResult(
+        allocation=allocation, status=status, solver="welfare", seed=seed,
+        timings={"allocate": time.perf_counter() - started}, rounds=rounds,
+        info={"dropped": dropped, "remaining": {uid[i]: remaining[i].tolist() for i in range(n)},
+              "max_applicants": max_applicants, "extra_members": extra_members,
+              "feedback": feedback is not None},
+        message=message)
+
+
+def _welfare_choice(problem: AllocationProblem, target: int, eta: np.ndarray,
+                    remaining: np.ndarray, bidders: Sequence[int], max_applicants: int,
+                    extra_members: int
+                    ) -> tuple[tuple[int, ...], np.ndarray, float, float, float, int] | None:
+    """The replaced lines 9 and 11: (members, split, arrival, utility, welfare, candidates)."""
+    need = problem.requirement[target] > 0
+    applicants = [i for i in bidders if (remaining[i][need] > 0).any()] if need.any() else bidders
+    found = candidate_coalitions(problem, target, eta, remaining, applicants,
+                                 max_applicants=max_applicants, extra_members=extra_members)
+    scored = []
+    for members in found:
+        arrival = float(max(eta[i] for i in members))
+        utility = term_utility(problem, target, arrival, members)
+        if problem.serve_all or utility >= 0:
+            scored.append((members, arrival, utility))
+    if not scored:
+        return None
+    splits = balanced_splits(problem, target, [s[0] for s in scored], remaining)
+    welfare = [resource_welfare(problem, target, s[0], remaining, split)
+               for s, split in zip(scored, splits, strict=True)]
+    best = min(range(len(scored)),
+               key=lambda c: (-welfare[c], -scored[c][2], sorted(scored[c][0])))
+    members, arrival, utility = scored[best]
+    return members, splits[best], arrival, utility, welfare[best], len(scored)
