@@ -8,15 +8,11 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import matplotlib.pyplot as plt
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from ..scenario import Scenario  # noqa: E402
+from ..scenario import Scenario
 
 
 def draw_obstacles(ax: Axes, scenario: Scenario, margin: float | None = None) -> None:

@@ -1,0 +1,132 @@
+"""Mission figures, drawn from a result document (the JSON ``missionopt solve`` writes):
+paths over obstacles coloured by coalition (the paper's Fig. 2a), curvature along arc length
+against the bound (Fig. 2b), and arrival times per target and member (Fig. 3)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from ..geometry import PHPath
+from ..scenario import Scenario, scenario_from_dict
+from .scenario import draw_scenario
+
+_COLOURS = plt.get_cmap("tab10").colors
+
+
+def _target_colours(result: Mapping[str, Any]) -> dict[str, Any]:
+    return {t: _COLOURS[k % len(_COLOURS)] for k, t in enumerate(sorted(result["coalitions"]))}
+
+
+def _legs(result: Mapping[str, Any]):
+    """(uav id, leg dict, PHPath) for every planned leg in the result."""
+    for uav_id, entry in sorted((result.get("paths") or {}).items()):
+        for leg in entry.get("legs", []):
+            yield uav_id, leg, PHPath.from_list(leg["segments"])
+
+
+def draw_paths(ax: Axes, result: Mapping[str, Any], scenario: Scenario | None = None) -> None:
+    """Planned PH paths coloured by the target (coalition) they fly to; straight dashed
+    lines stand in for legs when the result has no planned paths."""
+    if scenario is not None:
+        draw_scenario(ax, scenario)
+    colours = _target_colours(result)
+    labelled: set[str] = set()
+    have_paths = False
+    for _uav, leg, path in _legs(result):
+        have_paths = True
+        xy = path.sample_by_arclength(5.0)
+        target = leg["target"]
+        ax.plot(xy[:, 0], xy[:, 1], color=colours.get(target, "k"), lw=1.4, zorder=3,
+                label=None if target in labelled else f"coalition {target}")
+        labelled.add(target)
+    if not have_paths and scenario is not None:
+        positions = {t.id: t.position for t in scenario.targets}
+        starts = {u.id: u.position for u in scenario.uavs}
+        for uav_id, seq in result["sequences"].items():
+            here = starts[uav_id]
+            for target in seq:
+                there = positions[target]
+                ax.plot([here[0], there[0]], [here[1], there[1]], ls="--", lw=1.0, zorder=3,
+                        color=colours.get(target, "k"),
+                        label=None if target in labelled else f"coalition {target}")
+                labelled.add(target)
+                here = there
+    if labelled:
+        ax.legend(loc="upper left", fontsize=7)
+    ax.set_title("paths (Fig. 2a)")
+
+
+def draw_curvature(ax: Axes, result: Mapping[str, Any],
+                   scenario: Scenario | None = None) -> None:
+    """Curvature along each UAV's whole path against its bound 1/R_min (Fig. 2b)."""
+    radius = {u.id: u.min_turn_radius for u in scenario.uavs} if scenario else {}
+    offsets: dict[str, float] = {}
+    drawn: set[str] = set()
+    for uav_id, _leg, path in _legs(result):
+        s, kappa = path.curvature_profile(2.0)
+        start = offsets.get(uav_id, 0.0)
+        colour = _COLOURS[sorted(result["sequences"]).index(uav_id) % len(_COLOURS)]
+        ax.plot(s + start, kappa, color=colour, lw=1.0,
+                label=None if uav_id in drawn else uav_id)
+        drawn.add(uav_id)
+        offsets[uav_id] = start + path.length()
+    for bound in sorted(set(radius.values())):
+        ax.axhline(1.0 / bound, color="k", ls=":", lw=0.8)
+        ax.axhline(-1.0 / bound, color="k", ls=":", lw=0.8)
+    ax.set_xlabel("arc length (m)")
+    ax.set_ylabel("curvature (1/m)")
+    if drawn:
+        ax.legend(fontsize=7, ncol=2)
+    ax.set_title("curvature (Fig. 2b)")
+
+
+def draw_arrivals(ax: Axes, result: Mapping[str, Any]) -> None:
+    """Arrival time of every member at every target (Fig. 3): planned when the result has
+    planned paths, otherwise the estimated synchronised times."""
+    planned = result.get("planned") or {}
+    per_member = planned.get("member_arrival_times") or {}
+    colours = _target_colours(result)
+    ticks: list[str] = []
+    for row, (target, members) in enumerate(sorted(result["coalitions"].items())):
+        times = per_member.get(target) or {m: result["arrival_times"].get(target)
+                                           for m in members}
+        xs = [times[m] for m in members if times.get(m) is not None]
+        ax.scatter(xs, [row] * len(xs), color=colours[target], zorder=3)
+        for m in members:
+            if times.get(m) is not None:
+                ax.annotate(m, (times[m], row), textcoords="offset points", xytext=(0, 6),
+                            fontsize=7, ha="center")
+        ticks.append(target)
+    ax.set_yticks(range(len(ticks)), ticks)
+    ax.set_xlabel("arrival time (s)")
+    ax.set_title("arrival times (Fig. 3)" + (" planned" if per_member else " estimated"))
+    ax.grid(axis="x", lw=0.3)
+
+
+def mission_figure(result: Mapping[str, Any], scenario: Scenario | None = None) -> Figure:
+    """One figure with the paper's Fig. 2a, 2b and 3 panels (and simulated tracks, if any)."""
+    if scenario is None and result.get("scenario"):
+        scenario = scenario_from_dict(result["scenario"], "<result scenario>")
+    fig = plt.figure(figsize=(13, 7))
+    grid = fig.add_gridspec(2, 2, width_ratios=(1.15, 1.0))
+    ax_paths = fig.add_subplot(grid[:, 0])
+    draw_paths(ax_paths, result, scenario)
+    if result.get("tracks"):
+        from ..follow import draw_tracks
+
+        draw_tracks(ax_paths, result["tracks"])
+    draw_curvature(fig.add_subplot(grid[0, 1]), result, scenario)
+    draw_arrivals(fig.add_subplot(grid[1, 1]), result)
+    utility = result.get("planned_utility")
+    if utility is None:
+        utility = result.get("utility")
+    fig.suptitle(f"{result.get('scenario', {}).get('name', '')}  utility "
+                 f"{np.nan if utility is None else utility:.3f}")
+    fig.tight_layout()
+    return fig
