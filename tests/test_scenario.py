@@ -95,7 +95,7 @@ def test_json_nan_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "bad.json"
     text = json.dumps(_minimal()).replace('"value": 10', '"value": NaN')
     path.write_text(text)
-    with pytest.raises(ScenarioError, match="bad.json"):
+    with pytest.raises(ScenarioError, match=r"bad\.json"):
         load_scenario(path)
 
 

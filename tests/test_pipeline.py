@@ -1,0 +1,66 @@
+"""The hierarchical pipeline on straight-line estimates (no geometry needed)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from missionopt.allocation import evaluate
+from missionopt.cli import main
+from missionopt.pipeline import SolveOptions, flight_order, plan
+from missionopt.scenario import load_scenario
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+REQUIRED_KEYS = {"coalitions", "sequences", "unserved", "consumption", "utility",
+                 "mission_time", "arrival_times", "feasible", "violations", "status", "bound",
+                 "gap", "rounds", "timings", "estimated", "planned", "paths", "tracks"}
+
+
+def test_paper_first_round_with_straight_estimates() -> None:
+    mission = plan(load_scenario(MODELS / "paper_5_1.toml"),
+                   SolveOptions(estimator="straight", planner="none"))
+    first = mission.result.rounds[0]
+    assert first["manager"] == "U5"
+    assert set(first["coalition"]) == {"U2", "U4", "U5"}
+    assert mission.feasible
+    assert mission.estimated.utility == pytest.approx(
+        evaluate(mission.problem, mission.allocation).utility)
+
+
+def test_solve_json_has_the_fixed_keys(tmp_path: Path) -> None:
+    out = tmp_path / "r.json"
+    code = main(["solve", str(MODELS / "paper_5_2.toml"), "--estimator", "straight",
+                 "--planner", "none", "--json", str(out)])
+    assert code == 0
+    doc = json.loads(out.read_text())
+    assert set(doc) >= REQUIRED_KEYS
+    assert {frozenset(m) for m in doc["coalitions"].values()} == {
+        frozenset({"U1", "U3"}), frozenset({"U2", "U4"})}
+    assert doc["feasible"] is True and doc["status"] == "feasible"
+    assert doc["bound"] is None and doc["gap"] is None
+    assert doc["mission_time"] == max(doc["arrival_times"].values())
+
+
+def test_infeasible_mission_exits_3_with_reason(tmp_path: Path) -> None:
+    text = (MODELS / "paper_5_2.toml").read_text().replace(
+        "requirement = [4, 4]\nvalue = 90.0", "requirement = [9, 4]\nvalue = 90.0")
+    scenario_file = tmp_path / "short.toml"
+    scenario_file.write_text(text)
+    out = tmp_path / "r.json"
+    code = main(["solve", str(scenario_file), "--estimator", "straight", "--planner", "none",
+                 "--json", str(out)])
+    assert code == 3
+    doc = json.loads(out.read_text())
+    assert doc["feasible"] is False and doc["status"] == "infeasible"
+    assert "T2" in doc["reason"] and doc["utility"] is None
+
+
+def test_flight_order_respects_sequences() -> None:
+    mission = plan(load_scenario(MODELS / "forest_fire.toml"),
+                   SolveOptions(estimator="straight", planner="none"))
+    order = flight_order(mission.allocation, mission.estimated.arrival_times)
+    position = {j: n for n, j in enumerate(order)}
+    for seq in mission.allocation.sequences:
+        assert [position[j] for j in seq] == sorted(position[j] for j in seq)
