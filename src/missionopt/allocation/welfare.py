@@ -10,10 +10,10 @@ Algorithm 1's rounds with lines 9 and 11 replaced:
   without it. After the round each member is next available at the target's position at the
   synchronised arrival time, or the planner hook (Algorithm 1, line 12) returns real leg lengths.
 * Line 11, the consumption: the *balanced split* of :func:`balanced_splits` — per required type
-  it minimises sum_i C_ik f_ik^2 with f_ik = (r_ik - x_ik) / C_ik the fraction of its initial
-  stock C_ik that member i keeps after giving x_ik of its remaining r_ik. Its continuous optimum
-  is water-filling: members keep equal fractions, those already poorer give nothing, so it
-  maximises the least remaining fraction (and, lexicographically, the next ones).
+  the members give exactly the requirement so that the fractions f_ik = (r_ik - x_ik) / C_ik of
+  their initial stock C_ik they keep (r_ik remaining now, x_ik given) are leximin-optimal: the
+  least kept fraction as high as possible, then the next. A convex QP in cvxpy gives the
+  continuous water-filling split; an exact integer repair rounds it.
 * Line 9, the coalition: the candidate of highest *resource welfare*, the least remaining
   fraction f_ik after its balanced split over its members and the target's required types
   (members carrying none of a type at the start are left out of that type); ties go to the
@@ -88,14 +88,19 @@ def candidate_coalitions(problem: AllocationProblem, target: int, eta: np.ndarra
 def balanced_splits(problem: AllocationProblem, target: int,
                     coalitions: Sequence[Sequence[int]], remaining: np.ndarray
                     ) -> list[np.ndarray]:
-    """The balanced integer consumption (members x types) of every covering coalition.
+    """The balanced integer consumption (members x types) of every covering coalition:
+    per required type, the split giving exactly the requirement whose kept fractions
+    f_i = (r_i - x_i) / C_i are leximin-optimal (the least as high as possible, then the next).
 
     One convex QP over all coalitions and required types (cvxpy, Clarabel) gives the continuous
-    split minimising sum C_ik f_ik^2 subject to giving exactly the requirement. The integer
-    split is then exact: starting from max(0, ceil(x) - 1), below an integer optimum by the
-    proximity theorem for separable convex resource allocation (Hochbaum 1994), units go one by
-    one to the cheapest marginal cost (1 - 2 (r - x)) / C, ties to the earlier member; greedy
-    filling from a lower bound of an optimum is optimal for this separable convex problem.
+    split minimising sum C_i f_i^2; its optimum is water-filling (equal kept fractions for the
+    members that give, the rest keep all), the continuous leximin split x^c. Integer repair,
+    exact: a member giving fewer than floor(x^c_i) units would keep more than the water level
+    while a giver below it could hand it a unit back and raise the pair's minimum, so the
+    integer leximin split is >= floor(x^c). From there the missing units go one at a time to
+    the member keeping the highest fraction after giving it (ties: the lower fraction now, then
+    the earlier member), which is optimal for separable leximin (a limit of separable convex
+    objectives) from a lower bound of the optimum.
     """
     import cvxpy as cp
 
@@ -121,7 +126,7 @@ def balanced_splits(problem: AllocationProblem, target: int,
                     [x >= 0, x <= stock, incidence @ x == demand])
     qp.solve(solver=cp.CLARABEL)
     continuous = x.value if x.value is not None else np.zeros(len(entries))
-    given = np.clip(np.ceil(continuous - _SOLVER_SLACK) - 1, 0, stock).astype(np.int64)
+    given = np.clip(np.floor(continuous - _SOLVER_SLACK), 0, stock).astype(np.int64)
 
     stock_int = remaining[uav, kind].astype(np.int64)
     for g in range(len(keys)):
@@ -130,8 +135,11 @@ def balanced_splits(problem: AllocationProblem, target: int,
             given[members] = 0
         for _ in range(int(demand[g]) - int(given[members].sum())):
             left = stock_int[members] - given[members]
-            cost = np.where(left > 0, (1 - 2 * left) / initial[members], np.inf)
-            given[members[int(np.argmin(cost))]] += 1
+            after = np.where(left > 0, (left - 1) / initial[members], -np.inf)
+            # Highest fraction kept after giving the unit, then the lower fraction now, then
+            # the earlier member: the leximin-optimal next unit.
+            best = np.lexsort((np.arange(len(members)), left / initial[members], -after))[0]
+            given[members[best]] += 1
     for n in range(len(entries)):
         splits[coal[n]][pos[n], kind[n]] = given[n]
     return splits
