@@ -1,0 +1,209 @@
+"""Random scenario generator: the paper's Monte Carlo distribution and a coalition-forcing one.
+
+Both distributions are documented in ``docs/benchmarks.md``. Instance ``k`` of a call with
+seed ``S`` is drawn from ``numpy.random.default_rng(SeedSequence(S, spawn_key=(k,)))``, so the
+same seed gives the same files, and the first instances do not depend on ``count``.
+
+Shared layout (both distributions): a square region of ``REGION_SIDE`` metres; ``obstacles``
+random circles and rotated rectangles, kept ``OBSTACLE_GAP`` apart from each other and from the
+region's border (so the free space is connected and every target is reachable); UAV and target
+positions uniform in the region, at least ``POINT_CLEARANCE`` from every obstacle and
+``POINT_SEPARATION`` from each other (rejection sampling); headings uniform; target values
+uniform in [50, 100]; parameters as in the paper's Table 3.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..scenario import UAV, Obstacle, Params, Scenario, Target, save_scenario
+
+DISTRIBUTIONS = ("paper-mc", "coalition")
+REGION_SIDE = 3200.0
+OBSTACLE_GAP = 100.0
+POINT_CLEARANCE = 60.0  # the paper's safety margin (10 m) plus one minimum turn radius
+POINT_SEPARATION = 100.0
+CIRCLE_RADIUS = (100.0, 250.0)
+RECTANGLE_SIDE = (150.0, 500.0)
+VALUE_RANGE = (50.0, 100.0)
+N_TYPES = 3
+# Paper, Section 5.2: targets need 3-5 of each of three types, UAVs carry 20-30 of each.
+MC_REQUIREMENT = (3, 5)
+MC_CARRY = (20, 30)
+# Coalition-forcing: a UAV carries 6-10 of its specialty type and 0-2 of the others; a target
+# needs 3-5 of at least two types (0-2 of the rest), so no single UAV ever covers it.
+CF_SPECIALTY = (6, 10)
+CF_OTHER = (0, 2)
+CF_NEED = (3, 5)
+_ATTEMPTS = 500
+
+
+def _integers(rng: np.random.Generator, bounds: tuple[int, int], size: int | tuple[int, ...]
+              ) -> np.ndarray:
+    return rng.integers(bounds[0], bounds[1], size=size, endpoint=True)
+
+
+def _obstacles(rng: np.random.Generator, count: int, region: tuple[float, float, float, float]
+               ) -> list[Obstacle]:
+    import shapely
+    import shapely.affinity
+
+    inner = shapely.box(*region).buffer(-OBSTACLE_GAP)
+    placed: list[Obstacle] = []
+    shapes: list[shapely.Geometry] = []
+    for k in range(count):
+        for _ in range(_ATTEMPTS):
+            center = (round(float(rng.uniform(region[0], region[2])), 1),
+                      round(float(rng.uniform(region[1], region[3])), 1))
+            if rng.random() < 0.5:
+                radius = round(float(rng.uniform(*CIRCLE_RADIUS)), 1)
+                obstacle = Obstacle(center=center, radius=radius, id=f"O{k + 1}")
+            else:
+                width, height = rng.uniform(*RECTANGLE_SIDE, size=2)
+                box = shapely.box(center[0] - width / 2, center[1] - height / 2,
+                                  center[0] + width / 2, center[1] + height / 2)
+                turned = shapely.affinity.rotate(box, float(rng.uniform(0.0, math.pi)),
+                                                 origin=center, use_radians=True)
+                corners = tuple((round(x, 1), round(y, 1))
+                                for x, y in list(turned.exterior.coords)[:-1])
+                obstacle = Obstacle(vertices=corners, id=f"O{k + 1}")
+            shape = obstacle.shape()
+            # Disjoint convex obstacles away from the border leave the free space connected.
+            if inner.contains(shape) and all(shape.distance(s) >= OBSTACLE_GAP for s in shapes):
+                placed.append(obstacle)
+                shapes.append(shape)
+                break
+        else:
+            raise ValueError(f"cannot place {count} non-overlapping obstacles in a "
+                             f"{REGION_SIDE:g} m square region; use fewer (--obstacles)")
+    return placed
+
+
+def _points(rng: np.random.Generator, count: int, region: tuple[float, float, float, float],
+            obstacles: Sequence[Obstacle]) -> np.ndarray:
+    """``count`` positions clear of obstacles and of each other, drawn one by one."""
+    import shapely
+
+    blocked = shapely.union_all([o.shape() for o in obstacles]) if obstacles else None
+    points = np.empty((count, 2))
+    for n in range(count):
+        for _ in range(_ATTEMPTS):
+            xy = np.round(rng.uniform(region[:2], region[2:]), 1)
+            if blocked is not None and shapely.distance(blocked, shapely.Point(xy)) \
+                    < POINT_CLEARANCE:
+                continue
+            if n and np.min(np.hypot(*(points[:n] - xy).T)) < POINT_SEPARATION:
+                continue
+            points[n] = xy
+            break
+        else:
+            raise ValueError(f"cannot place {count} UAVs and targets {POINT_SEPARATION:g} m "
+                             "apart and clear of obstacles; use fewer")
+    return points
+
+
+def paper_mc_resources(rng: np.random.Generator, uavs: int, targets: int
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's Section 5.2 draw, conditioned on total resources covering the total
+    requirement of every type (so that ``serve_all`` is feasible): rejection sampling."""
+    for _ in range(_ATTEMPTS):
+        carry = _integers(rng, MC_CARRY, (uavs, N_TYPES))
+        need = _integers(rng, MC_REQUIREMENT, (targets, N_TYPES))
+        if np.all(carry.sum(axis=0) >= need.sum(axis=0)):
+            return carry, need
+    raise ValueError(f"the paper's distribution almost never lets {uavs} UAVs carry what "
+                     f"{targets} targets need (3-5 of each type vs 20-30); use more UAVs or "
+                     "fewer targets")
+
+
+def coalition_resources(rng: np.random.Generator, uavs: int, targets: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Specialised UAVs and multi-type targets; the specialists' loads are topped up until
+    every type's total covers the total requirement, which keeps every target uncoverable
+    by one UAV (a UAV holds at most ``CF_OTHER[1]`` of every type but its specialty)."""
+    if uavs < 2:
+        raise ValueError("the coalition-forcing distribution needs at least 2 UAVs")
+    n_types = min(N_TYPES, uavs)
+    specialty = rng.permutation(np.arange(uavs) % n_types)
+    carry = _integers(rng, CF_OTHER, (uavs, n_types))
+    carry[np.arange(uavs), specialty] = _integers(rng, CF_SPECIALTY, uavs)
+    need = _integers(rng, CF_OTHER, (targets, n_types))
+    for j in range(targets):
+        heavy = rng.permutation(n_types)[: int(rng.integers(2, n_types, endpoint=True))]
+        need[j, heavy] = _integers(rng, CF_NEED, len(heavy))
+    deficit = need.sum(axis=0) - carry.sum(axis=0)
+    for k in np.flatnonzero(deficit > 0):
+        specialists = np.flatnonzero(specialty == k)
+        share, extra = divmod(int(deficit[k]), len(specialists))
+        carry[specialists, k] += share
+        carry[rng.permutation(specialists)[:extra], k] += 1
+    return carry, need
+
+
+def generate_scenario(rng: np.random.Generator, *, uavs: int, targets: int, obstacles: int = 4,
+                      coalitions: bool = False, name: str = "random",
+                      meta: dict[str, str] | None = None) -> Scenario:
+    """One random scenario from the paper's Monte Carlo (default) or the coalition-forcing
+    distribution."""
+    if uavs < 1 or targets < 1 or obstacles < 0:
+        raise ValueError("generate needs uavs >= 1, targets >= 1 and obstacles >= 0")
+    region = (0.0, 0.0, REGION_SIDE, REGION_SIDE)
+    carry, need = (coalition_resources if coalitions else paper_mc_resources)(rng, uavs, targets)
+    placed = _obstacles(rng, obstacles, region)
+    xy = _points(rng, uavs + targets, region, placed)
+    headings = np.round(rng.uniform(-math.pi, math.pi, uavs), 4)
+    values = np.round(rng.uniform(*VALUE_RANGE, targets), 1)
+    distribution = DISTRIBUTIONS[1] if coalitions else DISTRIBUTIONS[0]
+    return Scenario(
+        name=name,
+        params=Params(),
+        region=region,
+        uavs=tuple(UAV(id=f"U{i + 1}", position=(float(xy[i, 0]), float(xy[i, 1])),
+                       heading=float(headings[i]),
+                       resources=tuple(int(a) for a in carry[i])) for i in range(uavs)),
+        targets=tuple(Target(id=f"T{j + 1}",
+                             position=(float(xy[uavs + j, 0]), float(xy[uavs + j, 1])),
+                             requirement=tuple(int(a) for a in need[j]),
+                             value=float(values[j])) for j in range(targets)),
+        obstacles=tuple(placed),
+        description=f"random instance, {distribution} distribution (missionopt generate)",
+        meta=tuple(sorted({"generator": "missionopt generate", "distribution": distribution,
+                           **(meta or {})}.items())),
+    )
+
+
+def generate_suite(out: str | os.PathLike[str], *, uavs: int, targets: int, count: int = 1,
+                   seed: int = 0, obstacles: int = 4, coalitions: bool = False) -> list[Path]:
+    """Write ``count`` scenarios to ``out`` (TOML, atomically) and return their paths.
+
+    Files are named ``{mc|cf}-{uavs}x{targets}-s{seed}-{k}.toml``; each records its
+    generator, distribution, seed and index in ``meta``.
+    """
+    if count < 1:
+        raise ValueError(f"generate needs count >= 1, got {count}")
+    if seed < 0:
+        raise ValueError(f"generate needs seed >= 0, got {seed}")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder")
+    tag = "cf" if coalitions else "mc"
+    width = max(3, len(str(count - 1)))
+    command = (f"missionopt generate --uavs {uavs} --targets {targets} --count {count} "
+               f"--seed {seed} --obstacles {obstacles}{' --coalitions' if coalitions else ''}")
+    written = []
+    for k in range(count):
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(k,)))
+        name = f"{tag}-{uavs}x{targets}-s{seed}-{k:0{width}d}"
+        scenario = generate_scenario(rng, uavs=uavs, targets=targets, obstacles=obstacles,
+                                     coalitions=coalitions, name=name,
+                                     meta={"seed": str(seed), "index": str(k),
+                                           "command": command})
+        path = out / f"{name}.toml"
+        save_scenario(scenario, path)
+        written.append(path)
+    return written
