@@ -1,0 +1,141 @@
+"""Instance analysis shared by the exact allocators (``brute`` and ``milp``): travel times,
+shortest chains, who can possibly serve what, and valid bounds on the arrival times.
+
+Every reduction here keeps at least one optimal plan of the evaluator's model; the reasons are
+given next to each one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .problem import AllocationProblem
+
+# The evaluator's relative range tolerance (evaluate.py accepts flown <= L_max * (1 + 1e-9)).
+RANGE_TOLERANCE = 1e-9
+# Longest-chain bounds are enumerated exactly over target subsets up to this many targets.
+_EXACT_CHAIN_TARGETS = 12
+
+
+def travel_times(problem: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
+    """Flight times in seconds: ``start[i, j]`` from UAV i's start to j, ``legs[i, m, j]``
+    from m to j (diagonal zero)."""
+    speed = problem.speed.astype(float)
+    start = problem.start_leg / speed[:, None]
+    legs = problem.leg / speed[:, None, None]
+    legs = legs.copy()
+    idx = np.arange(problem.n_targets)
+    legs[:, idx, idx] = 0.0
+    return start, legs
+
+
+def shortest_chain_lengths(problem: AllocationProblem) -> np.ndarray:
+    """``d[i, j]``: the shortest length UAV i can fly from its start to target j through any
+    chain of targets (Floyd-Warshall on its leg table). Any member of j has flown at least this
+    much when it reaches j, whatever the plan, so ``d / V`` bounds t_j from below."""
+    dist = problem.leg.astype(float).copy()
+    idx = np.arange(problem.n_targets)
+    dist[:, idx, idx] = 0.0
+    for k in range(problem.n_targets):
+        dist = np.minimum(dist, dist[:, :, k:k + 1] + dist[:, k:k + 1, :])
+    return np.min(problem.start_leg[:, :, None] + dist, axis=1)
+
+
+def satisfies_triangle(problem: AllocationProblem) -> np.ndarray:
+    """Per UAV: does its leg table obey the triangle inequality (direct never longer than via a
+    target)? Straight-line tables do; path-planner tables may not."""
+    legs = problem.leg.astype(float).copy()
+    idx = np.arange(problem.n_targets)
+    legs[:, idx, idx] = 0.0
+    slack = 1e-9 * max(1.0, float(np.max(legs, initial=0.0)), float(np.max(problem.start_leg)))
+    via_start = problem.start_leg[:, :, None] + legs  # start -> m -> j, indexed [i, m, j]
+    ok_start = np.all(problem.start_leg[:, None, :] <= via_start + slack, axis=(1, 2))
+    via_target = legs[:, :, :, None] + legs[:, None, :, :]  # a -> b -> c, indexed [i, a, b, c]
+    ok_legs = np.all(legs[:, :, None, :] <= via_target + slack, axis=(1, 2, 3))
+    return ok_start & ok_legs
+
+
+def useful_resources(problem: AllocationProblem) -> np.ndarray:
+    """``useful[i, j]``: UAV i carries some resource type target j requires."""
+    needed = problem.requirement > 0
+    return ((problem.resources[:, None, :] > 0) & needed[None, :, :]).any(axis=2)
+
+
+def candidate_members(problem: AllocationProblem, prune: bool = True) -> np.ndarray:
+    """``cand[i, j]``: UAV i may be a member of target j in some optimal plan.
+
+    Always excluded: i cannot reach j within its range even by its shortest chain.
+    With ``prune``: when i's leg table obeys the triangle inequality, i joins a target that
+    requires something only if it carries some required type. Dropping a member that gives
+    nothing keeps coverage and capacity, lowers no one's availability (direct legs are no
+    longer than via j), can only lower t_j, and removes its cost term; so it never hurts
+    (the objective is non-increasing in every t_j because w1 * Value >= 0 and w2 >= 0).
+    A target requiring nothing keeps every reachable UAV as a candidate (someone must visit).
+    """
+    reach = shortest_chain_lengths(problem) <= problem.max_range[:, None] * (1 + RANGE_TOLERANCE)
+    if not prune:
+        return reach
+    metric = satisfies_triangle(problem)[:, None]
+    requires = problem.requirement.any(axis=1)[None, :]
+    keep = useful_resources(problem) | ~requires | ~metric
+    return reach & keep
+
+
+def check_objective_signs(problem: AllocationProblem) -> None:
+    """The exact allocators rely on the objective falling as arrival times grow."""
+    if problem.w1 < 0 or problem.w2 < 0 or np.any(problem.value < 0) or problem.beta < 0:
+        raise ValueError("exact allocators need w1 >= 0, w2 >= 0, beta >= 0 and values >= 0")
+
+
+def arrival_time_bounds(problem: AllocationProblem, cand: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Valid bounds ``lo[j] <= t_j <= hi[j]`` for every plan serving j with candidate members.
+
+    ``lo``: the fastest candidate's shortest chain. ``hi``: t_j is the end of a critical chain
+    start -> m_1 -> ... -> j of distinct targets, each step flown by a member of both ends, so it
+    is at most the longest such chain with per-step worst times (enumerated over target subsets
+    for small M), each target's time also capped by its candidates' endurance L_max / V.
+    Targets without candidates get ``lo = hi = 0``.
+    """
+    m = problem.n_targets
+    start, legs = travel_times(problem)
+    chain = shortest_chain_lengths(problem) / problem.speed[:, None]
+    lo = np.where(cand, chain, np.inf).min(axis=0)
+    endurance = problem.max_range * (1 + RANGE_TOLERANCE) / problem.speed
+    cap = np.where(cand, endurance[:, None], -np.inf).max(axis=0)
+    first = np.where(cand, start, -np.inf).max(axis=0)
+    both = cand[:, :, None] & cand[:, None, :]
+    step = np.where(both, legs, -np.inf).max(axis=0)  # step[m, j], -inf when no common member
+    np.fill_diagonal(step, -np.inf)
+    if m <= _EXACT_CHAIN_TARGETS:
+        hi = _longest_capped_chains(first, step, cap)
+    else:
+        finite_steps = np.where(np.isfinite(step), step, 0.0)
+        hi = np.minimum(cap, np.max(first[np.isfinite(first)], initial=0.0)
+                        + (m - 1) * float(finite_steps.max(initial=0.0)))
+    servable = cand.any(axis=0)
+    lo = np.where(servable, lo, 0.0)
+    hi = np.where(servable, np.maximum(hi, lo), 0.0)
+    return lo, hi
+
+
+def _longest_capped_chains(first: np.ndarray, step: np.ndarray, cap: np.ndarray) -> np.ndarray:
+    """Longest chain ending at each target over simple chains, capped at every target."""
+    m = len(first)
+    best = np.full((1 << m, m), -np.inf)
+    for j in range(m):
+        best[1 << j, j] = min(first[j], cap[j])
+    for mask in range(1, 1 << m):
+        row = best[mask]
+        if not np.any(np.isfinite(row)):
+            continue
+        for j in range(m):
+            if mask & (1 << j):
+                continue
+            reach = np.max(row + step[:, j])
+            if math.isfinite(reach):
+                nxt = mask | (1 << j)
+                best[nxt, j] = max(best[nxt, j], min(reach, cap[j]))
+    return best.max(axis=0)

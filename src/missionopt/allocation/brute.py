@@ -1,0 +1,233 @@
+"""Brute-force oracle: the exact optimum of tiny instances by exhaustive enumeration.
+
+A joint plan gives every UAV an ordered subset of the targets (its task sequence). The search
+runs in two layers:
+
+1. memberships (which UAV serves which target, ignoring order), all enumerated at once with
+   numpy; coverage and capacity are decided exactly by Gale's supply-demand condition per
+   resource type (for every set S of served targets, the demand of S is at most the resources
+   of the UAVs serving some target in S), which is the max-flow feasibility condition of
+   :func:`assign_consumption` in closed form;
+2. for each covering membership, every ordering of every UAV's targets, scored by the
+   synchronised-arrival objective (deadlock, range and serve_all checked per plan).
+
+With ``prune=True`` (default) two exact reductions apply: :func:`candidate_members` (a UAV never
+joins a target it can give nothing to, when its legs obey the triangle inequality; so a UAV
+holding nothing useful never flies), and branch and bound over memberships: a membership's
+utility is at most its value with every t_j at its members' shortest-chain lower bound, so
+memberships are visited best bound first and the search stops once no bound beats the best
+plan. ``prune=False`` is the plain exhaustive search, kept to check the pruned one.
+
+Size limit: the instance is refused when the number of joint plans, the product over UAVs of
+the number of ordered subsets of its candidate targets, exceeds ``max_plans`` (default 2e6).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from ._exact import (
+    RANGE_TOLERANCE,
+    candidate_members,
+    check_objective_signs,
+    shortest_chain_lengths,
+    travel_times,
+)
+from .evaluate import evaluate
+from .problem import Allocation, AllocationProblem, AllocatorResult, register_allocator
+
+DEFAULT_MAX_PLANS = 2_000_000
+_CLOCK_EVERY = 2048  # plans scored between deadline checks
+
+
+def count_ordered_subsets(n: int) -> int:
+    """Ordered subsets (sequences without repetition, the empty one included) of n items."""
+    return sum(math.perm(n, k) for k in range(n + 1))
+
+
+def count_joint_plans(problem: AllocationProblem, prune: bool = True) -> int:
+    """The number of joint plans the oracle would enumerate, before any bounding."""
+    cand = candidate_members(problem, prune)
+    return math.prod(count_ordered_subsets(int(c)) for c in cand.sum(axis=1))
+
+
+@register_allocator("brute")
+def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
+                    time_limit: float | None = None, feedback: Any = None,
+                    max_plans: int = DEFAULT_MAX_PLANS, prune: bool = True) -> AllocatorResult:
+    """Exact optimum by enumeration. Raises ValueError beyond ``max_plans`` joint plans.
+
+    ``status`` is ``optimal`` (``bound`` = its utility), ``infeasible`` (no plan meets the
+    constraints), or ``time_limit`` when ``time_limit`` seconds ran out first (best plan so far,
+    no bound). ``seed`` and ``feedback`` are accepted for the common allocator signature and
+    unused: the search is deterministic and sees only the leg table.
+    """
+    del feedback
+    started = time.perf_counter()
+    if prune:
+        check_objective_signs(problem)
+    n_plans = count_joint_plans(problem, prune)
+    if n_plans > max_plans:
+        raise ValueError(
+            f"brute force refuses {problem.name!r}: {n_plans:,} joint plans "
+            f"({problem.n_uavs} UAVs, {problem.n_targets} targets) exceed the limit of "
+            f"{max_plans:,}; use the milp allocator or raise max_plans")
+    deadline = None if time_limit is None else started + time_limit
+    search = _Search(problem, prune, deadline)
+    best_sequences, stopped = search.run()
+    info: dict[str, Any] = {"joint_plans": n_plans, **search.counts}
+    timings = {"solve": time.perf_counter() - started}
+    if best_sequences is None:
+        status = "time_limit" if stopped else "infeasible"
+        message = ("time limit reached before any feasible plan" if stopped
+                   else "no plan meets coverage, capacity, range and serve_all")
+        return AllocatorResult(Allocation.empty(problem), status, "brute", None, seed,
+                               timings, None, info, message)
+    allocation = Allocation.from_sequences(problem, best_sequences)
+    evaluation = evaluate(problem, allocation)
+    if not evaluation.feasible or evaluation.utility is None:
+        raise RuntimeError("brute force chose a plan the evaluator rejects: "
+                           + "; ".join(evaluation.violations))
+    info["search_utility"] = search.best
+    if stopped:
+        return AllocatorResult(allocation, "time_limit", "brute", None, seed, timings, None,
+                               info, "time limit reached: best plan so far, not proven")
+    return AllocatorResult(allocation, "optimal", "brute", evaluation.utility, seed, timings,
+                           None, info)
+
+
+class _Search:
+    """The two-layer enumeration; ``best`` and ``counts`` describe what it did."""
+
+    def __init__(self, problem: AllocationProblem, prune: bool, deadline: float | None):
+        self.problem = problem
+        self.prune = prune
+        self.deadline = deadline
+        self.start_time, self.leg_time = travel_times(problem)
+        self.best = -math.inf
+        self.counts = {"memberships": 0, "covering_memberships": 0, "plans_scored": 0}
+
+    def run(self) -> tuple[tuple[tuple[int, ...], ...] | None, bool]:
+        """The best joint plan found (None if none is feasible) and whether time ran out."""
+        p = self.problem
+        cand = candidate_members(p, self.prune)
+        if p.serve_all and not cand.any(axis=0).all():
+            return None, False
+        member = self._memberships(cand)
+        self.counts["memberships"] = len(member)
+        member = member[self._covering(member)]
+        self.counts["covering_memberships"] = len(member)
+        if len(member) == 0:
+            return None, False
+        if self.prune:
+            order = np.argsort(-self._optimistic_utility(member), kind="stable")
+            bounds = self._optimistic_utility(member)[order]
+            member = member[order]
+        best_sequences = None
+        scored = 0
+        for row, matrix in enumerate(member):
+            if self.prune and bounds[row] <= self.best:
+                break
+            per_uav = [list(itertools.permutations(np.flatnonzero(matrix[i]).tolist()))
+                       for i in range(p.n_uavs)]
+            for sequences in itertools.product(*per_uav):
+                scored += 1
+                if scored % _CLOCK_EVERY == 0 and self._late():
+                    self.counts["plans_scored"] = scored
+                    return best_sequences, True
+                value = self._score(sequences)
+                if value is not None and value > self.best:
+                    self.best = value
+                    best_sequences = sequences
+        self.counts["plans_scored"] = scored
+        return best_sequences, False
+
+    def _late(self) -> bool:
+        return self.deadline is not None and time.perf_counter() > self.deadline
+
+    def _memberships(self, cand: np.ndarray) -> np.ndarray:
+        """Every membership matrix (plans, N, M) with members among the candidates; with
+        serve_all only those serving every target."""
+        p = self.problem
+        per_uav = []
+        for i in range(p.n_uavs):
+            allowed = np.flatnonzero(cand[i])
+            masks = [sum(1 << int(j) for j in subset)
+                     for k in range(len(allowed) + 1)
+                     for subset in itertools.combinations(allowed, k)]
+            per_uav.append(np.array(masks, dtype=np.int64))
+        grid = np.stack(np.meshgrid(*per_uav, indexing="ij"), axis=-1).reshape(-1, p.n_uavs)
+        bits = 1 << np.arange(p.n_targets, dtype=np.int64)
+        member = (grid[:, :, None] & bits[None, None, :]) > 0
+        if p.serve_all:
+            member = member[member.any(axis=1).all(axis=1)]
+        return member
+
+    def _covering(self, member: np.ndarray) -> np.ndarray:
+        """Rows whose coalitions can meet every served target's requirement within the UAVs'
+        resources (Gale's condition per resource type; singletons first as a cheap filter)."""
+        p = self.problem
+        served = member.any(axis=1)
+        keep = np.ones(len(member), dtype=bool)
+        subsets = sorted(range(1, 1 << p.n_targets), key=lambda s: (s.bit_count(), s))
+        for s in subsets:
+            in_s = np.array([(s >> j) & 1 for j in range(p.n_targets)], dtype=bool)
+            neighbours = member[:, :, in_s].any(axis=2)  # (rows, N)
+            demand = (served[:, in_s].astype(np.int64)) @ p.requirement[in_s]  # (rows, K)
+            supply = neighbours.astype(np.int64) @ p.resources  # (rows, K)
+            keep &= np.all(demand <= supply, axis=1)
+        return keep
+
+    def _optimistic_utility(self, member: np.ndarray) -> np.ndarray:
+        """Utility of each membership with every t_j at its members' shortest-chain bound."""
+        p = self.problem
+        earliest = shortest_chain_lengths(p) / p.speed[:, None]  # (N, M)
+        served = member.any(axis=1)
+        tau = np.where(member, earliest[None], 0.0).max(axis=1)  # (rows, M)
+        speed_sum = np.einsum("rij,i->rj", member.astype(float), p.speed)
+        terms = (p.w1 * p.value[None] * np.exp(-p.beta * tau)
+                 - p.w2 * speed_sum * tau / p.length_unit)
+        return np.where(served, terms, 0.0).sum(axis=1)
+
+    def _score(self, sequences: tuple[tuple[int, ...], ...]) -> float | None:
+        """Eq. 6 with synchronised arrival, or None if the plan deadlocks or exceeds a range."""
+        p = self.problem
+        waiting: dict[int, list[tuple[int, int | None]]] = {}
+        for i, seq in enumerate(sequences):
+            previous = None
+            for j in seq:
+                waiting.setdefault(j, []).append((i, previous))
+                previous = j
+        times: dict[int, float] = {}
+        open_targets = sorted(waiting)
+        while open_targets:
+            progressed = []
+            for j in open_targets:
+                arrival = 0.0
+                for i, prev in waiting[j]:
+                    if prev is None:
+                        arrival = max(arrival, self.start_time[i, j])
+                    elif prev in times:
+                        arrival = max(arrival, times[prev] + self.leg_time[i, prev, j])
+                    else:
+                        break
+                else:
+                    times[j] = float(arrival)
+                    progressed.append(j)
+            if not progressed:
+                return None  # members wait on each other in a cycle
+            open_targets = [j for j in open_targets if j not in times]
+        for i, seq in enumerate(sequences):
+            if seq and p.speed[i] * times[seq[-1]] > p.max_range[i] * (1 + RANGE_TOLERANCE):
+                return None
+        value = 0.0
+        for j in sorted(times):
+            speed_sum = float(sum(p.speed[i] for i, _ in waiting[j]))
+            value += (p.w1 * p.value[j] * math.exp(-p.beta * times[j])
+                      - p.w2 * speed_sum * times[j] / p.length_unit)
+        return value

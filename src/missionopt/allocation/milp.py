@@ -1,0 +1,526 @@
+"""Exact MILP allocator (Pyomo + HiGHS through highspy) with a certified upper bound.
+
+The model is exact for the evaluator's problem (coalitions, per-UAV sequences, consumption,
+range, synchronised arrival, deadlock-free waiting) except for the reward exp(-beta t_j), which
+is replaced by its chords over breakpoints. Chords of a convex function lie above it, so the
+MILP's dual bound is a valid upper bound on the true optimum; the MILP's plan re-scored by
+:func:`evaluate` is a lower bound. Breakpoints are added at the plan's arrival times and the
+MILP re-solved until the two meet. The formulation is written out in ``docs/milp.md``.
+
+Extend before solving::
+
+    milp = AllocationMILP(problem)
+    milp.model.no_u1_t2 = Constraint(expr=milp.model.x[0, 1] == 0)
+    milp.add_objective_term(-0.5 * milp.model.y[2])
+    result = milp.solve(time_limit=30)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import pyomo.environ as pyo
+from pyomo.contrib.solver.common.factory import SolverFactory
+from pyomo.contrib.solver.common.results import SolutionStatus, TerminationCondition
+
+from ._exact import (
+    RANGE_TOLERANCE,
+    arrival_time_bounds,
+    candidate_members,
+    check_objective_signs,
+    shortest_chain_lengths,
+    travel_times,
+)
+from .evaluate import evaluate
+from .problem import Allocation, AllocationProblem, AllocatorResult, register_allocator
+
+GAP_TOLERANCE = 1e-6
+# HiGHS stops each chord MILP at a tenth of the target gap so refinement can reach the target.
+_MIP_REL_GAP = 1e-7
+_MIP_ABS_GAP = 1e-9
+# HiGHS's default feasibility tolerance (1e-6) lets a solution's objective exceed its true
+# chord value by about that much, which alone would keep the gap above 1e-6.
+_FEASIBILITY_TOLERANCE = 1e-9
+# Target pairs whose fastest leg is shorter than this (seconds) get explicit order variables:
+# time constraints alone cannot exclude waiting cycles along (near) zero-length legs.
+_SHORT_LEG_TIME = 1e-3
+_MAX_SYMMETRY_TARGETS = 20
+_MIN_HIGHS_TIME = 1e-3
+
+
+class AllocationMILP:
+    """The MILP of one allocation problem, extensible before :meth:`solve`.
+
+    ``model`` is a Pyomo ``ConcreteModel`` with the components listed in ``docs/milp.md``
+    (``x[i, j]``, ``y[j]``, ``t[j]``, ``start[i, j]``, ``arc[i, m, j]``, ``end[i, j]``,
+    ``c[i, j, k]``, ``q[i, j]``, ``g[j]``, the expression ``utility`` and ``objective_extra``,
+    the objective ``obj``, and the block ``exp_pw`` rebuilt at each refinement). Add constraints
+    as new components of ``model``; add objective terms with :meth:`add_objective_term`.
+
+    Options: ``initial_segments`` chords per target before refinement; ``symmetry_breaking``
+    orders interchangeable UAVs (turn off when your constraints tell them apart);
+    ``integer_consumption`` makes ``c`` integer and reads the plan's consumption from it
+    (needed only when your constraints involve ``c``; otherwise ``c`` is continuous, which is
+    exact by the integrality of flows, and the consumption is recomputed by max flow).
+    """
+
+    def __init__(self, problem: AllocationProblem, *, initial_segments: int = 2,
+                 symmetry_breaking: bool = True, integer_consumption: bool = False) -> None:
+        if initial_segments < 1:
+            raise ValueError(f"initial_segments must be >= 1, got {initial_segments}")
+        check_objective_signs(problem)
+        started = time.perf_counter()
+        self.initial_segments = initial_segments
+        self.symmetry_breaking = symmetry_breaking
+        self.integer_consumption = integer_consumption
+        self.model = self.build(problem)
+        self.build_time = time.perf_counter() - started
+        self._solver: Any = None
+
+    # ------------------------------------------------------------------ model
+    def build(self, problem: AllocationProblem) -> pyo.ConcreteModel:
+        """A fresh model of ``problem`` (also sets the analysis this object solves with)."""
+        self.problem = p = problem
+        n, m, kk = p.n_uavs, p.n_targets, p.n_types
+        self.start_time, self.leg_time = travel_times(p)
+        cand = candidate_members(p)
+        cand &= self._coverable(cand)[None, :]
+        self.cand = cand
+        self.lo, self.hi = arrival_time_bounds(p, cand)
+        self.earliest = shortest_chain_lengths(p) / p.speed[:, None]
+        self.breakpoints = {j: self._initial_breakpoints(j) for j in range(m)
+                            if cand[:, j].any()}
+        lo, hi = self.lo, self.hi
+        endurance = p.max_range * (1 + RANGE_TOLERANCE) / p.speed
+
+        pairs = [(i, j) for i in range(n) for j in range(m) if cand[i, j]]
+        arcs = [(i, a, b) for i in range(n) for a in range(m) for b in range(m)
+                if a != b and cand[i, a] and cand[i, b]]
+        uses = [(i, j, k) for i, j in pairs for k in range(kk)
+                if p.requirement[j, k] > 0 and p.resources[i, k] > 0]
+
+        model = pyo.ConcreteModel(name=f"allocation[{p.name}]")
+        model.I = pyo.Set(initialize=range(n), ordered=True)
+        model.J = pyo.Set(initialize=range(m), ordered=True)
+        model.K = pyo.Set(initialize=range(kk), ordered=True)
+        model.P = pyo.Set(initialize=pairs, dimen=2, ordered=True)
+        model.A = pyo.Set(initialize=arcs, dimen=3, ordered=True)
+        model.U = pyo.Set(initialize=uses, dimen=3, ordered=True)
+
+        model.y = pyo.Var(model.J, domain=pyo.Binary)
+        model.x = pyo.Var(model.I, model.J, domain=pyo.Binary)
+        for i in range(n):
+            for j in range(m):
+                if not cand[i, j]:
+                    model.x[i, j].fix(0)
+        for j in range(m):
+            if p.serve_all:
+                model.y[j].fix(1)  # an unservable target then makes the model infeasible
+            elif not cand[:, j].any():
+                model.y[j].fix(0)
+        model.start = pyo.Var(model.P, domain=pyo.Binary)
+        model.end = pyo.Var(model.P, domain=pyo.Binary)
+        model.arc = pyo.Var(model.A, domain=pyo.Binary)
+        model.t = pyo.Var(model.J, bounds=lambda _, j: (lo[j], hi[j]))
+        model.g = pyo.Var(model.J, bounds=(0.0, 1.0))
+        model.q = pyo.Var(model.P, bounds=lambda _, i, j: (0.0, hi[j]))
+        c_domain = pyo.NonNegativeIntegers if self.integer_consumption else pyo.NonNegativeReals
+        model.c = pyo.Var(model.U, domain=c_domain,
+                          bounds=lambda _, i, j, k: (0, min(p.resources[i, k],
+                                                            p.requirement[j, k])))
+
+        into = {(i, j): [] for i, j in pairs}
+        out_of = {(i, j): [] for i, j in pairs}
+        for i, a, b in arcs:
+            out_of[i, a].append(b)
+            into[i, b].append(a)
+
+        # Membership, service and the per-UAV sequence as a path start -> ... -> end.
+        model.member_served = pyo.Constraint(model.P, rule=lambda md, i, j: md.x[i, j] <= md.y[j])
+        model.served_has_member = pyo.Constraint(
+            model.J, rule=lambda md, j: sum(md.x[i, j] for i in range(n)) >= md.y[j])
+        model.flow_in = pyo.Constraint(model.P, rule=lambda md, i, j: md.start[i, j] + sum(
+            md.arc[i, a, j] for a in into[i, j]) == md.x[i, j])
+        model.flow_out = pyo.Constraint(model.P, rule=lambda md, i, j: md.end[i, j] + sum(
+            md.arc[i, j, b] for b in out_of[i, j]) == md.x[i, j])
+        flying = [i for i in range(n) if cand[i].any()]
+        model.one_start = pyo.Constraint(flying, rule=lambda md, i: sum(
+            md.start[i, j] for j in range(m) if cand[i, j]) <= 1)
+
+        # Synchronised arrival: t_j is at least every member's arrival (never equality).
+        def big_m(i: int, a: int, b: int) -> float:
+            return max(0.0, hi[a] + self.leg_time[i, a, b] - lo[b])
+
+        model.arrive_first = pyo.Constraint(model.P, rule=lambda md, i, j: md.t[j] >= float(
+            self.start_time[i, j]) * md.start[i, j])
+        model.arrive_after = pyo.Constraint(model.A, rule=lambda md, i, a, b: md.t[b] >= (
+            md.t[a] + float(self.leg_time[i, a, b]) - big_m(i, a, b) * (1 - md.arc[i, a, b])))
+        model.arrive_earliest = pyo.Constraint(model.P, rule=lambda md, i, j: md.t[j] >= float(
+            self.earliest[i, j]) * md.x[i, j])
+
+        # Range (Eq. 8): arrival times grow along a sequence, so V_i t_last <= L_max_i is
+        # V_i t_j <= L_max_i at every target of the UAV.
+        ranged = [(i, j) for i, j in pairs if endurance[i] < hi[j]]
+        model.range_limit = pyo.Constraint(ranged, rule=lambda md, i, j: md.t[j] <= float(
+            endurance[i]) + float(hi[j] - endurance[i]) * (1 - md.x[i, j]))
+
+        # No waiting cycles across UAVs along short legs (a global order over targets, MTZ).
+        short = sorted({(a, b) for i, a, b in arcs if self.leg_time[i, a, b] < _SHORT_LEG_TIME})
+        model.S = pyo.Set(initialize=short, dimen=2, ordered=True)
+        model.before = pyo.Var(model.S, domain=pyo.Binary)
+        model.rank = pyo.Var(model.J, bounds=(0, max(m - 1, 0)))
+        model.before_if_arc = pyo.Constraint(
+            [(i, a, b) for i, a, b in arcs if (a, b) in short],
+            rule=lambda md, i, a, b: md.before[a, b] >= md.arc[i, a, b])
+        model.rank_order = pyo.Constraint(model.S, rule=lambda md, a, b: md.rank[b] >= (
+            md.rank[a] + 1 - m * (1 - md.before[a, b])))
+        model.before_one_way = pyo.Constraint(
+            [(a, b) for a, b in short if a < b and (b, a) in short],
+            rule=lambda md, a, b: md.before[a, b] + md.before[b, a] <= 1)
+
+        # Resources: coverage (Eq. 11) and capacity (Eq. 9); only members consume.
+        model.consume_if_member = pyo.Constraint(model.U, rule=lambda md, i, j, k: md.c[
+            i, j, k] <= int(min(p.resources[i, k], p.requirement[j, k])) * md.x[i, j])
+        cover = [(j, k) for j in range(m) for k in range(kk)
+                 if p.requirement[j, k] > 0 and cand[:, j].any()]
+        model.coverage = pyo.Constraint(cover, rule=lambda md, j, k: sum(
+            md.c[i, j, k] for i in range(n) if (i, j, k) in md.U) >= int(p.requirement[j, k])
+            * md.y[j])
+        capacity = sorted({(i, k) for i, _, k in uses})
+        model.capacity = pyo.Constraint(capacity, rule=lambda md, i, k: sum(
+            md.c[i, j, k] for j in range(m) if (i, j, k) in md.U) <= int(p.resources[i, k]))
+        fewest = self._fewest_members()
+        model.enough_members = pyo.Constraint(
+            [j for j in range(m) if fewest[j] > 1],
+            rule=lambda md, j: sum(md.x[i, j] for i in range(n)) >= int(fewest[j]) * md.y[j])
+
+        if self.symmetry_breaking and m <= _MAX_SYMMETRY_TARGETS:
+            twins = self._interchangeable_pairs()
+            model.symmetry = pyo.Constraint(twins, rule=lambda md, i, i2: sum(
+                (1 << j) * md.x[i, j] for j in range(m)) >= sum(
+                (1 << j) * md.x[i2, j] for j in range(m)))
+
+        # q_ij = x_ij * t_j exactly (McCormick on a binary times a bounded variable).
+        model.q_low_member = pyo.Constraint(model.P, rule=lambda md, i, j: md.q[i, j] >= (
+            md.t[j] - hi[j] * (1 - md.x[i, j])))
+        model.q_low = pyo.Constraint(model.P, rule=lambda md, i, j: md.q[i, j] >= lo[j] * md.x[
+            i, j])
+        model.q_high = pyo.Constraint(model.P, rule=lambda md, i, j: md.q[i, j] <= hi[j] * md.x[
+            i, j])
+        model.q_high_member = pyo.Constraint(model.P, rule=lambda md, i, j: md.q[i, j] <= (
+            md.t[j] - lo[j] * (1 - md.x[i, j])))
+
+        model.reward_if_served = pyo.Constraint(model.J, rule=lambda md, j: md.g[j] <= md.y[j])
+        model.utility = pyo.Expression(expr=sum(
+            p.w1 * float(p.value[j]) * model.g[j] for j in range(m)) - sum(
+            p.w2 * float(p.speed[i]) / p.length_unit * model.q[i, j] for i, j in pairs))
+        model.objective_extra = pyo.Expression(expr=0.0)
+        model.obj = pyo.Objective(expr=model.utility + model.objective_extra,
+                                  sense=pyo.maximize)
+        self._add_piecewise(model)
+        self._solver = None
+        return model
+
+    def add_objective_term(self, expr: Any) -> None:
+        """Add a (linear) term to the maximised objective. Bounds and gaps then refer to
+        J + extra, with the extra terms valued at the MILP's solution."""
+        extra = self.model.objective_extra
+        extra.set_value(extra.expr + expr)
+
+    def _coverable(self, cand: np.ndarray) -> np.ndarray:
+        """Targets whose candidates together could meet their requirement."""
+        p = self.problem
+        capped = np.minimum(p.resources[:, None, :], p.requirement[None, :, :])
+        have = np.where(cand[:, :, None], capped, 0).sum(axis=0)
+        return np.all(have >= p.requirement, axis=1)
+
+    def _fewest_members(self) -> np.ndarray:
+        """A lower bound on the coalition size of each target: per resource type, the fewest
+        candidates whose (capped) holdings reach the requirement."""
+        p = self.problem
+        fewest = np.ones(p.n_targets, dtype=int)
+        for j in range(p.n_targets):
+            for k in np.flatnonzero(p.requirement[j] > 0):
+                holdings = np.sort(np.minimum(p.resources[self.cand[:, j], k],
+                                              p.requirement[j, k]))[::-1]
+                reached = np.flatnonzero(np.cumsum(holdings) >= p.requirement[j, k])
+                if len(reached):
+                    fewest[j] = max(fewest[j], int(reached[0]) + 1)
+        return fewest
+
+    def _interchangeable_pairs(self) -> list[tuple[int, int]]:
+        """Consecutive UAVs of each group of identical ones (same data in every table)."""
+        p = self.problem
+        groups: dict[bytes, list[int]] = {}
+        for i in range(p.n_uavs):
+            key = b"".join(np.ascontiguousarray(a).tobytes() for a in (
+                p.resources[i], p.speed[i:i + 1], p.max_range[i:i + 1], p.start_leg[i],
+                p.leg[i], self.cand[i]))
+            groups.setdefault(key, []).append(i)
+        return [(g[n], g[n + 1]) for g in groups.values() for n in range(len(g) - 1)]
+
+    def _initial_breakpoints(self, j: int) -> list[float]:
+        """Evenly spaced over [lo_j, hi_j], plus every candidate's direct arrival time (a
+        first target is often reached straight from the start, so those chords are exact)."""
+        lo, hi = float(self.lo[j]), float(self.hi[j])
+        points = set(np.linspace(lo, hi, self.initial_segments + 1).tolist())
+        direct = self.start_time[self.cand[:, j], j]
+        points.update(float(t) for t in direct if lo < t < hi)
+        return _dedupe(sorted(points), hi)
+
+    def _add_piecewise(self, model: pyo.ConcreteModel) -> None:
+        """``g_j <= chord interpolant of exp(-beta t) at t_j``, as a multiple-choice binary
+        form: one segment is chosen, t_j lies in it, g_j is under that segment's chord."""
+        if model.find_component("exp_pw") is not None:
+            model.del_component("exp_pw")
+        beta = self.problem.beta
+        segments = [(j, s) for j, pts in self.breakpoints.items() for s in range(
+            max(len(pts) - 1, 1))]
+        spans = {}
+        for j, s in segments:
+            pts = self.breakpoints[j]
+            left, right = (pts[s], pts[s + 1]) if len(pts) > 1 else (pts[0], pts[0])
+            f_left, f_right = math.exp(-beta * left), math.exp(-beta * right)
+            slope = (f_right - f_left) / (right - left) if right > left else 0.0
+            spans[j, s] = (left, right, f_left, slope)
+        block = pyo.Block()
+        model.exp_pw = block
+        block.SEG = pyo.Set(initialize=segments, dimen=2, ordered=True)
+        block.choose = pyo.Var(block.SEG, domain=pyo.Binary)
+        block.offset = pyo.Var(block.SEG, bounds=lambda _, j, s: (0.0, spans[j, s][1]
+                                                                   - spans[j, s][0]))
+        by_target = {j: [s for jj, s in segments if jj == j] for j in self.breakpoints}
+        block.one_segment = pyo.Constraint(list(by_target), rule=lambda b, j: sum(
+            b.choose[j, s] for s in by_target[j]) == 1)
+        block.in_segment = pyo.Constraint(block.SEG, rule=lambda b, j, s: b.offset[j, s] <= (
+            spans[j, s][1] - spans[j, s][0]) * b.choose[j, s])
+        block.position = pyo.Constraint(list(by_target), rule=lambda b, j: model.t[j] == sum(
+            spans[j, s][0] * b.choose[j, s] + b.offset[j, s] for s in by_target[j]))
+        block.chord = pyo.Constraint(list(by_target), rule=lambda b, j: model.g[j] <= sum(
+            spans[j, s][2] * b.choose[j, s] + spans[j, s][3] * b.offset[j, s]
+            for s in by_target[j]))
+        for j in range(self.problem.n_targets):
+            if j not in self.breakpoints:
+                model.t[j].fix(0.0)
+                model.g[j].fix(0.0)
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, time_limit: float | None = None, *, seed: int | None = None,
+              gap_tolerance: float = GAP_TOLERANCE, max_iterations: int = 30,
+              tee: bool = False) -> AllocatorResult:
+        """Solve, refining the chords at each plan's arrival times until the certified
+        relative gap (UB - LB) / max(1, |LB|) is at most ``gap_tolerance``.
+
+        ``time_limit`` (seconds) is a wall budget for the whole loop; when it runs out the best
+        plan so far and the best bound are returned with status ``time_limit``.
+        """
+        started = time.perf_counter()
+        deadline = None if time_limit is None else started + max(0.0, time_limit)
+        p, model = self.problem, self.model
+        has_extra = not _is_zero(model.objective_extra.expr)
+        random_seed = 0 if seed is None else int(seed) % (2**31 - 1)
+
+        best: tuple[float, Allocation, float] | None = None  # (lower bound, plan, utility)
+        if not p.serve_all and not has_extra:
+            best = (0.0, Allocation.empty(p), 0.0)
+        upper = math.inf if has_extra else self._trivial_bound()
+        history: list[dict[str, Any]] = []
+        nodes = 0
+        termination = "not run"
+        stopped = infeasible = False
+        rejected: list[str] = []
+        if not self.breakpoints and not has_extra:
+            # Nothing can be served: no model to solve (HiGHS would see an empty one).
+            if p.serve_all and p.n_targets:
+                infeasible = True
+            else:
+                best, upper, termination = (0.0, Allocation.empty(p), 0.0), 0.0, "trivial"
+            return self._result(best, upper, False, infeasible, termination, 0, history,
+                                rejected, gap_tolerance, random_seed,
+                                time.perf_counter() - started)
+        if self._solver is None:
+            self._solver = SolverFactory("highs")
+        for iteration in range(max_iterations):
+            budget = None if deadline is None else deadline - time.perf_counter()
+            if budget is not None and budget <= 0:
+                stopped = True
+                break
+            tick = time.perf_counter()
+            results = self._solver.solve(
+                model, tee=tee, threads=1,
+                time_limit=None if budget is None else max(budget, _MIN_HIGHS_TIME),
+                load_solutions=False, raise_exception_on_nonoptimal_result=False,
+                solver_options={"random_seed": random_seed, "mip_rel_gap": _MIP_REL_GAP,
+                                "mip_abs_gap": _MIP_ABS_GAP,
+                                "mip_feasibility_tolerance": _FEASIBILITY_TOLERANCE,
+                                "primal_feasibility_tolerance": _FEASIBILITY_TOLERANCE})
+            condition = results.termination_condition
+            termination = condition.name
+            count = getattr(results.extra_info, "mip_node_count", None)
+            nodes += max(int(count), 0) if count is not None else 0
+            record: dict[str, Any] = {"iteration": iteration, "termination": termination,
+                                      "seconds": time.perf_counter() - tick,
+                                      "segments": sum(len(v) - 1 for v in
+                                                      self.breakpoints.values())}
+            if condition in (TerminationCondition.provenInfeasible,
+                             TerminationCondition.infeasibleOrUnbounded):
+                infeasible = best is None
+                history.append(record)
+                break
+            bound = results.objective_bound
+            if bound is not None and math.isfinite(bound):
+                upper = min(upper, float(bound))
+            added = False
+            if results.solution_status in (SolutionStatus.feasible, SolutionStatus.optimal):
+                results.solution_loader.load_vars()
+                plan, times, problem_note = self._read_plan()
+                evaluation = evaluate(p, plan)
+                if evaluation.feasible and evaluation.utility is not None:
+                    extra = float(pyo.value(model.objective_extra)) if has_extra else 0.0
+                    value = evaluation.utility + extra
+                    record["plan_value"] = value
+                    if best is None or value > best[0]:
+                        best = (value, plan, evaluation.utility)
+                    added = self._refine(evaluation.arrival_times)
+                    added = self._refine(times) or added
+                else:
+                    rejected.append("; ".join(evaluation.violations) or problem_note)
+            record["upper"] = upper
+            record["lower"] = None if best is None else best[0]
+            history.append(record)
+            if condition == TerminationCondition.maxTimeLimit:
+                stopped = True
+                break
+            if condition != TerminationCondition.convergenceCriteriaSatisfied:
+                break
+            if _gap(upper, best) <= gap_tolerance or not added:
+                break
+            self._add_piecewise(model)
+        solve_time = time.perf_counter() - started
+        return self._result(best, upper, stopped, infeasible, termination, nodes, history,
+                            rejected, gap_tolerance, random_seed, solve_time)
+
+    def _result(self, best: tuple[float, Allocation, float] | None, upper: float,
+                stopped: bool, infeasible: bool, termination: str, nodes: int,
+                history: list[dict[str, Any]], rejected: list[str], gap_tolerance: float,
+                seed: int, solve_time: float) -> AllocatorResult:
+        p = self.problem
+        timings = {"build": self.build_time, "solve": solve_time}
+        gap = _gap(upper, best)
+        info: dict[str, Any] = {
+            "gap": None if math.isinf(gap) else gap, "termination": termination,
+            "nodes": nodes, "iterations": len(history), "history": history,
+            "breakpoints": {p.target_ids[j]: len(v) for j, v in self.breakpoints.items()},
+            "utility": None if best is None else best[2],
+        }
+        if rejected:
+            info["rejected_plans"] = rejected
+        if best is not None:
+            upper = max(upper, best[0])  # float noise must not put the bound below a plan
+        bound = upper if math.isfinite(upper) else None
+        if infeasible:
+            return AllocatorResult(Allocation.empty(p), "infeasible", "milp", None, seed,
+                                   timings, None, info, _infeasible_reason(p))
+        allocation = Allocation.empty(p) if best is None else best[1]
+        if gap <= gap_tolerance:
+            status, message = "optimal", ""
+        elif stopped:
+            status, message = "time_limit", "time limit reached before the gap closed"
+        elif best is None:
+            status, message = "error", f"HiGHS stopped ({termination}) without a plan"
+        else:
+            status, message = "feasible", f"stopped ({termination}) with gap {gap:.3g}"
+        return AllocatorResult(allocation, status, "milp", bound, seed, timings, None, info,
+                               message)
+
+    def _trivial_bound(self) -> float:
+        """Every served target's term is at most its reward at the earliest possible time."""
+        p = self.problem
+        return float(sum(p.w1 * p.value[j] * math.exp(-p.beta * self.lo[j])
+                         for j in self.breakpoints))
+
+    def _read_plan(self) -> tuple[Allocation, dict[int, float], str]:
+        """The plan in the loaded solution: sequences followed along the arcs."""
+        p, model = self.problem, self.model
+        sequences = []
+        for i in range(p.n_uavs):
+            current = next((j for j in range(p.n_targets) if self.cand[i, j]
+                            and pyo.value(model.start[i, j]) > 0.5), None)
+            seq: list[int] = []
+            while current is not None and current not in seq:
+                seq.append(current)
+                current = next((b for b in range(p.n_targets) if (i, current, b) in model.A
+                                and pyo.value(model.arc[i, current, b]) > 0.5), None)
+            sequences.append(tuple(seq))
+        members = {(i, j) for i, seq in enumerate(sequences) for j in seq}
+        chosen = {(i, j) for i, j in model.P if pyo.value(model.x[i, j]) > 0.5}
+        note = "" if members == chosen else "sequences disagree with memberships"
+        consumption = None
+        if self.integer_consumption:
+            consumption = {j: {i: tuple(round(pyo.value(model.c[i, j, k]))
+                                        if (i, j, k) in model.U else 0
+                                        for k in range(p.n_types))
+                               for i in range(p.n_uavs) if (i, j) in members}
+                           for j in range(p.n_targets) if any((i, j) in members
+                                                              for i in range(p.n_uavs))}
+        plan = Allocation.from_sequences(p, sequences, consumption)
+        times = {j: float(pyo.value(model.t[j])) for j in plan.coalitions}
+        return plan, times, note
+
+    def _refine(self, times: dict[int, float]) -> bool:
+        """Add breakpoints at these arrival times; True if any was new."""
+        added = False
+        for j, t in times.items():
+            if j not in self.breakpoints:
+                continue
+            pts = self.breakpoints[j]
+            t = min(max(t, pts[0]), pts[-1])
+            scale = 1e-9 * max(1.0, pts[-1])
+            if min(abs(t - b) for b in pts) > scale:
+                self.breakpoints[j] = sorted([*pts, t])
+                added = True
+        return added
+
+
+@register_allocator("milp")
+def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
+                   time_limit: float | None = None, feedback: Any = None,
+                   initial_segments: int = 2, symmetry_breaking: bool = True,
+                   gap_tolerance: float = GAP_TOLERANCE, max_iterations: int = 30
+                   ) -> AllocatorResult:
+    """Build and solve :class:`AllocationMILP`; ``time_limit`` covers build and solve.
+    ``feedback`` is accepted for the common signature and unused (legs are fixed)."""
+    del feedback
+    milp = AllocationMILP(problem, initial_segments=initial_segments,
+                          symmetry_breaking=symmetry_breaking)
+    remaining = None if time_limit is None else max(0.0, time_limit - milp.build_time)
+    return milp.solve(remaining, seed=seed, gap_tolerance=gap_tolerance,
+                      max_iterations=max_iterations)
+
+
+def _gap(upper: float, best: tuple[float, Allocation, float] | None) -> float:
+    if best is None or not math.isfinite(upper):
+        return math.inf
+    return max(0.0, upper - best[0]) / max(1.0, abs(best[0]))
+
+
+def _dedupe(points: list[float], hi: float) -> list[float]:
+    kept = [points[0]]
+    for t in points[1:]:
+        if t - kept[-1] > 1e-9 * max(1.0, hi):
+            kept.append(t)
+    return kept
+
+
+def _is_zero(expr: Any) -> bool:
+    return isinstance(expr, int | float) and expr == 0
+
+
+def _infeasible_reason(problem: AllocationProblem) -> str:
+    short = problem.shortfall()
+    if short["short_types"] or short["unservable_targets"]:
+        return f"no feasible plan: resources short {short}"
+    return "no feasible plan meets coverage, capacity, range and serve_all"
