@@ -22,6 +22,7 @@ from ..allocation import (
     evaluate,
     straight_legs,
 )
+from ..limits import check_size
 from ..scenario import Scenario, scenario_to_dict, write_atomic
 
 # Allocators that call the coalition planner after each round (Algorithm 1, line 12).
@@ -293,6 +294,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
     from ..paths import spawn_seeds
 
     options = replace(options or SolveOptions(), **overrides)
+    check_size(scenario, options.allocator, options.estimator, options.planner)
     clock = _Clock(options.time_limit)
     seeds = spawn_seeds(options.seed, 3) if options.seed is not None else [None] * 3
     timings: dict[str, float] = {}

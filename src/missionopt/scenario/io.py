@@ -41,6 +41,9 @@ _TARGET_KEYS = {"id", "position", "requirement", "value", "entry_sector"}
 _OBSTACLE_KEYS = {"polygon", "circle", "id"}
 
 
+MAX_AMOUNT = 1_000_000_000  # largest resource amount or requirement of one record
+
+
 class _Reader:
     """Walks the raw document, converting fields and naming them in errors."""
 
@@ -96,12 +99,13 @@ class _Reader:
         return (self.number(x, f"{field}[0]"), self.number(y, f"{field}[1]"))
 
     def counts(self, value: Any, field: str) -> tuple[int, ...]:
+        # Amounts are stored as int64 downstream; the cap keeps sums of them exact.
         items = self.array(value, field)
         if not items:
             raise self.fail(field, "must list at least one resource type")
         out = []
         for k, item in enumerate(items):
-            amount = self.number(item, f"{field}[{k}]")
+            amount = self.number(item, f"{field}[{k}]", maximum=MAX_AMOUNT)
             if amount != int(amount):
                 raise self.fail(f"{field}[{k}]", f"must be a whole number, got {item}")
             if amount < 0:
@@ -158,7 +162,9 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
                     for j, raw in enumerate(_records(read, doc, "targets")))
     obstacles = tuple(_read_obstacle(read, raw, k)
                       for k, raw in enumerate(_records(read, doc, "obstacles", required=False)))
-    meta_raw = read.table(doc.get("meta", {}), "meta", set(doc.get("meta", {}) or {}))
+    meta_doc = doc.get("meta", {})
+    meta_keys = set(meta_doc) if isinstance(meta_doc, Mapping) else set()
+    meta_raw = read.table(meta_doc, "meta", meta_keys)
     meta = tuple(sorted((str(k), read.string(v, f"meta.{k}")) for k, v in meta_raw.items()))
 
     _check_ids(read, "uavs", [u.id for u in uavs])
@@ -298,8 +304,8 @@ def _check_placement(read: _Reader, scenario: Scenario) -> None:
         outside = (xy[:, 0] < xmin) | (xy[:, 0] > xmax) | (xy[:, 1] < ymin) | (xy[:, 1] > ymax)
         if outside.any():
             n = int(np.argmax(outside))
-            raise read.fail(f"{key}[{n}].position", f"{tuple(xy[n])} lies outside the region "
-                            f"{scenario.region}")
+            raise read.fail(f"{key}[{n}].position", f"{tuple(xy[n].tolist())} lies outside "
+                            f"the region {scenario.region}")
     if not scenario.obstacles:
         return
     shapes = [o.shape() for o in scenario.obstacles]
@@ -308,7 +314,7 @@ def _check_placement(read: _Reader, scenario: Scenario) -> None:
             inside = shapely.contains_xy(shape, xy[:, 0], xy[:, 1])
             if inside.any():
                 n = int(np.argmax(inside))
-                raise read.fail(f"{key}[{n}].position", f"{tuple(xy[n])} lies inside "
+                raise read.fail(f"{key}[{n}].position", f"{tuple(xy[n].tolist())} lies inside "
                                 f"obstacles[{k}]")
     free = shapely.box(*scenario.region).difference(shapely.union_all(shapes))
     components = list(getattr(free, "geoms", [free]))
@@ -321,7 +327,7 @@ def _check_placement(read: _Reader, scenario: Scenario) -> None:
             reachable |= shapely.intersects_xy(component, target_xy[:, 0], target_xy[:, 1])
     if not reachable.all():
         n = int(np.argmin(reachable))
-        raise read.fail(f"targets[{n}].position", f"{tuple(target_xy[n])} is enclosed by "
+        raise read.fail(f"targets[{n}].position", f"{tuple(target_xy[n].tolist())} is enclosed by "
                         "obstacles: no UAV can reach it")
 
 
@@ -334,26 +340,25 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     except OSError as exc:
         raise ScenarioError(source, "", f"cannot read file ({exc.strerror or exc})") from None
     suffix = path.suffix.lower()
+    if suffix not in (".toml", ".json"):
+        raise ScenarioError(source, "", f"unknown file type {suffix!r} (use .toml or .json)")
+    if not raw_bytes.strip():
+        raise ScenarioError(source, "", "the file is empty")
     try:
         if suffix == ".toml":
             data = tomllib.loads(raw_bytes.decode("utf-8"))
-        elif suffix == ".json":
-            data = json.loads(raw_bytes.decode("utf-8"), parse_constant=_reject_constant)
         else:
-            raise ScenarioError(source, "", f"unknown file type {suffix!r} (use .toml or .json)")
+            # NaN and Infinity parse to floats, so the field check below names the field.
+            data = json.loads(raw_bytes.decode("utf-8"))
     except UnicodeDecodeError:
         raise ScenarioError(source, "", "is not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(source, "", f"invalid TOML: {exc}") from None
     except json.JSONDecodeError as exc:
         raise ScenarioError(source, "", f"invalid JSON: {exc}") from None
-    except ValueError as exc:
-        raise ScenarioError(source, "", f"invalid JSON: {exc}") from None
+    except ValueError as exc:  # e.g. an integer literal beyond Python's digit limit
+        raise ScenarioError(source, "", f"invalid {suffix[1:].upper()}: {exc}") from None
     return scenario_from_dict(data, source)
-
-
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"non-finite number {name} is not allowed")
 
 
 def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:

@@ -1,0 +1,123 @@
+"""Documented size limits of every built-in solver, checked before any work starts.
+
+A solve whose instance is beyond a limit is refused at once with a one-line ``ValueError``
+(the CLI turns it into exit status 2) rather than left to run for days or to exhaust memory.
+The limits are generous: each sits where the solver's run time or memory stops being
+practical on a small machine, not where it stops being fast. ``N`` is the number of UAVs, ``M``
+the number of targets; "leg cells" are ``N * M * M``, the size of the per-UAV leg table.
+
+=================  =============================================================  =========
+stage / name       measured quantity                                              limit
+=================  =============================================================  =========
+any estimator      leg cells N*M*M (the float64 leg table in memory)              2e7
+straight           leg cells                                                      2e7
+visgraph           shortest-path legs N*M + M*(M-1)                               2e5
+ph-pso             PH legs optimised, N*M*M                                       2e4
+ph-ipopt           PH legs optimised, N*M*M                                       2e3
+brute              UAVs / targets (then the oracle's own joint-plan count)        8 / 6
+milp               sequencing arcs N*M*M (binary variables)                       2e4
+negotiation        leg cells                                                      2e7
+pso                particle decoding cells N*M*M (per particle)                   2e5
+welfare            targets (one convex split per round) / UAVs                    1000 / 100
+cpso               coalitions planned (targets) / UAVs                            500 / 100
+ipopt (planner)    coalitions planned (targets) / UAVs                            100 / 50
+=================  =============================================================  =========
+
+Names not in :data:`LIMITS` (user-registered solvers, ``lns``) are held only to the leg-table
+limit. The brute-force oracle additionally refuses more than 2e6 joint plans itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class SizeLimit:
+    """``measure(N, M) <= limit``, described as ``what`` in messages."""
+
+    what: str
+    measure: Callable[[int, int], int]
+    limit: int
+    advice: str = ""
+
+
+def _cells(n: int, m: int) -> int:
+    return n * m * m
+
+
+def _targets(n: int, m: int) -> int:
+    return m
+
+
+def _uavs(n: int, m: int) -> int:
+    return n
+
+
+def _visgraph_legs(n: int, m: int) -> int:
+    return n * m + m * (m - 1)
+
+
+LEG_TABLE = SizeLimit("leg-table cells (UAVs x targets x targets)", _cells, 20_000_000,
+                      "split the mission into smaller scenarios")
+
+# (stage, name) -> the limits that apply; every stage is also held to LEG_TABLE.
+LIMITS: dict[tuple[str, str], tuple[SizeLimit, ...]] = {
+    ("estimator", "straight"): (LEG_TABLE,),
+    ("estimator", "visgraph"): (
+        SizeLimit("shortest-path legs (N*M + M*(M-1))", _visgraph_legs, 200_000,
+                  "use --estimator straight"),),
+    ("estimator", "ph-pso"): (
+        SizeLimit("PH legs to optimise (UAVs x targets x targets)", _cells, 20_000,
+                  "use --estimator straight or visgraph"),),
+    ("estimator", "ph-ipopt"): (
+        SizeLimit("PH legs to optimise (UAVs x targets x targets)", _cells, 2_000,
+                  "use --estimator ph-pso or straight"),),
+    ("allocator", "brute"): (
+        SizeLimit("UAVs", _uavs, 8, "use --allocator milp"),
+        SizeLimit("targets", _targets, 6, "use --allocator milp"),),
+    ("allocator", "milp"): (
+        SizeLimit("sequencing arcs (UAVs x targets x targets)", _cells, 20_000,
+                  "use --allocator negotiation"),),
+    ("allocator", "negotiation"): (LEG_TABLE,),
+    ("allocator", "pso"): (
+        SizeLimit("particle cells (UAVs x targets x targets)", _cells, 200_000,
+                  "use --allocator negotiation"),),
+    ("allocator", "welfare"): (
+        SizeLimit("targets", _targets, 1_000, "use --allocator negotiation"),
+        SizeLimit("UAVs", _uavs, 100, "use --allocator negotiation"),),
+    ("planner", "cpso"): (
+        SizeLimit("coalitions to plan (targets)", _targets, 500, "use --planner none"),
+        SizeLimit("UAVs", _uavs, 100, "use --planner none"),),
+    ("planner", "ipopt"): (
+        SizeLimit("coalitions to plan (targets)", _targets, 100, "use --planner cpso"),
+        SizeLimit("UAVs", _uavs, 50, "use --planner cpso"),),
+}
+
+
+def instance_size(problem_or_scenario: object) -> tuple[int, int]:
+    """(UAVs, targets) of a Scenario or an AllocationProblem."""
+    if hasattr(problem_or_scenario, "n_uavs"):
+        return (int(problem_or_scenario.n_uavs),  # type: ignore[attr-defined]
+                int(problem_or_scenario.n_targets))  # type: ignore[attr-defined]
+    return (len(problem_or_scenario.uavs),  # type: ignore[attr-defined]
+            len(problem_or_scenario.targets))  # type: ignore[attr-defined]
+
+
+def check_size(problem_or_scenario: object, allocator: str, estimator: str = "straight",
+               planner: str = "none") -> None:
+    """Raise ``ValueError`` (one line) if any stage's documented limit is exceeded."""
+    n, m = instance_size(problem_or_scenario)
+    stages = (("estimator", estimator), ("allocator", allocator), ("planner", planner))
+    for stage, name in stages:
+        if stage == "planner" and name == "none":
+            continue
+        for limit in (LEG_TABLE, *LIMITS.get((stage, name), ())):
+            size = limit.measure(n, m)
+            if size > limit.limit:
+                advice = f"; {limit.advice}" if limit.advice else ""
+                raise ValueError(
+                    f"instance too large for {stage} {name!r}: {n} UAVs and {m} targets give "
+                    f"{size:,} {limit.what}, the documented limit is {limit.limit:,} "
+                    f"(see missionopt.limits){advice}")
