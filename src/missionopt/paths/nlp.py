@@ -10,6 +10,7 @@ checks after a few tightening rounds falls back to the ``ph-pso`` estimate (stat
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Sequence
@@ -23,12 +24,12 @@ from ..geometry.ph import PHPath
 from ..geometry.world import CircleKeepOut, ConvexKeepOut, NoPathError, World
 from .base import (
     CoalitionPlan,
-    Estimator,
     LegEstimate,
     LegQuery,
     MemberState,
     register_estimator,
     register_planner,
+    spawn_seeds,
 )
 from .casadi_ph import Frame, PathBlock, PathSeed, Structure
 from .shape import LegGroup, LegSpec, leg_spec
@@ -138,10 +139,8 @@ class _Problem:
 
 def _solve(opti: ca.Opti) -> tuple[str, int]:
     """Solve without raising; the IPOPT return status and iteration count."""
-    try:
+    with contextlib.suppress(RuntimeError):
         opti.solve_limited()
-    except RuntimeError:
-        pass
     stats = opti.stats()
     return str(stats.get("return_status", "unknown")), int(stats.get("iter_count", -1))
 
@@ -232,8 +231,9 @@ class _LegSolver:
 
 
 class PHIpoptEstimator:
-    """Eq. 24-25 as an IPOPT NLP, warm-started from the geometric seed, then (if that fails)
-    from the ph-pso answer, whose path is the fallback."""
+    """Eq. 24-25 as an IPOPT NLP, warm-started from the cheap geometric seed; legs where that
+    fails are re-solved from their ph-pso answer (one batched PSO call), whose path is the
+    fallback when IPOPT fails again."""
 
     name = "ph-ipopt"
 
@@ -241,52 +241,72 @@ class PHIpoptEstimator:
                  max_rounds: int = 4, pso_options: dict[str, Any] | None = None) -> None:
         self._solver = _LegSolver(max_iter, max_wall_time, tol, max_rounds)
         self._pso_options = dict(pso_options or {})
-        self._pso: Estimator | None = None
+        self._pso: Any = None
 
-    def _fallback(self) -> Estimator:
+    def _fallback(self) -> Any:
         if self._pso is None:
             from . import get_estimator
 
             self._pso = get_estimator("ph-pso", **self._pso_options)
         return self._pso
 
-    def estimate(self, query: LegQuery, world: World, seed: int | None = None) -> LegEstimate:
-        start = time.perf_counter()
-        spec = leg_spec(query, world)
-        ref = spec.ref_length
-        tries: list[dict[str, Any]] = []
-        result = self._solver.solve(query, world, geometric_seed(spec, world), ref)
-        tries.append({"seed": "geometric", "status": result.status, "iter": result.iterations})
-        pso_est: LegEstimate | None = None
-        if result.status != "optimal":
-            pso_est = self._fallback().estimate_many([query], world, seed=seed)[0]
-            if pso_est.path is not None:
-                result = self._solver.solve(query, world, PathSeed.from_path(pso_est.path), ref)
-                tries.append({"seed": "ph-pso", "status": result.status,
-                              "iter": result.iterations})
-        info: dict[str, Any] = {"tries": tries, "ref_length": ref,
-                                "runtime": time.perf_counter() - start}
-        if result.status == "optimal" and result.path is not None and result.check is not None:
-            path = result.path
-            info.update(max_curvature=result.check.max_curvature,
-                        max_jump=result.check.max_jump, clearance=result.check.clearance)
-            return LegEstimate(length=path.length(), path=path,
-                               arrival_heading=path.end_pose()[2],
-                               cost=leg_cost(path, query, ref), feasible=True,
-                               status="optimal", info=info)
-        assert pso_est is not None
-        info["ipopt_status"] = result.status
-        return LegEstimate(length=pso_est.length, path=pso_est.path,
-                           arrival_heading=pso_est.arrival_heading, cost=pso_est.cost,
-                           feasible=pso_est.feasible, status="fallback-pso",
-                           info={**pso_est.info, **info})
-
     def estimate_many(self, queries: Sequence[LegQuery], world: World,
                       seed: int | None = None) -> list[LegEstimate]:
-        from .base import spawn_seeds
-
         seeds = spawn_seeds(seed, len(queries))
-        return [self.estimate(q, world, seed=s) for q, s in zip(queries, seeds, strict=True)]
+        out: list[LegEstimate | None] = [None] * len(queries)
+        pending: list[tuple[int, LegSpec, dict[str, Any]]] = []
+        for k, query in enumerate(queries):
+            start = time.perf_counter()
+            try:
+                spec = leg_spec(query, world)
+            except NoPathError as error:
+                out[k] = LegEstimate(length=math.inf, feasible=False, status="no-path",
+                                     info={"message": str(error)})
+                continue
+            result = self._solver.solve(query, world, geometric_seed(spec, world),
+                                        spec.ref_length)
+            info = {"ref_length": spec.ref_length, "runtime": time.perf_counter() - start,
+                    "tries": [{"seed": "geometric", "status": result.status,
+                               "iter": result.iterations, "rounds": result.rounds}]}
+            if result.status == "optimal":
+                out[k] = _estimate(result, query, spec.ref_length, info)
+            else:
+                pending.append((k, spec, info))
+        if pending:
+            start = time.perf_counter()
+            pso = self._fallback().estimate_seeded([queries[k] for k, _, _ in pending], world,
+                                                   [seeds[k] for k, _, _ in pending])
+            share = (time.perf_counter() - start) / len(pending)
+            for (k, spec, info), pso_est in zip(pending, pso, strict=True):
+                start = time.perf_counter()
+                query = queries[k]
+                result = _LegResult(None, "no-pso-path", 0, 0)
+                if pso_est.path is not None:
+                    result = self._solver.solve(query, world, PathSeed.from_path(pso_est.path),
+                                                spec.ref_length)
+                info["tries"].append({"seed": "ph-pso", "status": result.status,
+                                      "iter": result.iterations, "rounds": result.rounds})
+                info["runtime"] += share + time.perf_counter() - start
+                if result.status == "optimal":
+                    out[k] = _estimate(result, query, spec.ref_length, info)
+                else:
+                    info["ipopt_status"] = result.status
+                    out[k] = LegEstimate(length=pso_est.length, path=pso_est.path,
+                                         arrival_heading=pso_est.arrival_heading,
+                                         cost=pso_est.cost, feasible=pso_est.feasible,
+                                         status="fallback-pso", info={**pso_est.info, **info})
+        return [e for e in out if e is not None]
+
+
+def _estimate(result: _LegResult, query: LegQuery, ref: float,
+              info: dict[str, Any]) -> LegEstimate:
+    assert result.path is not None and result.check is not None
+    path = result.path
+    info.update(max_curvature=result.check.max_curvature, max_jump=result.check.max_jump,
+                clearance=result.check.clearance)
+    return LegEstimate(length=path.length(), path=path, arrival_heading=path.end_pose()[2],
+                       cost=leg_cost(path, query, ref), feasible=True, status="optimal",
+                       info=info)
 
 
 @register_estimator("ph-ipopt")
@@ -294,3 +314,259 @@ def make_ph_ipopt(**options: Any) -> PHIpoptEstimator:
     """``ph-ipopt`` options: max_iter, max_wall_time (s per IPOPT call), tol, max_rounds,
     pso_options (for the ph-pso fallback)."""
     return PHIpoptEstimator(**options)
+
+
+# ----------------------------------------------------------------------------------------------
+# Coalition planner
+# ----------------------------------------------------------------------------------------------
+
+# Extra length (fraction of the member's shortest leg) the NLP is asked to add by moduli and
+# waypoint moves alone, before an excursion node is inserted.
+_SMALL_EXTRA = 0.03
+# Excursion positions tried along the first chord (the ``u`` of shape's excursion node).
+_EXCURSION_U = (0.5, 0.3, 0.7, 0.15, 0.85)
+
+
+def _query(member: MemberState, goal: tuple[float, float],
+           goal_sector: tuple[float, float] | None, smooth_weight: float) -> LegQuery:
+    return LegQuery(member.position, member.heading, goal, member.min_turn_radius,
+                    goal_sector=goal_sector, smooth_weight=smooth_weight)
+
+
+def _excursion_depth(chord: float, u: float, extra: float) -> float:
+    """Offset d of an excursion node at fraction u of a chord that adds ``extra`` metres to
+    the polyline: sqrt((u c)^2 + d^2) + sqrt(((1 - u) c)^2 + d^2) = c + extra (bisection)."""
+    a, b = u * chord, (1.0 - u) * chord
+    lo, hi = 0.0, chord + extra
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if math.hypot(a, mid) + math.hypot(b, mid) < chord + extra:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def excursion_seeds(spec: LegSpec, world: World, extra: float) -> list[PathSeed]:
+    """Seeds lengthened by about ``extra`` metres with shape's excursion node: a node E off
+    the first chord, start + u (n1 - start) + d n. A far node is an out-and-back loop whose
+    hairpin the NLP rounds to the turning radius; every seed is a chain of PH quintics."""
+    base = LegGroup([spec], world)
+    first = np.asarray(spec.goal, float)
+    if len(spec.waypoints):  # the first waypoint as the seed places it (R_min / 2 off)
+        out = base.outward[0, 0]
+        first = spec.waypoints[0] + 0.5 * spec.min_turn_radius * np.array([out.real, out.imag])
+    chord = float(np.linalg.norm(first - np.asarray(spec.start, float)))
+    reach = chord + extra
+    ext_spec = LegSpec(spec.start, spec.start_heading, spec.goal, spec.min_turn_radius,
+                       spec.waypoints, spec.ref_length, spec.goal_sector, spec.smooth_weight,
+                       excursion_reach=reach, length_before=spec.length_before)
+    group = LegGroup([ext_spec], world)
+    template = group.seeds()[0, 0].copy()
+    seeds = []
+    for u in _EXCURSION_U:
+        depth = _excursion_depth(chord, u, extra)
+        for side in (1.0, -1.0):
+            x = template.copy()
+            x[group.excursion_slice.start] = u
+            x[group.excursion_slice.start + 1] = side * depth
+            nodes = group.nodes(x[None, None], np.array([0]))[0, 0]
+            if not world.polyline_clear(np.column_stack([nodes.real, nodes.imag])):
+                continue
+            try:
+                seeds.append(PathSeed.from_path(group.decode(x)))
+            except ValueError:
+                continue
+    return seeds
+
+
+@dataclass
+class _Member:
+    state: MemberState
+    query: LegQuery
+    spec: LegSpec
+    shortest: _LegResult
+    result: _LegResult | None = None
+
+
+class IpoptCoalitionPlanner:
+    """Simultaneous arrival (Eq. 28) by IPOPT.
+
+    1. Each member's shortest flyable leg (the ph-ipopt estimate) gives its earliest arrival
+       (L_before + L_min) / V; T0 = the latest of them (the reference member's).
+    2. Reachable lengths are checked: every other member must reach L_i = V_i T0 - L_before_i.
+       It is asked first with its own layout (moduli and waypoints lengthen a path a little),
+       then with an excursion node (a detour, or an out-and-back loop when far), solving the
+       single-path NLP with the length fixed. A member that cannot is reported.
+    3. One NLP over all members polishes the plan: every path flyable and clear, equal arrival
+       (L_before_i + L_i) / V_i = T as equality constraints with T a variable, minimising the
+       sum of the members' Eq. 25 costs plus ``time_weight`` T / T0. If it fails, the
+       fixed-T0 paths of step 2 (already synchronised) are kept.
+    """
+
+    name = "ipopt"
+
+    def __init__(self, *, max_iter: int = 500, max_wall_time: float = 10.0, tol: float = 1e-9,
+                 max_rounds: int = 4, time_weight: float = 1.0, polish: bool = True) -> None:
+        self.max_iter, self.max_wall_time, self.tol = max_iter, max_wall_time, tol
+        self.time_weight = time_weight
+        self.polish = polish
+        self._legs = _LegSolver(max_iter, max_wall_time, tol, max_rounds)
+
+    def plan(self, target: int, goal: tuple[float, float], members: Sequence[MemberState],
+             world: World, *, goal_sector: tuple[float, float] | None = None,
+             smooth_weight: float = 0.8, seed: int | None = None,
+             time_limit: float | None = None) -> CoalitionPlan:
+        if not members:
+            raise ValueError("a coalition needs at least one member")
+        deadline = math.inf if time_limit is None else time.perf_counter() + time_limit
+        crew: list[_Member] = []
+        for m in members:
+            query = _query(m, goal, goal_sector, smooth_weight)
+            spec = leg_spec(query, world, length_before=m.length_before)
+            shortest = self._legs.solve(query, world, geometric_seed(spec, world),
+                                        spec.ref_length, length_before=m.length_before)
+            crew.append(_Member(m, query, spec, shortest))
+        failed = [c.state.uav for c in crew if c.shortest.path is None
+                  or c.shortest.status != "optimal"]
+        if failed:
+            return self._report(target, crew, "no flyable leg for members " + str(failed))
+        earliest = [(c.state.length_before + c.shortest.path.length()) / c.state.speed
+                    for c in crew if c.shortest.path is not None]
+        t0 = max(earliest)
+        info: dict[str, Any] = {"earliest_arrival": dict(zip([c.state.uav for c in crew],
+                                                              earliest, strict=True)),
+                                "reference": crew[int(np.argmax(earliest))].state.uav}
+        for c, t_min in zip(crew, earliest, strict=True):
+            if time.perf_counter() > deadline:
+                return self._report(target, crew, "time limit reached while lengthening", info)
+            c.result = self._lengthen(c, world, t0, t_min)
+        late = [c.state.uav for c in crew if c.result is None]
+        if late:
+            return self._report(target, crew, f"members {late} cannot reach the common arrival "
+                                f"time {t0:.3f} s (their reachable lengths do not overlap)", info)
+        status = "fixed-time"
+        if self.polish and len(crew) > 1 and time.perf_counter() < deadline:
+            polished = self._polish(crew, world, t0, deadline)
+            info["polish_status"] = polished
+            status = "optimal" if polished == "optimal" else status
+        return self._report(target, crew, "", info, status)
+
+    def _lengthen(self, c: _Member, world: World, t0: float, t_min: float) -> _LegResult | None:
+        """A verified path of length V T0 - L_before, or None."""
+        assert c.shortest.path is not None
+        target = c.state.speed * t0 - c.state.length_before
+        extra = target - c.shortest.path.length()
+        if extra <= 1e-9 * max(1.0, target):
+            return c.shortest
+        seeds = []
+        if extra <= _SMALL_EXTRA * c.shortest.path.length():
+            seeds.append(PathSeed.from_path(c.shortest.path))
+        seeds += excursion_seeds(c.spec, world, extra)
+        for s in seeds:
+            result = self._legs.solve(c.query, world, s, c.spec.ref_length, target_length=target,
+                                      length_before=c.state.length_before)
+            if result.status == "optimal" and result.path is not None \
+                    and abs(result.path.length() - target) <= 1e-6 * max(1.0, target):
+                return result
+        return None
+
+    def _polish(self, crew: list[_Member], world: World, t0: float, deadline: float) -> str:
+        """The joint NLP over all members with the arrival time T free."""
+        opti = ca.Opti()
+        tau = opti.variable()  # T / T0
+        blocks: list[tuple[_Member, PathBlock, Frame]] = []
+        total = 0
+        for c in crew:
+            assert c.result is not None and c.result.path is not None
+            seed = PathSeed.from_path(c.result.path)
+            frame = Frame(np.asarray(c.state.position, float), c.spec.ref_length)
+            samples = _samples_for(seed)
+            pts = np.vstack([s.point(np.linspace(0, 1, samples)) for s in seed.path().segments])
+            reach = max(0.3 * seed.path().length(), 4.0 * c.state.min_turn_radius)
+            keep = _relevant_keep_outs(world, pts, reach)
+            circles = sum(isinstance(k, CircleKeepOut) for k in keep)
+            block = PathBlock(opti, Structure(seed.segments, samples, circles,
+                                              len(keep) - circles))
+            info = c.result.info
+            inflation = float(info.get("inflation", BASE_INFLATION))
+            block.set_values(seed, frame, min_turn_radius=c.state.min_turn_radius,
+                             keep_outs=keep, region=world.region, inflation=inflation,
+                             region_margin=inflation - BASE_INFLATION,
+                             cost=cost_multipliers(c.query, c.spec.ref_length, frame.scale,
+                                                   c.state.length_before),
+                             goal_sector=c.query.goal_sector,
+                             kmax_factor=float(info.get("kmax_factor", 1.0)))
+            arrival = (c.state.length_before + frame.scale * block.length) / c.state.speed
+            opti.subject_to(arrival / t0 - tau == 0)
+            total = total + block.cost
+            blocks.append((c, block, frame))
+        opti.subject_to(tau >= 0.5)
+        opti.set_initial(tau, 1.0)
+        opti.minimize(total + self.time_weight * tau)
+        wall = max(0.1, min(self.max_wall_time, deadline - time.perf_counter()))
+        opti.solver("ipopt", *_ipopt_options(self.max_iter, wall, self.tol))
+        status, _ = _solve(opti)
+        if status not in _ACCEPTED:
+            return status
+        try:
+            paths = [block.extract(frame, opti) for _, block, frame in blocks]
+        except ValueError as exc:
+            return f"invalid-path: {exc}"
+        checks = [check_path(p, world, c.state.min_turn_radius)
+                  for p, (c, _, _) in zip(paths, blocks, strict=True)]
+        if not all(ch.ok for ch in checks):
+            return "unverified"
+        times = [(c.state.length_before + p.length()) / c.state.speed
+                 for p, (c, _, _) in zip(paths, blocks, strict=True)]
+        before = [(c.state.length_before + c.result.path.length()) / c.state.speed
+                  for c in crew if c.result is not None and c.result.path is not None]
+        new_cost = sum(leg_cost(p, c.query, c.spec.ref_length, c.state.length_before)
+                       for p, (c, _, _) in zip(paths, blocks, strict=True))
+        old_cost = sum(leg_cost(c.result.path, c.query, c.spec.ref_length, c.state.length_before)
+                       for c in crew if c.result is not None and c.result.path is not None)
+        # Keep the polished plan only when it is synchronised and no worse.
+        if max(times) - min(times) > max(max(before) - min(before), 1e-4) or \
+                new_cost + self.time_weight * max(times) / t0 > \
+                old_cost + self.time_weight * max(before) / t0 + 1e-9:
+            return "not-better"
+        for p, ch, (c, _, _) in zip(paths, checks, blocks, strict=True):
+            c.result = _LegResult(p, "optimal", 0, 1, ch)
+        return "optimal"
+
+    def _report(self, target: int, crew: list[_Member], message: str,
+                info: dict[str, Any] | None = None, status: str = "unsynchronised"
+                ) -> CoalitionPlan:
+        paths, lengths, times, headings = {}, {}, {}, {}
+        feasible = True
+        for c in crew:
+            result = c.result if c.result is not None else c.shortest
+            uav = c.state.uav
+            if result.path is None:
+                feasible = False
+                continue
+            if result.check is None or not result.check.ok:
+                feasible = False
+            paths[uav] = result.path
+            lengths[uav] = result.path.length()
+            times[uav] = (c.state.length_before + lengths[uav]) / c.state.speed
+            headings[uav] = result.path.end_pose()[2]
+        spread = max(times.values()) - min(times.values()) if times else math.inf
+        synchronised = not message and len(times) == len(crew) and spread <= 1e-3
+        if not synchronised and not message:
+            message = f"arrival spread {spread:.3g} s exceeds 1 ms"
+        details = dict(info or {})
+        details["checks"] = {c.state.uav: (c.result or c.shortest).check for c in crew}
+        return CoalitionPlan(target=target, paths=paths, leg_lengths=lengths,
+                             arrival_times=times, arrival_headings=headings, spread=spread,
+                             feasible=feasible and len(paths) == len(crew),
+                             synchronised=synchronised,
+                             status=status if synchronised else "unsynchronised",
+                             message=message, info=details)
+
+
+@register_planner("ipopt")
+def make_ipopt_planner(**options: Any) -> IpoptCoalitionPlanner:
+    """``ipopt`` planner options: max_iter, max_wall_time (s per IPOPT call), tol, max_rounds,
+    time_weight (weight of T / T0 in the joint objective), polish (run the joint NLP)."""
+    return IpoptCoalitionPlanner(**options)
