@@ -380,6 +380,38 @@ def excursion_seeds(spec: LegSpec, world: World, extra: float) -> list[PathSeed]
     return seeds
 
 
+def reachable_extra(spec: LegSpec, world: World, limit: float = 1e6) -> float:
+    """About how much one excursion node can add to the seed polyline while it stays clear
+    (and inside the region): the largest clear depth over the tried positions, by doubling
+    then bisection. An estimate of the top of the member's reachable length interval."""
+    best = 0.0
+    start = np.asarray(spec.start, float)
+    first = np.asarray(spec.waypoints[0] if len(spec.waypoints) else spec.goal, float)
+    rest = np.vstack([spec.waypoints, np.asarray(spec.goal, float)[None]])
+    chord = first - start
+    c = float(np.linalg.norm(chord))
+    if c <= 0.0:
+        return 0.0
+    normal = np.array([-chord[1], chord[0]]) / c
+    for u in _EXCURSION_U:
+        for side in (1.0, -1.0):
+            def clear(d: float, u: float = u, side: float = side) -> bool:
+                node = start + u * chord + side * d * normal
+                return world.polyline_clear(np.vstack([start, node, rest]))
+
+            lo, hi = 0.0, max(c, spec.min_turn_radius)
+            while hi < limit and clear(hi):
+                lo, hi = hi, 2.0 * hi
+            if lo == 0.0 and not clear(0.5 * hi):
+                continue
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if clear(mid) else (lo, mid)
+            extra = math.hypot(u * c, lo) + math.hypot((1 - u) * c, lo) - c
+            best = max(best, extra)
+    return best
+
+
 @dataclass
 class _Member:
     state: MemberState
@@ -434,9 +466,17 @@ class IpoptCoalitionPlanner:
         earliest = [(c.state.length_before + c.shortest.path.length()) / c.state.speed
                     for c in crew if c.shortest.path is not None]
         t0 = max(earliest)
-        info: dict[str, Any] = {"earliest_arrival": dict(zip([c.state.uav for c in crew],
-                                                              earliest, strict=True)),
-                                "reference": crew[int(np.argmax(earliest))].state.uav}
+        latest = [t + reachable_extra(c.spec, world) / c.state.speed
+                  for c, t in zip(crew, earliest, strict=True)]
+        info: dict[str, Any] = {
+            "reachable_times": {c.state.uav: (t, t_max)
+                                for c, t, t_max in zip(crew, earliest, latest, strict=True)},
+            "reference": crew[int(np.argmax(earliest))].state.uav}
+        short = [c.state.uav for c, t_max in zip(crew, latest, strict=True) if t_max < t0]
+        if short:
+            return self._report(target, crew, f"members {short} cannot reach the common arrival "
+                                f"time {t0:.3f} s: reachable arrival intervals do not overlap",
+                                info)
         for c, t_min in zip(crew, earliest, strict=True):
             if time.perf_counter() > deadline:
                 return self._report(target, crew, "time limit reached while lengthening", info)

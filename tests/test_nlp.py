@@ -1,0 +1,145 @@
+"""ph-ipopt estimator and ipopt coalition planner: flyable, clear, synchronised, honest."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from missionopt.geometry import World
+from missionopt.paths import LegQuery, MemberState, get_estimator, get_planner
+from missionopt.paths.nlp import geometric_seed, leg_cost
+from missionopt.paths.shape import leg_spec
+from missionopt.scenario import load_scenario
+
+MODEL = Path(__file__).resolve().parents[1] / "models" / "paper_5_1.toml"
+R_MIN = 50.0
+SPEED = 50.0
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(MODEL)
+
+
+@pytest.fixture(scope="module")
+def world(scenario):
+    return World.from_scenario(scenario)
+
+
+def _pose(scenario, uav_id):
+    uav = next(u for u in scenario.uavs if u.id == uav_id)
+    return tuple(uav.position), uav.heading
+
+
+def _goal(scenario, target_id):
+    return tuple(next(t for t in scenario.targets if t.id == target_id).position)
+
+
+def _assert_flyable_and_clear(path, world, start=None, heading=None, goal=None):
+    assert path.max_curvature() <= (1.0 + 1e-6) / R_MIN
+    jumps = path.curvature_jumps()
+    assert (jumps.max() if jumps.size else 0.0) <= 1e-3 / R_MIN
+    assert world.path_clear(path, spacing=1.0, strict=True)
+    x0, y0, h0 = path.start_pose()
+    if start is not None:
+        assert np.allclose((x0, y0), start, atol=1e-6)
+        assert abs(math.remainder(h0 - heading, 2 * math.pi)) < 1e-7
+    if goal is not None:
+        assert np.allclose(path.end_pose()[:2], goal, atol=1e-6)
+
+
+@pytest.mark.parametrize(("uav_id", "target_id"), [("U1", "T1"), ("U2", "T1"), ("U6", "T2")])
+def test_ph_ipopt_leg_is_flyable_clear_and_no_worse_than_its_seed(scenario, world, uav_id,
+                                                                    target_id):
+    start, heading = _pose(scenario, uav_id)
+    goal = _goal(scenario, target_id)
+    query = LegQuery(start, heading, goal, R_MIN)
+    est = get_estimator("ph-ipopt").estimate_many([query], world, seed=0)[0]
+    assert est.status == "optimal" and est.feasible
+    _assert_flyable_and_clear(est.path, world, start, heading, goal)
+    assert est.length == pytest.approx(est.path.length())
+    spec = leg_spec(query, world)
+    seed_path = geometric_seed(spec, world).path()
+    assert est.cost <= leg_cost(seed_path, query, spec.ref_length) + 1e-12
+    # The answer is at least as long as the obstacle-free polyline lower bound.
+    assert est.length >= spec.ref_length - 1e-6
+
+
+def test_ph_ipopt_respects_an_entry_sector(scenario, world):
+    start, heading = _pose(scenario, "U3")
+    sector = (0.5 * math.pi, 0.75 * math.pi)
+    query = LegQuery(start, heading, _goal(scenario, "T1"), R_MIN, goal_sector=sector)
+    est = get_estimator("ph-ipopt").estimate_many([query], world, seed=0)[0]
+    assert est.status == "optimal"
+    arrival = est.path.end_pose()[2]
+    assert sector[0] - 1e-7 <= math.remainder(arrival, 2 * math.pi) <= sector[1] + 1e-7
+    _assert_flyable_and_clear(est.path, world)
+
+
+def test_forced_ipopt_failure_reports_and_falls_back_to_pso(scenario, world):
+    start, heading = _pose(scenario, "U6")
+    query = LegQuery(start, heading, _goal(scenario, "T1"), R_MIN)
+    pso_options = {"iterations": 30}
+    est = get_estimator("ph-ipopt", max_iter=1, pso_options=pso_options).estimate_many(
+        [query], world, seed=5)[0]
+    assert est.status == "fallback-pso"
+    assert est.info["ipopt_status"] == "Maximum_Iterations_Exceeded"
+    assert [t["seed"] for t in est.info["tries"]] == ["geometric", "ph-pso"]
+    pso = get_estimator("ph-pso", **pso_options).estimate_many([query], world, seed=5)[0]
+    assert est.length == pytest.approx(pso.length)
+    assert est.feasible == pso.feasible
+
+
+def _members(scenario, spec):
+    out = []
+    for uav, (uav_id, before) in enumerate(spec):
+        pos, heading = _pose(scenario, uav_id)
+        out.append(MemberState(uav, pos, heading, before, SPEED, R_MIN))
+    return out
+
+
+def _assert_synchronised(plan, members, world):
+    assert plan.synchronised and plan.feasible, plan.message
+    assert plan.spread <= 1e-3
+    for m in members:
+        path = plan.paths[m.uav]
+        _assert_flyable_and_clear(path, world, m.position, m.heading)
+        assert plan.arrival_times[m.uav] == pytest.approx(
+            (m.length_before + path.length()) / m.speed, rel=1e-12)
+    times = list(plan.arrival_times.values())
+    assert max(times) - min(times) == pytest.approx(plan.spread)
+
+
+def test_ipopt_planner_synchronises_paper_t1_coalition(scenario, world):
+    members = _members(scenario, [("U2", 0.0), ("U4", 0.0), ("U5", 0.0)])
+    goal = _goal(scenario, "T1")
+    plan = get_planner("ipopt").plan(0, goal, members, world, smooth_weight=0.8)
+    _assert_synchronised(plan, members, world)
+    for path in plan.paths.values():
+        assert np.allclose(path.end_pose()[:2], goal, atol=1e-6)
+    # Every member reaches no earlier than its own shortest flyable leg allows.
+    for uav, (t_min, _) in plan.info["reachable_times"].items():
+        assert plan.arrival_times[uav] >= t_min * (1.0 - 0.05)
+
+
+def test_ipopt_planner_accounts_for_length_before(scenario, world):
+    members = _members(scenario, [("U2", 0.0), ("U4", 900.0), ("U5", 0.0)])
+    plan = get_planner("ipopt").plan(1, _goal(scenario, "T1"), members, world)
+    _assert_synchronised(plan, members, world)
+    lengths = plan.leg_lengths
+    # U4 has already flown 900 m: its leg is 900 m shorter than the others' at equal speed.
+    assert lengths[0] - lengths[1] == pytest.approx(900.0, abs=1e-3)
+
+
+def test_unsynchronisable_coalition_is_reported_with_its_spread(scenario, world):
+    members = _members(scenario, [("U2", 0.0), ("U5", 50_000.0)])
+    plan = get_planner("ipopt").plan(0, _goal(scenario, "T1"), members, world)
+    assert not plan.synchronised
+    assert plan.status == "unsynchronised"
+    assert "cannot reach" in plan.message
+    times = list(plan.arrival_times.values())
+    assert plan.spread == pytest.approx(max(times) - min(times))
+    assert plan.spread > 900.0
