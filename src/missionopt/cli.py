@@ -142,6 +142,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         report = run_bench(options)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    print(report.summary_text())
+    print(report.footer())
     return EXIT_INFEASIBLE if report.errors else EXIT_OK
 
 

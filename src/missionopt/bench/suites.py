@@ -1,0 +1,158 @@
+"""Instance discovery and suite manifests (``suite.toml``).
+
+``--instances`` names a scenario file, a folder, or a tree: every folder below it holding a
+``suite.toml`` is a suite; a folder without any manifest is an ad-hoc suite of its scenario
+files. The manifest format is documented in ``docs/benchmarks.md``::
+
+    [suite]
+    name = "small"                   # default: the folder's name
+    description = "..."
+    instances = ["*.toml"]           # globs in the folder; default *.toml and *.json
+
+    [generate]                       # how the instances were made (informational)
+    commands = ["missionopt generate ..."]
+
+    [bench]
+    solvers = ["negotiation", "milp"]    # solvers that apply; others are recorded "skipped"
+    [bench.limits.milp]
+    max_targets = 10                     # larger instances: "skipped" instead of run
+    max_uavs = 6
+    [bench.options.pso]
+    iterations = 100                     # keyword options passed to the allocator
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..scenario import load_scenario
+
+MANIFEST = "suite.toml"
+_SCENARIO_GLOBS = ("*.toml", "*.json")
+_LIMIT_KEYS = {"max_targets", "max_uavs"}
+
+
+@dataclass(frozen=True)
+class Instance:
+    """One scenario file of a suite; ``name`` is its path relative to the suite folder."""
+
+    suite: str
+    name: str
+    path: Path
+    n_uavs: int
+    n_targets: int
+
+    @property
+    def size(self) -> str:
+        return f"{self.n_uavs}x{self.n_targets}"
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A folder of instances with the bench defaults of its manifest."""
+
+    name: str
+    root: Path
+    instances: tuple[Instance, ...]
+    solvers: tuple[str, ...] | None = None
+    limits: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
+    options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    description: str = ""
+    manifest: Path | None = None
+
+    def skip_reason(self, solver: str, instance: Instance) -> str | None:
+        """Why ``solver`` is not run on ``instance`` in this suite, or None."""
+        if self.solvers is not None and solver not in self.solvers:
+            return f"suite {self.name!r} does not list solver {solver!r}"
+        limit = self.limits.get(solver, {})
+        if instance.n_targets > limit.get("max_targets", instance.n_targets):
+            return (f"{instance.n_targets} targets exceed {solver}'s limit of "
+                    f"{limit['max_targets']} in suite {self.name!r}")
+        if instance.n_uavs > limit.get("max_uavs", instance.n_uavs):
+            return (f"{instance.n_uavs} UAVs exceed {solver}'s limit of {limit['max_uavs']} "
+                    f"in suite {self.name!r}")
+        return None
+
+
+def discover(path: str | Path) -> list[Suite]:
+    """The suites named by ``path`` (a scenario file, a suite folder, or a tree of suites)."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"{path}: no such file or folder")
+    if path.is_file():
+        if path.name == MANIFEST:
+            return [_load_suite(path.parent)]
+        suite = _load_suite(path.parent, only=path)
+        return [suite]
+    if (path / MANIFEST).is_file():
+        return [_load_suite(path)]
+    manifests = sorted(path.rglob(MANIFEST))
+    if manifests:
+        return [_load_suite(m.parent) for m in manifests]
+    suite = _load_suite(path)
+    if not suite.instances:
+        raise ValueError(f"{path}: no scenario files (*.toml, *.json) and no {MANIFEST} found")
+    return [suite]
+
+
+def _load_suite(root: Path, only: Path | None = None) -> Suite:
+    manifest = root / MANIFEST
+    doc: Mapping[str, Any] = {}
+    if manifest.is_file():
+        try:
+            doc = tomllib.loads(manifest.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"{manifest}: cannot read manifest: {exc}") from None
+    where = str(manifest)
+    head = _table(doc.get("suite", {}), where, "suite")
+    bench = _table(doc.get("bench", {}), where, "bench")
+    name = head.get("name", root.resolve().name)
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"{where}: suite.name: must be a non-empty string")
+    globs = head.get("instances", list(_SCENARIO_GLOBS))
+    if not isinstance(globs, list) or not all(isinstance(g, str) for g in globs):
+        raise ValueError(f"{where}: suite.instances: must be an array of glob strings")
+
+    solvers = bench.get("solvers")
+    if solvers is not None and (not isinstance(solvers, list)
+                                or not all(isinstance(s, str) for s in solvers)):
+        raise ValueError(f"{where}: bench.solvers: must be an array of solver names")
+    limits: dict[str, dict[str, int]] = {}
+    for solver, raw in _table(bench.get("limits", {}), where, "bench.limits").items():
+        table = _table(raw, where, f"bench.limits.{solver}")
+        for key, value in table.items():
+            if key not in _LIMIT_KEYS:
+                raise ValueError(f"{where}: bench.limits.{solver}.{key}: unknown key "
+                                 f"(allowed: {', '.join(sorted(_LIMIT_KEYS))})")
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{where}: bench.limits.{solver}.{key}: must be a whole "
+                                 f"number >= 1, got {value!r}")
+        limits[solver] = dict(table)
+    options = {solver: dict(_table(raw, where, f"bench.options.{solver}"))
+               for solver, raw in _table(bench.get("options", {}), where, "bench.options").items()}
+
+    if only is not None:
+        files = [only]
+    else:
+        found = {p for g in globs for p in root.glob(g) if p.is_file() and p.name != MANIFEST}
+        files = sorted(found)
+    instances = []
+    for file in files:
+        scenario = load_scenario(file)  # a broken instance is bad input: ScenarioError
+        instances.append(Instance(suite=name, name=file.relative_to(root).as_posix(),
+                                  path=file.resolve(), n_uavs=len(scenario.uavs),
+                                  n_targets=len(scenario.targets)))
+    return Suite(name=name, root=root, instances=tuple(instances),
+                 solvers=tuple(solvers) if solvers is not None else None, limits=limits,
+                 options=options, description=str(head.get("description", "")),
+                 manifest=manifest if manifest.is_file() else None)
+
+
+def _table(value: Any, where: str, field_name: str) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{where}: {field_name}: must be a table")
+    return value
