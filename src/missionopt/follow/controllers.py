@@ -122,13 +122,15 @@ def _build_solver(horizon: int, dt: float, weights: NMPCWeights, max_iter: int,
 @dataclass
 class NMPCController:
     """Time-indexed NMPC tracking (module doc). ``dt`` is the control interval; the horizon
-    covers ``horizon * dt`` seconds (default 25 x 0.1 s = 2.5 s, 125 m at 50 m/s)."""
+    covers ``horizon * dt`` seconds (default 20 x 0.15 s = 3 s, 150 m at 50 m/s). ``tol`` is
+    IPOPT's; 1e-4 costs about two iterations per warm-started solve and moves the track by
+    well under a millimetre against 1e-6."""
 
-    horizon: int = 25
-    dt: float = 0.1
+    horizon: int = 20
+    dt: float = 0.15
     weights: NMPCWeights = field(default_factory=NMPCWeights)
     max_iter: int = 50
-    tol: float = 1e-6
+    tol: float = 1e-4
     name: str = "nmpc"
 
     def __post_init__(self) -> None:
@@ -179,6 +181,9 @@ class NMPCController:
                             omega_ref])
         if self._guess is None:
             u0 = np.clip(omega_ref, -wmax, wmax)
+            # The UAV starts on its path, already turning: no rate penalty for keeping on.
+            self._u_prev = float(u0[0])
+            p[4] = self._u_prev
             guess = np.concatenate([self._rollout(state, u0).ravel(), u0])
         else:
             guess = self._guess

@@ -61,7 +61,7 @@ class UavFollow:
     targets: list[str]
     planned_arrivals: list[float]
     arrivals: list[float | None]
-    miss_distances: list[float]
+    miss_distances: list[float | None]
     cross_track_max: float
     cross_track_rms: float
     heading_error_max: float
@@ -84,6 +84,7 @@ class UavFollow:
             "obstacle_hit": self.obstacle_hit,
             "left_region": self.left_region,
             "wall_time": self.track.wall_time,
+            "cpu_time": self.track.cpu_time,
             "real_time_factor": self.track.real_time_factor,
             "controller_stats": dict(self.track.controller_stats),
         }
@@ -127,6 +128,7 @@ class FollowReport:
     targets: dict[str, TargetFollow]
     settings: dict[str, Any] = field(default_factory=dict)
     wall_time: float = 0.0
+    cpu_time: float = 0.0
 
     @property
     def max_cross_track(self) -> float:
@@ -150,6 +152,11 @@ class FollowReport:
     @property
     def real_time_factor(self) -> float:
         return self.mission_time / max(self.wall_time, 1e-12)
+
+    @property
+    def cpu_real_time_factor(self) -> float:
+        """As `real_time_factor`, on processor time (insensitive to other loads)."""
+        return self.mission_time / max(self.cpu_time, 1e-12)
 
     @property
     def uav_real_time_factor(self) -> float:
@@ -187,7 +194,9 @@ class FollowReport:
                 "left_region": any(u.left_region for u in self.uavs.values()),
                 "mission_time": self.mission_time,
                 "wall_time": self.wall_time,
+                "cpu_time": self.cpu_time,
                 "real_time_factor": self.real_time_factor,
+                "cpu_real_time_factor": self.cpu_real_time_factor,
                 "uav_real_time_factor": self.uav_real_time_factor,
             },
         }
@@ -205,19 +214,19 @@ def make_controller(controller: str | Controller) -> Controller:
 
 
 def _arrivals(track: Track, planned: Sequence[float], targets_xy: np.ndarray,
-              capture_radius: float) -> tuple[list[float | None], list[float]]:
+              capture_radius: float) -> tuple[list[float | None], list[float | None]]:
     """Closest approach to each target inside its time window (module doc)."""
     t, xy = track.t, track.state[:, :2]
     bounds = [0.0, *planned, math.inf]
     arrivals: list[float | None] = []
-    misses: list[float] = []
+    misses: list[float | None] = []
     for k, goal in enumerate(targets_xy):
         lo = 0.5 * (bounds[k] + bounds[k + 1]) if k > 0 else 0.0
         hi = 0.5 * (bounds[k + 1] + bounds[k + 2])
         rows = np.flatnonzero((t >= lo) & (t <= hi))
         if rows.size < 2:
             arrivals.append(None)
-            misses.append(math.inf)
+            misses.append(None)
             continue
         a, b = xy[rows[:-1]], xy[rows[1:]]
         chord = b - a
@@ -273,7 +282,7 @@ def follow_legs(scenario: Scenario, legs: Mapping[str, Sequence[Leg]],
     if unknown:
         raise ScenarioError("result", "paths", f"UAVs not in the scenario: {', '.join(unknown)}")
     uavs: dict[str, UavFollow] = {}
-    tic = time.perf_counter()
+    tic, cpu = time.perf_counter(), time.process_time()
     for uav in scenario.uavs:
         flight = list(legs.get(uav.id, ()))
         if not flight:
@@ -281,7 +290,7 @@ def follow_legs(scenario: Scenario, legs: Mapping[str, Sequence[Leg]],
         track = simulate([leg.path for leg in flight], uav.speed, uav.min_turn_radius, ctrl,
                          initial_state=[*uav.position, uav.heading], dt=dt, tail=tail)
         uavs[uav.id] = evaluate_track(uav.id, track, flight, world, capture_radius)
-    wall = time.perf_counter() - tic
+    wall, cpu = time.perf_counter() - tic, time.process_time() - cpu
     targets: dict[str, TargetFollow] = {}
     for target in scenario.targets:
         members = {u: f.arrivals[f.targets.index(target.id)]
@@ -296,7 +305,7 @@ def follow_legs(scenario: Scenario, legs: Mapping[str, Sequence[Leg]],
                                 if uavs else None}
     if isinstance(ctrl, NMPCController):
         settings["horizon"] = ctrl.horizon
-    return FollowReport(ctrl.name, uavs, targets, settings, wall)
+    return FollowReport(ctrl.name, uavs, targets, settings, wall, cpu)
 
 
 def follow_mission(mission: Any, controller: str | Controller = "nmpc",
@@ -346,8 +355,13 @@ def follow_result(result: Mapping[str, Any], scenario: Scenario | None = None,
     return follow_legs(scenario, _legs_from_result(result), controller, **options)
 
 
-def _fmt(value: float | None, scale: float = 1.0, digits: int = 3) -> str:
-    return "-" if value is None else f"{value * scale:.{digits}f}"
+def _fmt(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
+
+
+def _fmt_ms(value: float | None) -> str:
+    """Milliseconds with three significant digits (spreads range from microseconds up)."""
+    return "-" if value is None else f"{value * 1000:.3g}"
 
 
 def follow_summary(report: FollowReport) -> str:
@@ -365,14 +379,15 @@ def follow_summary(report: FollowReport) -> str:
                      f"{u.track.real_time_factor:>8.1f}")
     lines.append(f"{'target':<8}{'spread ms':>10}{'planned ms':>11}  simulated arrivals s")
     for target_id, t in report.targets.items():
-        times = ", ".join(f"{u} {_fmt(v, digits=3)}" for u, v in t.members.items())
-        lines.append(f"{target_id:<8}{_fmt(t.spread, 1000, 1):>10}"
-                     f"{_fmt(t.planned_spread, 1000, 1):>11}  {times}")
+        times = ", ".join(f"{u} {_fmt(v)}" for u, v in t.members.items())
+        lines.append(f"{target_id:<8}{_fmt_ms(t.spread):>10}"
+                     f"{_fmt_ms(t.planned_spread):>11}  {times}")
     missed = [f"{u}->{tg}" for u, f in report.uavs.items()
               for tg, a in zip(f.targets, f.arrivals, strict=True) if a is None]
     lines.append(f"mission: max cross-track {report.max_cross_track:.3f} m, max spread "
-                 f"{_fmt(report.max_spread, 1000, 1)} ms, obstacle hit "
+                 f"{_fmt_ms(report.max_spread)} ms, obstacle hit "
                  f"{'YES' if report.obstacle_hit else 'no'}, real-time factor "
-                 f"{report.real_time_factor:.1f} ({report.uav_real_time_factor:.1f} UAV-s/s)"
+                 f"{report.real_time_factor:.1f} (on CPU time {report.cpu_real_time_factor:.1f}; "
+                 f"{report.uav_real_time_factor:.1f} UAV-s per s)"
                  + (f", missed: {', '.join(missed)}" if missed else ""))
     return "\n".join(lines)

@@ -19,6 +19,9 @@ FloatArray = NDArray[np.float64]
 
 # Simulated time past the end of the path, so the closest approach to the last target is seen.
 DEFAULT_TAIL = 1.0
+# A command within this fraction of the bound counts as saturated (IPOPT, an interior-point
+# method, stops a hair inside an active bound).
+SATURATION_TOL = 1e-3
 
 
 @dataclass
@@ -27,7 +30,8 @@ class Track:
 
     ``t`` (n,), ``state`` (n, 3) = (x, y, phi), ``omega`` (n,) the turn rate applied from each row
     to the next (the last row repeats the last command); ``saturated`` (m,) marks each of the m
-    controller commands that sat on the bound; ``wall_time`` is the wall-clock time of the loop.
+    controller commands that sat on the bound (within SATURATION_TOL); ``wall_time`` and
+    ``cpu_time`` are the wall-clock and processor time of the loop.
     """
 
     t: FloatArray
@@ -38,6 +42,7 @@ class Track:
     speed: float
     omega_max: float
     wall_time: float
+    cpu_time: float
     controller: str
     controller_stats: dict[str, Any] = field(default_factory=dict)
 
@@ -93,18 +98,18 @@ def simulate(path: PHPath | Sequence[PHPath] | PathTable, speed: float, min_turn
     saturated = []
     states[0] = state
     controller.start(table, speed, omega_max)
-    tic = time.perf_counter()
+    tic, cpu = time.perf_counter(), time.process_time()
     omega = 0.0
     for k in range(n_steps):
         if k % steps_per_command == 0:
             omega = float(np.clip(controller.command(k * dt, state), -omega_max, omega_max))
-            saturated.append(abs(omega) >= omega_max * (1.0 - 1e-6))
+            saturated.append(abs(omega) >= omega_max * (1.0 - SATURATION_TOL))
         state = rk4_step(state, speed, omega, dt)
         states[k + 1] = state
         omegas[k] = omega
-    wall = time.perf_counter() - tic
+    wall, cpu = time.perf_counter() - tic, time.process_time() - cpu
     omegas[-1] = omega
     return Track(t=dt * np.arange(n_steps + 1), state=states, omega=omegas,
                  saturated=np.array(saturated, dtype=bool), table=table, speed=float(speed),
-                 omega_max=omega_max, wall_time=wall, controller=controller.name,
+                 omega_max=omega_max, wall_time=wall, cpu_time=cpu, controller=controller.name,
                  controller_stats=controller.stats())
