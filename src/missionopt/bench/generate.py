@@ -193,16 +193,13 @@ def generate_suite(out: str | os.PathLike[str], *, uavs: int, targets: int, coun
         raise ValueError(f"{out}: exists and is not a folder")
     tag = "cf" if coalitions else "mc"
     width = max(3, len(str(count - 1)))
-    command = (f"missionopt generate --uavs {uavs} --targets {targets} --count {count} "
-               f"--seed {seed} --obstacles {obstacles}{' --coalitions' if coalitions else ''}")
     written = []
     for k in range(count):
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(k,)))
         name = f"{tag}-{uavs}x{targets}-s{seed}-{k:0{width}d}"
         scenario = generate_scenario(rng, uavs=uavs, targets=targets, obstacles=obstacles,
                                      coalitions=coalitions, name=name,
-                                     meta={"seed": str(seed), "index": str(k),
-                                           "command": command})
+                                     meta={"seed": str(seed), "index": str(k)})
         path = out / f"{name}.toml"
         save_scenario(scenario, path)
         written.append(path)
