@@ -140,7 +140,10 @@ def test_curvature_matches_finite_differences(data):
     d2 = (r_plus - 2 * r_0 + r_minus) / h**2
     fd = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.hypot(d1[:, 0], d1[:, 1]) ** 3
     kappa = c.curvature(t)
-    np.testing.assert_allclose(kappa, fd, rtol=0, atol=1e-5 * np.max(np.abs(kappa)) + 1e-12)
+    # Finite differences carry noise of order h^2 relative to the curve's scale 1/length,
+    # so a nearly straight curve (kappa ~ 0) is compared on that scale.
+    scale = max(np.max(np.abs(kappa)), 1.0 / c.length())
+    np.testing.assert_allclose(kappa, fd, rtol=0, atol=1e-5 * scale)
     # And against the analytic r', r'' of the Bezier form.
     dd = c.second_derivative(t)
     dr = c.derivative(t)
