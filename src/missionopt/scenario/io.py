@@ -158,8 +158,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
 
     uavs = tuple(_read_uav(read, raw, i, default_values)
                  for i, raw in enumerate(_records(read, doc, "uavs")))
-    targets = tuple(_read_target(read, raw, j)
-                    for j, raw in enumerate(_records(read, doc, "targets")))
+    targets = _read_targets(read, _records(read, doc, "targets"))
     obstacles = tuple(_read_obstacle(read, raw, k)
                       for k, raw in enumerate(_records(read, doc, "obstacles", required=False)))
     meta_doc = doc.get("meta", {})
@@ -255,6 +254,51 @@ def _read_target(read: _Reader, raw: Any, j: int) -> Target:
         value=read.number(table["value"], f"{field}.value", minimum=0.0),
         entry_sector=sector,
     )
+
+
+def _read_targets(read: _Reader, records: list[Any]) -> tuple[Target, ...]:
+    """All targets: checked in bulk when every record is plainly well formed (the common case,
+    and the one that matters for very large files), else record by record, which also names
+    the first bad field."""
+    fast = _plain_targets(records)
+    if fast is not None:
+        return fast
+    return tuple(_read_target(read, raw, j) for j, raw in enumerate(records))
+
+
+_PLAIN_TARGET_KEYS = {"id", "position", "requirement", "value"}
+
+
+def _plain_targets(records: list[Any]) -> tuple[Target, ...] | None:
+    """The targets if every record has exactly the required keys with plain, valid values
+    (the same rules as :func:`_read_target`), else None."""
+    if not all(type(r) is dict and r.keys() == _PLAIN_TARGET_KEYS for r in records):
+        return None
+    ids = [r["id"] for r in records]
+    positions = [r["position"] for r in records]
+    needs = [r["requirement"] for r in records]
+    values = [r["value"] for r in records]
+    numeric = (int, float)  # bool is excluded: type(True) is bool
+    if not (all(type(i) is str and i.strip() for i in ids)
+            and all(type(p) is list and len(p) == 2 for p in positions)
+            and all(type(x) in numeric for p in positions for x in p)
+            and all(type(v) in numeric for v in values)
+            and all(type(q) is list and len(q) == len(needs[0]) for q in needs)
+            and needs[0]
+            and all(type(a) is int for q in needs for a in q)):
+        return None
+    try:
+        xy = np.array(positions, dtype=float)
+        value = np.array(values, dtype=float)
+        amounts = np.array(needs, dtype=np.int64)
+    except OverflowError:
+        return None
+    if not (np.isfinite(xy).all() and np.isfinite(value).all() and (value >= 0).all()
+            and (amounts >= 0).all() and (amounts <= MAX_AMOUNT).all()):
+        return None
+    return tuple(Target(id=i, position=(x, y), requirement=tuple(q), value=v)
+                 for i, (x, y), q, v in zip(ids, xy.tolist(), needs, value.tolist(),
+                                            strict=True))
 
 
 def _read_obstacle(read: _Reader, raw: Any, k: int) -> Obstacle:
@@ -358,6 +402,7 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         raise ScenarioError(source, "", f"invalid JSON: {exc}") from None
     except ValueError as exc:  # e.g. an integer literal beyond Python's digit limit
         raise ScenarioError(source, "", f"invalid {suffix[1:].upper()}: {exc}") from None
+    del raw_bytes  # large files: the parsed document is all that is needed from here on
     return scenario_from_dict(data, source)
 
 
