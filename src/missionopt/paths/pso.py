@@ -17,7 +17,7 @@ more than ``stall_tolerance`` (relative) for ``stall_iterations`` iterations; th
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,9 +57,12 @@ class Swarm:
     """Positions, velocities and personal/global bests of P swarms (ask/tell interface).
 
     ``seeds`` (P, k, D) become the first k particles; the rest are uniform in the bounds.
+    ``rng`` is one Generator for all problems, or one per problem: then every problem's
+    trajectory is independent of which other problems share the batch.
     """
 
-    def __init__(self, lower: FloatArray, upper: FloatArray, rng: np.random.Generator,
+    def __init__(self, lower: FloatArray, upper: FloatArray,
+                 rng: np.random.Generator | Sequence[np.random.Generator],
                  options: PSOOptions, seeds: FloatArray | None = None) -> None:
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
@@ -68,21 +71,30 @@ class Swarm:
         if np.any(self.upper < self.lower):
             raise ValueError("PSO upper bounds must be >= lower bounds")
         self.options = options
-        self.rng = rng
         p, d = self.lower.shape
+        if not isinstance(rng, np.random.Generator) and len(rng) != p:
+            raise ValueError(f"PSO got {len(rng)} generators for {p} problems")
+        self.rng = rng
         s = options.population
+        everyone = np.arange(p)
         span = (self.upper - self.lower)[:, None, :]
-        self.x = self.lower[:, None, :] + rng.random((p, s, d)) * span
+        self.x = self.lower[:, None, :] + self._random(everyone, (s, d)) * span
         if seeds is not None:
             k = min(seeds.shape[1], s)
             self.x[:, :k] = np.clip(seeds[:, :k], self.lower[:, None], self.upper[:, None])
         self.vmax = options.velocity_clamp * span
-        self.v = (rng.random((p, s, d)) * 2.0 - 1.0) * self.vmax
+        self.v = (self._random(everyone, (s, d)) * 2.0 - 1.0) * self.vmax
         self.pbest_x = self.x.copy()
         self.pbest_f = np.full((p, s), np.inf)
         self.gbest_x = self.x[:, 0].copy()
         self.gbest_f = np.full(p, np.inf)
         self.iteration = 0
+
+    def _random(self, index: IntArray, shape: tuple[int, ...]) -> FloatArray:
+        """Uniform [0, 1) draws of shape (len(index), *shape)."""
+        if isinstance(self.rng, np.random.Generator):
+            return self.rng.random((len(index), *shape))
+        return np.stack([self.rng[i].random(shape) for i in index])
 
     def tell(self, fitness: FloatArray, index: IntArray) -> None:
         """Record fitness (P', S) of the current positions of problems ``index``."""
@@ -101,8 +113,8 @@ class Swarm:
         """Move the particles of problems ``index`` by Eq. 27."""
         o = self.options
         x, v = self.x[index], self.v[index]
-        r1 = self.rng.random(x.shape)
-        r2 = self.rng.random(x.shape)
+        r1 = self._random(index, x.shape[1:])
+        r2 = self._random(index, x.shape[1:])
         v = (o.inertia(self.iteration) * v + o.c1 * r1 * (self.pbest_x[index] - x)
              + o.c2 * r2 * (self.gbest_x[index][:, None, :] - x))
         vmax = self.vmax[index]
@@ -130,8 +142,8 @@ class PSOResult:
 
 
 def minimize(objective: Objective, lower: FloatArray, upper: FloatArray,
-             rng: np.random.Generator, options: PSOOptions | None = None,
-             seeds: FloatArray | None = None) -> PSOResult:
+             rng: np.random.Generator | Sequence[np.random.Generator],
+             options: PSOOptions | None = None, seeds: FloatArray | None = None) -> PSOResult:
     """Minimise P problems at once; status per problem: ``stalled``, ``iterations`` or
     ``time-limit``."""
     options = options or PSOOptions()

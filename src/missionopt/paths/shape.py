@@ -223,6 +223,12 @@ class LegGroup:
         self.waypoints = wp[..., 0] + 1j * wp[..., 1]
         self.outward = self._outward_bisectors()
         self._keep_outs = world.keep_out_constraints()
+        self._keep_out_boxes = [
+            (k.center[0] - k.radius, k.center[1] - k.radius, k.center[0] + k.radius,
+             k.center[1] + k.radius) if isinstance(k, CircleKeepOut)
+            else world.inflated_shapes[k.obstacle].bounds
+            for k in self._keep_outs
+        ]
 
     def __len__(self) -> int:
         return len(self.specs)
@@ -326,8 +332,15 @@ class LegGroup:
         flat = {k: np.asarray(v).reshape(-1) for k, v in data.items()}
         p0 = np.column_stack([flat["p0"].real, flat["p0"].imag])
         p1 = np.column_stack([flat["p1"].real, flat["p1"].imag])
-        w_all = np.stack([hermite_batch(p0, flat["theta0"], flat["h0"], p1, flat["theta1"],
-                                        flat["h1"], branch=b).w for b in range(4)], axis=1)
+        args = (p0, flat["theta0"], flat["h0"], p1, flat["theta1"], flat["h1"])
+        # Branches 1 and 3 differ from 0 and 2 only in the sign of the root in w1, and
+        # w1 + w1' = -3 (w0 + w2) / 2 (module doc of geometry.ph): two Hermite calls give four.
+        w_all = np.empty((len(p0), 4, 3), dtype=complex)
+        for b in (0, 2):
+            w = hermite_batch(*args, branch=b).w
+            w_all[:, b] = w
+            w_all[:, b + 1] = w
+            w_all[:, b + 1, 1] = -1.5 * (w[:, 0] + w[:, 2]) - w[:, 1]
         energy = _quick_energy(w_all.reshape(-1, 3)).reshape(-1, 4)
         choice = np.argmin(energy, axis=1)
         rows = np.arange(len(choice))
@@ -353,21 +366,18 @@ class LegGroup:
         wf = w.reshape(-1, 3)
         t = np.linspace(0.0, 1.0, self.samples + 1)
         a0, a1, a2 = _power_form(wf)
-        wt = a0 + t * (a1 + t * a2)
-        dwt = a1 + 2.0 * a2 * t
-        sig = np.abs(wt) ** 2
+        sig_c, num_c = _sigma_power(a0, a1, a2), _numerator_power(a0, a1, a2)
+        sig = _horner(sig_c, t)
         with np.errstate(divide="ignore", invalid="ignore"):
-            kappa = np.abs(2.0 * (np.conj(wt) * dwt).imag) / sig**2
+            kappa = np.abs(_horner(num_c, t)) / sig**2
         kappa = np.where(np.isfinite(kappa), kappa, np.inf)
-        # Exact points and arc lengths at the samples from the power form of r and s.
+        # Exact points and arc lengths at the samples from the power forms of r and s.
         b0, b1, b2, b3, b4 = a0 * a0, 2 * a0 * a1, a1 * a1 + 2 * a0 * a2, 2 * a1 * a2, a2 * a2
         pts = z0.reshape(-1, 1) + t * (b0 + t * (b1 / 2 + t * (b2 / 3 + t * (b3 / 4 + t * b4 / 5))))
-        s0, s1 = np.abs(a0) ** 2, 2.0 * (np.conj(a0) * a1).real
-        s2 = np.abs(a1) ** 2 + 2.0 * (np.conj(a0) * a2).real
-        s3, s4 = 2.0 * (np.conj(a1) * a2).real, np.abs(a2) ** 2
-        arc = t * (s0 + t * (s1 / 2 + t * (s2 / 3 + t * (s3 / 4 + t * s4 / 5))))
+        arc = t * _horner(sig_c / np.arange(1, 6), t)
         seg_len = arc[:, -1]
-        clear = self._clearance(pts)
+        lo_box, hi_box = _control_box(wf, z0.reshape(-1))
+        clear = self._clearance(pts, lo_box, hi_box)
         deficit = np.maximum(np.diff(arc, axis=1) - clear[:, 1:] - clear[:, :-1], 0.0)
         n_seg = self.n_segments
 
@@ -389,7 +399,7 @@ class LegGroup:
         cost = weight * (before + length) / (before + ref) + (1.0 - weight) * rref * energy
         curvature_violation = np.maximum(kmax_curve / kref - 1.0, 0.0)
         clearance_violation = per_leg(deficit, np.sum) / ref
-        region_violation = per_leg(self._outside_region(pts), np.sum) / ref
+        region_violation = per_leg(self._outside_region(pts, lo_box, hi_box), np.sum) / ref
         if n_seg > 1:
             with np.errstate(divide="ignore", invalid="ignore"):
                 ends = batch.end_curvatures.reshape(*shape, n_seg, 2)
@@ -410,28 +420,41 @@ class LegGroup:
                           clearance_violation, region_violation, join_jump, join_penalty,
                           violation, feasible, fitness, arrival)
 
-    def _clearance(self, pts: ComplexArray) -> FloatArray:
-        """Signed distance lower bound to the inflated obstacles (inf when none)."""
+    def _clearance(self, pts: ComplexArray, lo_box: ComplexArray, hi_box: ComplexArray
+                   ) -> FloatArray:
+        """Signed distance lower bound to the inflated obstacles (inf when none near).
+
+        A segment lies in the convex hull of its control points, so an obstacle whose bounding
+        box misses the control points' box cannot touch it and is skipped for that segment."""
         out = np.full(pts.shape, np.inf)
-        for keep in self._keep_outs:
+        for keep, (bx0, by0, bx1, by1) in zip(self._keep_outs, self._keep_out_boxes, strict=True):
+            rows = np.flatnonzero((lo_box.real <= bx1) & (hi_box.real >= bx0)
+                                  & (lo_box.imag <= by1) & (hi_box.imag >= by0))
+            if rows.size == 0:
+                continue
+            near = pts[rows]
             if isinstance(keep, CircleKeepOut):
-                c = complex(keep.center[0], keep.center[1])
-                sep = np.abs(pts - c) - keep.radius
+                sep = np.abs(near - complex(keep.center[0], keep.center[1])) - keep.radius
             else:
-                x, y = pts.real, pts.imag
-                sep = np.full(pts.shape, -np.inf)
+                x, y = near.real, near.imag
+                sep = np.full(near.shape, -np.inf)
                 for (ax, ay), b in zip(keep.A, keep.b, strict=True):
                     sep = np.maximum(sep, ax * x + ay * y - b)
-            out = np.minimum(out, sep)
+            out[rows] = np.minimum(out[rows], sep)
         return out
 
-    def _outside_region(self, pts: ComplexArray) -> FloatArray:
+    def _outside_region(self, pts: ComplexArray, lo_box: ComplexArray, hi_box: ComplexArray
+                        ) -> FloatArray:
+        out = np.zeros(pts.shape)
         if self.world.region is None:
-            return np.zeros(pts.shape)
+            return out
         xmin, ymin, xmax, ymax = self.world.region
-        x, y = pts.real, pts.imag
-        return (np.maximum(xmin - x, 0.0) + np.maximum(x - xmax, 0.0)
-                + np.maximum(ymin - y, 0.0) + np.maximum(y - ymax, 0.0))
+        rows = np.flatnonzero((lo_box.real < xmin) | (hi_box.real > xmax)
+                              | (lo_box.imag < ymin) | (hi_box.imag > ymax))
+        x, y = pts[rows].real, pts[rows].imag
+        out[rows] = (np.maximum(xmin - x, 0.0) + np.maximum(x - xmax, 0.0)
+                     + np.maximum(ymin - y, 0.0) + np.maximum(y - ymax, 0.0))
+        return out
 
 
 @dataclass(frozen=True)
@@ -476,12 +499,43 @@ def _power_form(w: ComplexArray) -> tuple[ComplexArray, ComplexArray, ComplexArr
     return w0, 2.0 * (w1 - w0), w0 - 2.0 * w1 + w2
 
 
+def _sigma_power(a0: ComplexArray, a1: ComplexArray, a2: ComplexArray) -> FloatArray:
+    """Ascending power coefficients (..., 5) of sigma = |w|^2 from w = a0 + a1 t + a2 t^2."""
+    return np.concatenate([np.abs(a0) ** 2, 2.0 * (np.conj(a0) * a1).real,
+                           np.abs(a1) ** 2 + 2.0 * (np.conj(a0) * a2).real,
+                           2.0 * (np.conj(a1) * a2).real, np.abs(a2) ** 2], axis=-1)
+
+
+def _numerator_power(a0: ComplexArray, a1: ComplexArray, a2: ComplexArray) -> FloatArray:
+    """Ascending power coefficients (..., 3) of N = 2 Im(conj(w) w'); kappa = N / sigma^2."""
+    return np.concatenate([2.0 * (np.conj(a0) * a1).imag, 4.0 * (np.conj(a0) * a2).imag,
+                           2.0 * (np.conj(a1) * a2).imag], axis=-1)
+
+
+def _horner(coeffs: FloatArray, t: FloatArray) -> FloatArray:
+    """Evaluate ascending coefficients (B, k) at the common parameters t (n,): (B, n)."""
+    out = np.broadcast_to(coeffs[:, -1:], (coeffs.shape[0], t.size)).copy()
+    for k in range(coeffs.shape[1] - 2, -1, -1):
+        out *= t
+        out += coeffs[:, k : k + 1]
+    return out
+
+
+def _control_box(w: ComplexArray, z0: ComplexArray) -> tuple[ComplexArray, ComplexArray]:
+    """Corners (min, max as complex x + iy) of the control points' bounding boxes, (B,)."""
+    w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
+    steps = np.stack([w0 * w0, w0 * w1, (2.0 * w1 * w1 + w0 * w2) / 3.0, w1 * w2, w2 * w2],
+                     axis=1) / 5.0
+    cp = np.concatenate([z0[:, None], z0[:, None] + np.cumsum(steps, axis=1)], axis=1)
+    return (cp.real.min(axis=1) + 1j * cp.imag.min(axis=1),
+            cp.real.max(axis=1) + 1j * cp.imag.max(axis=1))
+
+
 def _quick_energy(w: ComplexArray) -> FloatArray:
     """Bending energy by 16-node Gauss-Legendre: enough to rank the four Hermite branches."""
     a0, a1, a2 = _power_form(w)
-    wt = a0 + _GL_T * (a1 + _GL_T * a2)
-    num = 2.0 * (np.conj(wt) * (a1 + 2.0 * a2 * _GL_T)).imag
-    sig = np.abs(wt) ** 2
+    sig = _horner(_sigma_power(a0, a1, a2), _GL_T)
+    num = _horner(_numerator_power(a0, a1, a2), _GL_T)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         energy = np.sum(num**2 / sig**3 * _GL_W, axis=1)
     return np.where(np.isfinite(energy), energy, np.inf)

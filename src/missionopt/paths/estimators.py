@@ -1,0 +1,214 @@
+"""Leg-length estimators: ``straight``, ``visgraph`` and ``ph-pso`` (the paper's Section 4.2).
+
+* ``straight``: the Euclidean distance (the paper's baseline); no path.
+* ``visgraph``: the shortest obstacle-free polyline around the inflated obstacles; a lower
+  bound on any flyable path that ignores turning. Waypoints in ``info["waypoints"]``.
+* ``ph-pso``: a PH-quintic path through the visibility-graph waypoints whose moduli and
+  headings are chosen by PSO (population 50, c1 = c2 = 2) to minimise Eq. 25 under the
+  curvature and clearance constraints (penalty Eq. 26); see :mod:`.shape` for the formulation.
+  Legs of the same layout are optimised together in one batched swarm; each leg has its own
+  random stream (spawned from the seed by its position in the query list), so a leg's answer
+  does not depend on which other legs share its batch. After the PSO the personal bests are
+  re-checked with the exact curvature maximum and the best feasible one is returned. A leg with
+  no feasible particle (typically a goal close behind the start pose, which needs a loop) is
+  solved again with an excursion node (reach ``4 R_min + 2 chord``); if that fails too the
+  least-violating answer is returned with ``feasible=False`` and its violation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ..geometry import NoPathError, World
+from .base import LegEstimate, LegQuery, register_estimator, spawn_seeds
+from .pso import PSOOptions, minimize
+from .shape import LegGroup, LegSpec, check_path, leg_spec
+
+
+def _no_path(error: Exception) -> LegEstimate:
+    return LegEstimate(length=math.inf, feasible=False, status="no-path",
+                       info={"message": str(error)})
+
+
+@dataclass
+class StraightEstimator:
+    name: str = "straight"
+
+    def estimate_many(self, queries: Sequence[LegQuery], world: World,
+                      seed: int | None = None) -> list[LegEstimate]:
+        out = []
+        for q in queries:
+            dx, dy = q.goal[0] - q.start[0], q.goal[1] - q.start[1]
+            out.append(LegEstimate(length=math.hypot(dx, dy), arrival_heading=math.atan2(dy, dx),
+                                   status="ok"))
+        return out
+
+
+@dataclass
+class VisgraphEstimator:
+    name: str = "visgraph"
+
+    def estimate_many(self, queries: Sequence[LegQuery], world: World,
+                      seed: int | None = None) -> list[LegEstimate]:
+        out = []
+        for q in queries:
+            try:
+                length, waypoints = world.shortest_path(q.start, q.goal)
+            except NoPathError as error:
+                out.append(_no_path(error))
+                continue
+            last = waypoints[-1] - waypoints[-2]
+            out.append(LegEstimate(length=length,
+                                   arrival_heading=math.atan2(last[1], last[0]),
+                                   status="ok", info={"waypoints": waypoints}))
+        return out
+
+
+@dataclass
+class PHPSOEstimator:
+    """Options: PSO ``population``, ``iterations``, ``stall_iterations``, ``time_limit``
+    (seconds per batch), ``samples_per_segment`` of the clearance check, ``batch_size`` (legs
+    per swarm batch) and ``verify`` (re-check each path at 1 m spacing with the world)."""
+
+    population: int = 50
+    iterations: int = 100
+    stall_iterations: int = 10
+    time_limit: float | None = None
+    samples_per_segment: int = 32
+    batch_size: int = 128
+    verify: bool = False
+    name: str = "ph-pso"
+
+    def options(self) -> PSOOptions:
+        return PSOOptions(population=self.population, iterations=self.iterations,
+                          stall_iterations=self.stall_iterations, time_limit=self.time_limit)
+
+    def estimate_many(self, queries: Sequence[LegQuery], world: World,
+                      seed: int | None = None) -> list[LegEstimate]:
+        return self.estimate_seeded(queries, world, spawn_seeds(seed, len(queries)))
+
+    def estimate_seeded(self, queries: Sequence[LegQuery], world: World,
+                        seeds: Sequence[int]) -> list[LegEstimate]:
+        """Like ``estimate_many`` with one explicit seed per query."""
+        results: list[LegEstimate | None] = [None] * len(queries)
+        specs: list[tuple[int, LegSpec]] = []
+        for k, q in enumerate(queries):
+            try:
+                specs.append((k, leg_spec(q, world)))
+            except NoPathError as error:
+                results[k] = _no_path(error)
+        for k, est in zip([k for k, _ in specs],
+                          solve_specs([s for _, s in specs], world, [seeds[k] for k, _ in specs],
+                                      self.options(), self.samples_per_segment, self.batch_size),
+                          strict=True):
+            if self.verify and est.path is not None:
+                check = check_path(est.path, world, queries[k].min_turn_radius)
+                est.info["check"] = check
+                if not check.ok:
+                    est.feasible, est.status = False, "infeasible"
+            results[k] = est
+        return [r for r in results if r is not None]
+
+
+def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
+                options: PSOOptions, samples_per_segment: int = 32,
+                batch_size: int = 128) -> list[LegEstimate]:
+    """PSO for each leg spec (batched by layout); one LegEstimate per spec, in order.
+    Infeasible legs without an excursion node are retried with one (module notes)."""
+    out = _solve_batched(specs, world, seeds, options, samples_per_segment, batch_size)
+    retry = [k for k, e in enumerate(out) if not e.feasible and specs[k].excursion_reach == 0.0]
+    if retry:
+        wider = [replace(specs[k], excursion_reach=4.0 * specs[k].min_turn_radius
+                         + 2.0 * math.dist(specs[k].start, specs[k].goal)) for k in retry]
+        again = _solve_batched(wider, world, [seeds[k] for k in retry], options,
+                               samples_per_segment, batch_size)
+        for k, est in zip(retry, again, strict=True):
+            if est.feasible or est.info["violation"] < out[k].info["violation"]:
+                out[k] = est
+    return out
+
+
+def _solve_batched(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
+                   options: PSOOptions, samples_per_segment: int,
+                   batch_size: int) -> list[LegEstimate]:
+    out: list[LegEstimate | None] = [None] * len(specs)
+    by_layout: dict[tuple[int, bool, bool], list[int]] = {}
+    for k, spec in enumerate(specs):
+        by_layout.setdefault(spec.layout, []).append(k)
+    for members in by_layout.values():
+        for start in range(0, len(members), batch_size):
+            chunk = members[start : start + batch_size]
+            group = LegGroup([specs[k] for k in chunk], world, samples_per_segment)
+            rngs = [np.random.default_rng(seeds[k]) for k in chunk]
+            for k, est in zip(chunk, solve_group(group, rngs, options), strict=True):
+                out[k] = est
+    return [e for e in out if e is not None]
+
+
+def solve_group(group: LegGroup, rngs: Sequence[np.random.Generator],
+                options: PSOOptions, seeds: np.ndarray | None = None) -> list[LegEstimate]:
+    """Optimise every leg of a group; returns the exact-checked best per leg."""
+    lower, upper = group.bounds()
+    result = minimize(lambda x, idx: group.evaluate(x, idx).fitness, lower, upper, rngs,
+                      options, group.seeds() if seeds is None else seeds)
+    return [finish(group, p, result.pbest_x[p], {"iterations": int(result.iterations[p]),
+                                                  "pso_status": result.status[p],
+                                                  "runtime": result.runtime})
+            for p in range(len(group))]
+
+
+def finish(group: LegGroup, p: int, candidates: np.ndarray,
+           info: dict[str, Any] | None = None) -> LegEstimate:
+    """Re-check candidate vectors (n, dim) of leg ``p`` exactly; the best feasible one (or the
+    least-violating one) as a LegEstimate with its decision vector in ``info["x"]``."""
+    ev = group.evaluate(candidates[None], np.array([p]), exact=True)
+    feasible = ev.feasible[0]
+    if feasible.any():
+        best = int(np.flatnonzero(feasible)[np.argmin(ev.fitness[0, feasible])])
+    else:
+        best = int(np.argmin(ev.violation[0]))
+    x = candidates[best].copy()
+    spec = group.specs[p]
+    ok = bool(feasible[best])
+    return LegEstimate(
+        length=float(ev.length[0, best]),
+        path=group.decode(x, p),
+        arrival_heading=float(ev.arrival_heading[0, best]),
+        cost=float(ev.cost[0, best]),
+        feasible=ok,
+        status="ok" if ok else "infeasible",
+        info={**(info or {}), "x": x, "spec": spec, "ref_length": spec.ref_length,
+              "violation": float(ev.violation[0, best]),
+              "max_curvature": float(ev.curvature[0, best]),
+              "max_curvature_jump": float(ev.join_jump[0, best]) / spec.min_turn_radius,
+              "waypoints": spec.waypoints},
+    )
+
+
+@register_estimator("straight")
+def make_straight(**options: Any) -> StraightEstimator:
+    if options:
+        raise ValueError(f"straight estimator takes no options, got {sorted(options)}")
+    return StraightEstimator()
+
+
+@register_estimator("visgraph")
+def make_visgraph(**options: Any) -> VisgraphEstimator:
+    if options:
+        raise ValueError(f"visgraph estimator takes no options, got {sorted(options)}")
+    return VisgraphEstimator()
+
+
+@register_estimator("ph-pso")
+def make_ph_pso(**options: Any) -> PHPSOEstimator:
+    known = {"population", "iterations", "stall_iterations", "time_limit",
+             "samples_per_segment", "batch_size", "verify"}
+    unknown = set(options) - known
+    if unknown:
+        raise ValueError(f"unknown ph-pso options {sorted(unknown)} (known: {sorted(known)})")
+    return PHPSOEstimator(**options)

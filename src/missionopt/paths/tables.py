@@ -1,0 +1,148 @@
+"""Leg tables: every leg an ``AllocationProblem`` needs, estimated once and cached.
+
+``leg_table`` fills ``start_leg[i, j]`` (UAV i's start pose to target j) and ``leg[i, m, j]``
+(target m to target j). Target-to-target legs depend on the UAV only through its turning radius,
+so they are estimated once per distinct radius and shared.
+
+Start heading at a target. The heading with which a UAV leaves target m is its arrival heading
+there, which depends on where it came from - unknown until the allocation fixes the sequence.
+The table uses the bearing of the first visibility-graph segment from m towards j (the straight
+bearing when the corridor is clear; inside m's entry sector when it has one, clipped to the
+nearest sector edge): it is what a UAV heading on to j would choose if its arrival heading at m
+were free, and it keeps the table independent of the unknown previous leg. The estimate is
+therefore optimistic about the turn at m; the coalition planner plans the real one.
+
+Seeds. Each leg's seed is derived from the table seed and the leg's query (positions, headings,
+radius, sector, weight), not from its position in a list, so the same leg gets the same answer
+in any table or order, and a cache hit returns exactly what a recomputation would.
+Estimators that expose ``estimate_seeded(queries, world, seeds)`` (``ph-pso`` does) get all
+uncached legs in one call; others are called one leg at a time.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import MutableMapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..allocation.problem import LegTable
+from ..geometry import NoPathError, World
+from . import get_estimator
+from .base import Estimator, LegEstimate, LegQuery
+
+if TYPE_CHECKING:
+    from ..scenario import Scenario
+
+CacheKey = tuple[str, LegQuery, int]
+LegCache = MutableMapping[CacheKey, LegEstimate]
+
+
+@dataclass
+class LegTableResult:
+    """The table and the estimates behind it: ``estimates[("start", i, j)]`` and
+    ``estimates[("leg", i, m, j)]`` (target legs shared by UAVs of equal turning radius)."""
+
+    table: LegTable
+    estimates: dict[tuple[Any, ...], LegEstimate] = field(default_factory=dict)
+
+    def infeasible(self) -> list[tuple[Any, ...]]:
+        """Keys of legs whose estimate is not a flyable, obstacle-free path."""
+        return [k for k, e in self.estimates.items() if not e.feasible]
+
+
+def query_seed(seed: int | None, query: LegQuery) -> int:
+    """A reproducible seed for one leg from the table seed and the query's data."""
+    values = [*query.start, query.start_heading, *query.goal, query.min_turn_radius,
+              query.smooth_weight, *(query.goal_sector or (math.nan, math.nan))]
+    words = np.frombuffer(struct.pack(f"<{len(values)}d", *values), dtype=np.uint32)
+    entropy = [0 if seed is None else int(seed), *words.tolist()]
+    return int(np.random.SeedSequence(entropy).generate_state(1)[0])
+
+
+def estimate_legs(queries: Sequence[LegQuery], estimator: str | Estimator, world: World,
+                  seed: int | None = None, cache: LegCache | None = None) -> list[LegEstimate]:
+    """Estimates for arbitrary queries, in order, using and filling ``cache``.
+
+    With ``seed=None`` the legs get fresh entropy (different answers each call)."""
+    est = get_estimator(estimator) if isinstance(estimator, str) else estimator
+    base = int(np.random.SeedSequence().generate_state(1)[0]) if seed is None else seed
+    cache = {} if cache is None else cache
+    keys = [(est.name, q, query_seed(base, q)) for q in queries]
+    todo = list(dict.fromkeys(k for k in keys if k not in cache))
+    if todo:
+        seeded = getattr(est, "estimate_seeded", None)
+        if seeded is not None:
+            answers = seeded([k[1] for k in todo], world, [k[2] for k in todo])
+        else:
+            answers = [est.estimate_many([k[1]], world, seed=k[2])[0] for k in todo]
+        for key, answer in zip(todo, answers, strict=True):
+            cache[key] = answer
+    return [cache[k] for k in keys]
+
+
+def _sector_heading(bearing: float, sector: tuple[float, float] | None) -> float:
+    """``bearing`` if inside ``sector``, else the nearer sector edge (angles wrapped)."""
+    if sector is None:
+        return bearing
+    lo, hi = sector
+    rel = (bearing - lo) % (2.0 * math.pi)
+    width = (hi - lo) % (2.0 * math.pi) if hi != lo else 0.0
+    if rel <= width:
+        return bearing
+    to_hi = rel - width
+    to_lo = 2.0 * math.pi - rel
+    return hi if to_hi < to_lo else lo
+
+
+def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None = None,
+              world: World | None = None, cache: LegCache | None = None) -> LegTableResult:
+    """The N x M start legs and M x M target legs of a scenario (see the module notes)."""
+    world = World.from_scenario(scenario) if world is None else world
+    est = get_estimator(estimator) if isinstance(estimator, str) else estimator
+    w = scenario.params.smooth_weight
+    uavs, targets = scenario.uavs, scenario.targets
+    n, m = len(uavs), len(targets)
+    queries: list[LegQuery] = []
+    keys: list[list[tuple[Any, ...]]] = []
+    for i, u in enumerate(uavs):
+        for j, t in enumerate(targets):
+            queries.append(LegQuery(tuple(u.position), u.heading, tuple(t.position),
+                                    u.min_turn_radius, t.entry_sector, w))
+            keys.append([("start", i, j)])
+    radii = sorted({u.min_turn_radius for u in uavs})
+    for radius in radii:
+        owners = [i for i, u in enumerate(uavs) if u.min_turn_radius == radius]
+        for a, ta in enumerate(targets):
+            for b, tb in enumerate(targets):
+                if a == b:
+                    continue
+                try:
+                    _, line = world.shortest_path(ta.position, tb.position)
+                except NoPathError as error:
+                    raise NoPathError(f"targets {ta.id} and {tb.id}: {error}") from None
+                d = line[1] - line[0]
+                heading = _sector_heading(math.atan2(d[1], d[0]), ta.entry_sector)
+                queries.append(LegQuery(tuple(ta.position), heading, tuple(tb.position),
+                                        radius, tb.entry_sector, w))
+                keys.append([("leg", i, a, b) for i in owners])
+    answers = estimate_legs(queries, est, world, seed, cache)
+    start_leg = np.zeros((n, m))
+    leg = np.zeros((n, m, m))
+    estimates: dict[tuple[Any, ...], LegEstimate] = {}
+    for group, answer in zip(keys, answers, strict=True):
+        for key in group:
+            if not math.isfinite(answer.length):
+                what = (f"UAV {uavs[key[1]].id} to target {targets[key[2]].id}"
+                        if key[0] == "start" else
+                        f"target {targets[key[2]].id} to target {targets[key[3]].id}")
+                raise NoPathError(f"no path from {what}: {answer.info.get('message', '')}")
+            estimates[key] = answer
+            if key[0] == "start":
+                start_leg[key[1], key[2]] = answer.length
+            else:
+                leg[key[1], key[2], key[3]] = answer.length
+    return LegTableResult(LegTable(start_leg, leg, est.name), estimates)
