@@ -10,7 +10,7 @@ from matplotlib.axes import Axes
 
 def draw_tracks(ax: Axes, tracks: Mapping[str, Sequence[Sequence[float]]]) -> None:
     """Overlay ``tracks`` ({uav id: [[t, x, y, phi, omega], ...]}, as in the result JSON) as thin
-    dashed black lines, each ending in a dot."""
+    dashed black lines over the planned paths."""
     labelled = False
     for rows in tracks.values():
         data = np.asarray(rows, dtype=float)
@@ -18,5 +18,4 @@ def draw_tracks(ax: Axes, tracks: Mapping[str, Sequence[Sequence[float]]]) -> No
             continue
         ax.plot(data[:, 1], data[:, 2], color="k", ls="--", lw=0.7, zorder=4,
                 label=None if labelled else "simulated track")
-        ax.plot(data[-1, 1], data[-1, 2], "k.", ms=3, zorder=4)
         labelled = True

@@ -146,6 +146,15 @@ class FollowReport:
         return any(u.obstacle_hit for u in self.uavs.values())
 
     @property
+    def max_arrival_error(self) -> float | None:
+        """Largest |simulated - planned| arrival over all legs (None if a target was missed)."""
+        errors = [None if a is None else abs(a - p) for u in self.uavs.values()
+                  for a, p in zip(u.arrivals, u.planned_arrivals, strict=True)]
+        if any(e is None for e in errors):
+            return None
+        return max((e for e in errors if e is not None), default=0.0)
+
+    @property
     def mission_time(self) -> float:
         return max((u.track.duration for u in self.uavs.values()), default=0.0)
 
@@ -189,6 +198,7 @@ class FollowReport:
                 "max_saturation_share": max((u.saturation_share for u in self.uavs.values()),
                                             default=0.0),
                 "max_spread": self.max_spread,
+                "max_arrival_error": self.max_arrival_error,
                 "all_arrived": all(t.arrived for t in self.targets.values()),
                 "obstacle_hit": self.obstacle_hit,
                 "left_region": any(u.left_region for u in self.uavs.values()),
@@ -385,7 +395,8 @@ def follow_summary(report: FollowReport) -> str:
     missed = [f"{u}->{tg}" for u, f in report.uavs.items()
               for tg, a in zip(f.targets, f.arrivals, strict=True) if a is None]
     lines.append(f"mission: max cross-track {report.max_cross_track:.3f} m, max spread "
-                 f"{_fmt_ms(report.max_spread)} ms, obstacle hit "
+                 f"{_fmt_ms(report.max_spread)} ms, max arrival error "
+                 f"{_fmt_ms(report.max_arrival_error)} ms, obstacle hit "
                  f"{'YES' if report.obstacle_hit else 'no'}, real-time factor "
                  f"{report.real_time_factor:.1f} (on CPU time {report.cpu_real_time_factor:.1f}; "
                  f"{report.uav_real_time_factor:.1f} UAV-s per s)"
