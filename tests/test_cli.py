@@ -1,0 +1,175 @@
+"""CLI contract: exit codes 0/1/2/3, one-line errors, infeasible missions reported with reasons."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from missionopt import __version__
+from missionopt.cli import EXIT_INFEASIBLE, EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, main
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+FLAGS = ["--estimator", "straight", "--planner", "none"]
+ALLOCATORS = ["negotiation", "milp", "brute", "pso", "welfare"]
+
+# U1 + U2 carry [3, 3]. T1 and T2 can each be served, BIG needs 4 of type 1 (more than all).
+SCENARIO = """name = "short"
+[params]
+serve_all = {serve_all}
+[region]
+bounds = [0.0, 0.0, 1000.0, 1000.0]
+[[uavs]]
+id = "U1"
+position = [100.0, 100.0]
+heading = 0.0
+resources = [2, 1]
+[[uavs]]
+id = "U2"
+position = [900.0, 100.0]
+heading = 1.0
+resources = [1, 2]
+[[targets]]
+id = "T1"
+position = [500.0, 600.0]
+requirement = [2, 2]
+value = 100.0
+[[targets]]
+id = "T2"
+position = [200.0, 800.0]
+requirement = [1, 1]
+value = 50.0
+[[targets]]
+id = "{third_id}"
+position = [700.0, 800.0]
+requirement = {third_need}
+value = 80.0
+"""
+
+
+def _write(tmp_path: Path, serve_all: bool, third_id: str, third_need: str) -> Path:
+    path = tmp_path / f"{third_id}-{serve_all}.toml"
+    path.write_text(SCENARIO.format(serve_all=str(serve_all).lower(), third_id=third_id,
+                                    third_need=third_need))
+    return path
+
+
+def _solve(path: Path, out: Path, allocator: str) -> tuple[int, dict]:
+    code = main(["solve", str(path), *FLAGS, "--allocator", allocator, "--json", str(out)])
+    return code, json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("allocator", ALLOCATORS)
+def test_one_target_beyond_the_fleet_is_infeasible_with_reason(
+        tmp_path: Path, allocator: str, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _write(tmp_path, True, "BIG", "[0, 4]")
+    code, doc = _solve(path, tmp_path / "r.json", allocator)
+    assert code == EXIT_INFEASIBLE
+    assert doc["feasible"] is False and doc["status"] == "infeasible"
+    assert doc["utility"] is None
+    assert "targets needing more than all UAVs hold: BIG" in doc["reason"]
+    assert "type 1 by 4" in doc["reason"]
+    assert "BIG" in doc["unserved"]
+    assert capsys.readouterr().err == ""  # a result, not an error
+
+
+def test_total_resources_short_names_type_and_unserved_targets(tmp_path: Path) -> None:
+    # [1, 2] more: every target is servable alone, but not all of them together.
+    path = _write(tmp_path, True, "T3", "[1, 2]")
+    code, doc = _solve(path, tmp_path / "r.json", "negotiation")
+    assert code == EXIT_INFEASIBLE
+    assert doc["status"] == "infeasible"
+    assert "total resources short of the total requirement: type 0 by 1, type 1 by 2" \
+        in doc["reason"]
+    assert "more than all UAVs hold" not in doc["reason"]
+    for target in doc["unserved"]:
+        assert f"{target}: not served" in doc["reason"]
+    assert any("infeasible" in w for w in doc["warnings"])
+
+
+@pytest.mark.parametrize("allocator", ALLOCATORS)
+def test_without_serve_all_the_rest_is_planned(tmp_path: Path, allocator: str) -> None:
+    path = _write(tmp_path, False, "BIG", "[0, 4]")
+    code, doc = _solve(path, tmp_path / "r.json", allocator)
+    assert code == EXIT_OK
+    assert doc["feasible"] is True and doc["status"] in {"feasible", "optimal"}
+    assert doc["unserved"] == ["BIG"]
+    assert set(doc["coalitions"]) == {"T1", "T2"}
+    assert doc["utility"] > 0 and "reason" not in doc
+
+
+def test_validate_ok_and_shortage_warning(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["validate", str(MODELS / "paper_5_1.toml")]) == EXIT_OK
+    assert "valid scenario" in capsys.readouterr().out
+    path = _write(tmp_path, True, "BIG", "[0, 4]")
+    assert main(["validate", str(path)]) == EXIT_OK  # valid file, infeasible mission
+    out = capsys.readouterr().out
+    assert "SHORT" in out and "warning" in out
+
+
+def test_version_and_versions(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main(["--version"])
+    assert stop.value.code == 0
+    assert __version__ in capsys.readouterr().out
+    assert main(["versions"]) == EXIT_OK
+    out = capsys.readouterr().out
+    for package in ("numpy", "pyomo", "highspy", "casadi", "cvxpy", "shapely"):
+        assert package in out
+
+
+@pytest.mark.parametrize("argv", [
+    ["solve", "x.toml", "--time-limit", "-1"],
+    ["solve", "x.toml", "--seed", "abc"],
+    ["generate", "--uavs", "0", "--targets", "2", "--out", "x"],
+    ["nosuchcommand"],
+])
+def test_bad_flags_exit_2_without_traceback(argv: list[str],
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "error:" in err
+
+
+def test_bad_result_file_for_plot_is_an_input_error(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    bogus = tmp_path / "r.json"
+    bogus.write_text('{"utility": 1}')
+    for path in (bogus, tmp_path / "missing.json"):
+        assert main(["plot", str(path), "--out", str(tmp_path / "f.png")]) == EXIT_INPUT
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and str(path) in err
+    assert not (tmp_path / "f.png").exists()
+
+
+def test_internal_error_is_one_line_exit_1(monkeypatch: pytest.MonkeyPatch,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    import missionopt.pipeline
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("solver exploded\nsecond line")
+
+    monkeypatch.setattr(missionopt.pipeline, "plan", broken)
+    monkeypatch.delenv("MISSIONOPT_DEBUG", raising=False)
+    assert main(["solve", str(MODELS / "paper_5_1.toml"), *FLAGS]) == EXIT_INTERNAL
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "internal error: RuntimeError: solver exploded" in err
+    assert "Traceback" not in err
+
+
+def test_size_limit_refusal_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # 9 UAVs: beyond brute force's documented limit of 8, refused before any enumeration.
+    uavs = "".join(f'[[uavs]]\nid = "U{i}"\nposition = [{10 + i}.0, 10.0]\nheading = 0.0\n'
+                   "resources = [1]\n" for i in range(9))
+    path = tmp_path / "nine.toml"
+    path.write_text('[region]\nbounds = [0.0, 0.0, 100.0, 100.0]\n' + uavs
+                    + '[[targets]]\nid = "T"\nposition = [50.0, 50.0]\nrequirement = [1]\n'
+                    "value = 1.0\n")
+    assert main(["solve", str(path), *FLAGS, "--allocator", "brute"]) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1
+    assert "too large for allocator 'brute'" in err and "9 UAVs" in err
