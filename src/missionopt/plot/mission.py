@@ -81,31 +81,59 @@ def draw_curvature(ax: Axes, result: Mapping[str, Any],
         ax.axhline(-1.0 / bound, color="k", ls=":", lw=0.8)
     ax.set_xlabel("arc length (m)")
     ax.set_ylabel("curvature (1/m)")
+    if not drawn:
+        ax.text(0.5, 0.5, "no planned paths (planner none)", ha="center",
+                transform=ax.transAxes)
     if drawn:
         ax.legend(fontsize=7, ncol=2)
     ax.set_title("curvature (Fig. 2b)")
 
 
+def _flights(result: Mapping[str, Any]) -> list[tuple[str, str, float, float]]:
+    """(target, uav, departure, arrival) of every flown leg: planned legs when the result
+    has paths, otherwise the estimated synchronised times along each sequence."""
+    flights = []
+    paths = result.get("paths") or {}
+    if any(entry.get("legs") for entry in paths.values()):
+        for uav_id, entry in paths.items():
+            departure = 0.0
+            for leg in entry["legs"]:
+                flights.append((leg["target"], uav_id, departure, leg["arrival_time"]))
+                departure = leg["arrival_time"]
+        return flights
+    times = result.get("arrival_times") or {}
+    for uav_id, seq in result["sequences"].items():
+        departure = 0.0
+        for target in seq:
+            if times.get(target) is None:
+                break
+            flights.append((target, uav_id, departure, times[target]))
+            departure = times[target]
+    return flights
+
+
 def draw_arrivals(ax: Axes, result: Mapping[str, Any]) -> None:
-    """Arrival time of every member at every target (Fig. 3): planned when the result has
-    planned paths, otherwise the estimated synchronised times."""
-    planned = result.get("planned") or {}
-    per_member = planned.get("member_arrival_times") or {}
+    """Each member's flight to each target as a bar from departure to arrival (Fig. 3):
+    a coalition arrives together when its bars end on the same vertical line."""
     colours = _target_colours(result)
-    ticks: list[str] = []
-    for row, (target, members) in enumerate(sorted(result["coalitions"].items())):
-        times = per_member.get(target) or {m: result["arrival_times"].get(target)
-                                           for m in members}
-        xs = [times[m] for m in members if times.get(m) is not None]
-        ax.scatter(xs, [row] * len(xs), color=colours[target], zorder=3)
-        for m in members:
-            if times.get(m) is not None:
-                ax.annotate(m, (times[m], row), textcoords="offset points", xytext=(0, 6),
-                            fontsize=7, ha="center")
-        ticks.append(target)
-    ax.set_yticks(range(len(ticks)), ticks)
-    ax.set_xlabel("arrival time (s)")
-    ax.set_title("arrival times (Fig. 3)" + (" planned" if per_member else " estimated"))
+    flights = sorted(_flights(result), key=lambda f: (result["arrival_times"].get(f[0]) or 0.0,
+                                                       f[0], f[1]))
+    labels = []
+    for row, (target, uav_id, departure, arrival) in enumerate(flights):
+        ax.barh(row, arrival - departure, left=departure, color=colours.get(target, "k"),
+                height=0.6)
+        ax.annotate(f"{arrival:.3f}", (arrival, row), textcoords="offset points", xytext=(3, -3),
+                    fontsize=6)
+        labels.append(f"{target} {uav_id}")
+    planned_times = (result.get("planned") or {}).get("arrival_times")
+    for target, time_j in (planned_times or result.get("arrival_times") or {}).items():
+        if time_j is not None and target in colours:
+            ax.axvline(time_j, color=colours[target], ls=":", lw=0.8)
+    ax.set_yticks(range(len(labels)), labels, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel("time (s)")
+    planned = any(e.get("legs") for e in (result.get("paths") or {}).values())
+    ax.set_title("flights and arrival times (Fig. 3), " + ("planned" if planned else "estimated"))
     ax.grid(axis="x", lw=0.3)
 
 
