@@ -363,7 +363,7 @@ def _dask(specs: Sequence[RunSpec], address: str) -> Iterator[dict[str, Any]]:
         raise ValueError("--scheduler needs dask distributed (pip install 'missionopt[dist]')"
                          ) from None
     try:
-        client = Client(address, timeout=30, set_as_default=False)
+        client = Client(address, timeout=30)
     except (OSError, TimeoutError) as exc:
         raise ValueError(f"cannot reach the Dask scheduler at {address}: {_one_line(exc)}"
                          ) from None

@@ -1,0 +1,219 @@
+"""The bench harness: rows, gaps, determinism across jobs and Dask, resume, errors, files."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from missionopt.bench import (
+    CSV_COLUMNS,
+    BenchOptions,
+    add_gaps,
+    discover,
+    generate_suite,
+    run_bench,
+    run_seeds,
+)
+from missionopt.cli import main
+
+TIMINGS = {"runtime", "estimate_time"}
+SOLVERS = ("negotiation", "milp", "pso")
+MANIFEST = """
+[suite]
+name = "{name}"
+[bench]
+solvers = ["negotiation", "milp", "pso", "test-failing"]
+[bench.limits.milp]
+max_targets = {milp_max}
+[bench.options.pso]
+population = 12
+iterations = 15
+"""
+
+
+def _suite(root: Path, name: str = "tiny", milp_max: int = 4, count: int = 2) -> Path:
+    folder = root / name
+    generate_suite(folder, uavs=3, targets=2, count=count, seed=4, obstacles=1, coalitions=True)
+    (folder / "suite.toml").write_text(MANIFEST.format(name=name, milp_max=milp_max))
+    return folder
+
+
+def _options(instances: Path, out: Path, **changes) -> BenchOptions:
+    base = {"instances": instances, "solvers": SOLVERS, "estimator": "straight",
+            "planner": "none", "seeds": 1, "jobs": 1, "scheduler": None, "time_limit": 30.0,
+            "out": out, "resume": False, "root_seed": 3, "progress": False}
+    return BenchOptions(**{**base, **changes})
+
+
+def _timeless(rows):
+    return [{k: v for k, v in r.items() if k not in TIMINGS} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("suites")
+    folder = _suite(root)
+    report = run_bench(_options(folder, root / "out1"))
+    return folder, root, report
+
+
+def test_rows_gaps_and_files(tiny):
+    _, root, report = tiny
+    assert report.errors == 0
+    rows = report.rows
+    assert len(rows) == 2 * len(SOLVERS)
+    assert {(r["instance"], r["solver"]) for r in rows} == {
+        (f"cf-3x2-s4-00{k}.toml", s) for k in range(2) for s in SOLVERS}
+    for row in rows:
+        assert row["suite"] == "tiny" and row["seed"] == 0
+        assert row["status"] in ("optimal", "time_limit", "feasible", "infeasible")
+        if row["feasible"]:
+            assert row["utility"] is not None and row["mission_time"] > 0
+            assert row["bound"] >= row["utility"] - 1e-6 * max(1.0, abs(row["bound"]))
+            assert row["gap"] >= -1e-6
+        else:
+            assert row["utility"] is None and row["gap"] is None
+        if row["solver"] == "milp":
+            assert row["status"] == "optimal" and row["gap_kind"] == "optimal"
+            assert abs(row["gap"]) <= 1e-6 and row["best"]
+    with open(root / "out1" / "results.csv", newline="") as handle:
+        reader = csv.DictReader(handle)
+        assert set(CSV_COLUMNS) <= set(reader.fieldnames or ())
+        assert len(list(reader)) == len(rows)
+    document = json.loads((root / "out1" / "results.json").read_text())
+    assert len(document["rows"]) == len(rows) and document["summary"]
+    lines = (root / "out1" / "results.jsonl").read_text().splitlines()
+    assert len(lines) == len(rows)
+    assert (root / "out1" / "figures" / "gap-distribution.png").stat().st_size > 1000
+    text = report.summary_text()
+    assert "tiny" in text and "3x2" in text and "milp" in text
+
+
+def test_jobs_two_gives_the_same_rows(tiny, tmp_path):
+    folder, _, report = tiny
+    pooled = run_bench(_options(folder, tmp_path / "out2", jobs=2))
+    assert _timeless(pooled.rows) == _timeless(report.rows)
+
+
+def test_seeds_depend_on_run_identity_only():
+    a = run_seeds(3, "tiny", "x.toml", "pso", 0)
+    assert a == run_seeds(3, "tiny", "x.toml", "pso", 0)
+    assert a[0] != run_seeds(3, "tiny", "x.toml", "negotiation", 0)[0]
+    # The estimator's seed is shared by every solver of the same instance and seed index.
+    assert a[1] == run_seeds(3, "tiny", "x.toml", "negotiation", 0)[1]
+    assert a[1] != run_seeds(3, "tiny", "x.toml", "pso", 1)[1]
+    assert a != run_seeds(4, "tiny", "x.toml", "pso", 0)
+
+
+def test_resume_skips_done_runs_and_survives_a_torn_line(tiny, tmp_path):
+    folder, _, report = tiny
+    out = tmp_path / "out3"
+    out.mkdir()
+    lines = (tiny[1] / "out1" / "results.jsonl").read_text().splitlines(keepends=True)
+    # A crash: three rows finished, the fourth was being written.
+    (out / "results.jsonl").write_text("".join(lines[:3]) + lines[3][: len(lines[3]) // 2])
+    ran = []
+    resumed = run_bench(_options(folder, out, resume=True), on_row=ran.append)
+    assert len(ran) == len(lines) - 3
+    assert _timeless(resumed.rows) == _timeless(report.rows)
+    assert len((out / "results.jsonl").read_text().splitlines()) == len(lines)
+    again = []
+    run_bench(_options(folder, out, resume=True), on_row=again.append)
+    assert again == []
+    fresh = []
+    run_bench(_options(folder, out), on_row=fresh.append)  # without --resume: start over
+    assert len(fresh) == len(lines)
+
+
+def test_errored_solver_is_a_row_and_a_nonzero_exit(tiny, tmp_path, capsys):
+    folder, _, _ = tiny
+    report = run_bench(_options(folder, tmp_path / "out4", solvers=("negotiation",
+                                                                    "test-failing"),
+                                jobs=2, plugins=("bench_plugins",)))
+    failed = [r for r in report.rows if r["solver"] == "test-failing"]
+    assert report.errors == 2 and len(failed) == 2
+    assert all(r["status"] == "error" and "deliberate failure" in r["message"] for r in failed)
+    assert all(r["feasible"] for r in report.rows if r["solver"] == "negotiation")
+    import bench_plugins  # noqa: F401 - registers test-failing in this process for the CLI
+
+    code = main(["bench", "--instances", str(folder), "--solvers", "negotiation,test-failing",
+                 "--out", str(tmp_path / "out5"), "--no-progress"])
+    assert code != 0
+    assert "deliberate failure" in capsys.readouterr().out
+    # Errored runs are not "done": resume runs them again.
+    ran = []
+    run_bench(_options(folder, tmp_path / "out5", solvers=("negotiation", "test-failing"),
+                       resume=True), on_row=ran.append)
+    assert sorted(r["solver"] for r in ran) == ["test-failing"] * 2
+
+
+def test_limits_and_suite_solvers_give_skipped_rows(tmp_path):
+    folder = _suite(tmp_path, name="limited", milp_max=1, count=1)
+    report = run_bench(_options(folder, tmp_path / "out", solvers=("negotiation", "milp",
+                                                                   "welfare")))
+    status = {r["solver"]: r for r in report.rows}
+    assert status["milp"]["status"] == "skipped" and "limit" in status["milp"]["message"]
+    assert status["welfare"]["status"] == "skipped"  # not listed in the suite's solvers
+    assert status["negotiation"]["feasible"] and status["negotiation"]["gap"] is None
+    assert report.errors == 0 and report.skipped == 2
+
+
+def test_discovery_of_files_folders_and_trees(tmp_path):
+    _suite(tmp_path / "tree", name="a", count=1)
+    _suite(tmp_path / "tree" / "deeper", name="b", count=1)
+    assert sorted(s.name for s in discover(tmp_path / "tree")) == ["a", "b"]
+    (one,) = discover(next((tmp_path / "tree" / "a").glob("cf-*.toml")))
+    assert one.name == "a" and len(one.instances) == 1 and one.limits["milp"]["max_targets"] == 4
+    loose = tmp_path / "loose"
+    generate_suite(loose, uavs=2, targets=2, count=2, seed=1, coalitions=True)
+    (suite,) = discover(loose)
+    assert suite.name == "loose" and len(suite.instances) == 2 and suite.solvers is None
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no scenario files"):
+        discover(tmp_path / "empty")
+
+
+def test_bad_input_is_a_value_error(tmp_path):
+    folder = _suite(tmp_path, count=1)
+    with pytest.raises(ValueError, match="unknown allocator"):
+        run_bench(_options(folder, tmp_path / "o", solvers=("no-such-solver",)))
+    with pytest.raises(ValueError, match="planner"):
+        run_bench(_options(folder, tmp_path / "o", planner="warp"))
+    with pytest.raises(ValueError, match="no such file"):
+        run_bench(_options(tmp_path / "missing", tmp_path / "o"))
+    (folder / "suite.toml").write_text("[bench.limits.milp]\nmax_targets = -1\n")
+    with pytest.raises(ValueError, match="max_targets"):
+        discover(folder)
+    assert main(["bench", "--instances", str(folder), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_bound_gaps_are_labelled():
+    base = {"suite": "s", "instance": "i", "estimator": "straight", "planner": "none",
+            "seed": 0, "feasible": True, "n_uavs": 2, "n_targets": 3}
+    rows = add_gaps([
+        {**base, "solver": "milp", "status": "time_limit", "utility": 8.0, "solver_bound": 10.0},
+        {**base, "solver": "negotiation", "status": "feasible", "utility": 9.0,
+         "solver_bound": None},
+        {**base, "solver": "pso", "status": "infeasible", "feasible": False, "utility": None,
+         "solver_bound": None},
+    ])
+    by = {r["solver"]: r for r in rows}
+    assert by["milp"]["gap"] == pytest.approx(0.2) and by["milp"]["gap_kind"] == "bound"
+    assert by["negotiation"]["gap"] == pytest.approx(0.1) and by["negotiation"]["best"]
+    assert not by["milp"]["best"]
+    assert by["pso"]["gap"] is None and by["pso"]["best"] is None
+
+
+def test_dask_local_cluster_gives_the_same_rows(tiny, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    folder, _, report = tiny
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        result = run_bench(_options(folder, tmp_path / "dask",
+                                    scheduler=cluster.scheduler_address))
+    assert _timeless(result.rows) == _timeless(report.rows)
+    assert len((tmp_path / "dask" / "results.jsonl").read_text().splitlines()) == len(
+        report.rows)
