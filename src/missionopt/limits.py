@@ -9,22 +9,21 @@ the number of targets; "leg cells" are ``N * M * M``, the size of the per-UAV le
 =================  =============================================================  =========
 stage / name       measured quantity                                              limit
 =================  =============================================================  =========
-any estimator      leg cells N*M*M (the float64 leg table in memory)              2e7
-straight           leg cells                                                      2e7
+every solve        leg cells N*M*M (the float64 leg table in memory)              2e7
 visgraph           shortest-path legs N*M + M*(M-1)                               2e5
 ph-pso             PH legs optimised, N*M*M                                       2e4
 ph-ipopt           PH legs optimised, N*M*M                                       2e3
 brute              UAVs / targets (then the oracle's own joint-plan count)        8 / 6
 milp               sequencing arcs N*M*M (binary variables)                       2e4
-negotiation        leg cells                                                      2e7
 pso                particle decoding cells N*M*M (per particle)                   2e5
 welfare            targets (one convex split per round) / UAVs                    1000 / 100
 cpso               coalitions planned (targets) / UAVs                            500 / 100
 ipopt (planner)    coalitions planned (targets) / UAVs                            100 / 50
 =================  =============================================================  =========
 
-Names not in :data:`LIMITS` (user-registered solvers, ``lns``) are held only to the leg-table
-limit. The brute-force oracle additionally refuses more than 2e6 joint plans itself.
+``straight``, ``negotiation`` and names not in :data:`LIMITS` (user-registered solvers,
+``lns``) are held only to the leg-table limit. The brute-force oracle additionally refuses
+more than 2e6 joint plans itself (``missionopt.allocation.brute``).
 """
 
 from __future__ import annotations
@@ -62,9 +61,8 @@ def _visgraph_legs(n: int, m: int) -> int:
 LEG_TABLE = SizeLimit("leg-table cells (UAVs x targets x targets)", _cells, 20_000_000,
                       "split the mission into smaller scenarios")
 
-# (stage, name) -> the limits that apply; every stage is also held to LEG_TABLE.
+# (stage, name) -> the limits that apply beyond LEG_TABLE, which holds for every solve.
 LIMITS: dict[tuple[str, str], tuple[SizeLimit, ...]] = {
-    ("estimator", "straight"): (LEG_TABLE,),
     ("estimator", "visgraph"): (
         SizeLimit("shortest-path legs (N*M + M*(M-1))", _visgraph_legs, 200_000,
                   "use --estimator straight"),),
@@ -80,7 +78,6 @@ LIMITS: dict[tuple[str, str], tuple[SizeLimit, ...]] = {
     ("allocator", "milp"): (
         SizeLimit("sequencing arcs (UAVs x targets x targets)", _cells, 20_000,
                   "use --allocator negotiation"),),
-    ("allocator", "negotiation"): (LEG_TABLE,),
     ("allocator", "pso"): (
         SizeLimit("particle cells (UAVs x targets x targets)", _cells, 200_000,
                   "use --allocator negotiation"),),
@@ -109,15 +106,17 @@ def check_size(problem_or_scenario: object, allocator: str, estimator: str = "st
                planner: str = "none") -> None:
     """Raise ``ValueError`` (one line) if any stage's documented limit is exceeded."""
     n, m = instance_size(problem_or_scenario)
+    _check(LEG_TABLE, n, m, "any solver")
     stages = (("estimator", estimator), ("allocator", allocator), ("planner", planner))
     for stage, name in stages:
-        if stage == "planner" and name == "none":
-            continue
-        for limit in (LEG_TABLE, *LIMITS.get((stage, name), ())):
-            size = limit.measure(n, m)
-            if size > limit.limit:
-                advice = f"; {limit.advice}" if limit.advice else ""
-                raise ValueError(
-                    f"instance too large for {stage} {name!r}: {n} UAVs and {m} targets give "
-                    f"{size:,} {limit.what}, the documented limit is {limit.limit:,} "
-                    f"(see missionopt.limits){advice}")
+        for limit in LIMITS.get((stage, name), ()):
+            _check(limit, n, m, f"{stage} {name!r}")
+
+
+def _check(limit: SizeLimit, n: int, m: int, solver: str) -> None:
+    size = limit.measure(n, m)
+    if size > limit.limit:
+        advice = f"; {limit.advice}" if limit.advice else ""
+        raise ValueError(f"instance too large for {solver}: {n} UAVs and {m} targets give "
+                         f"{size:,} {limit.what}, the documented limit is {limit.limit:,} "
+                         f"(see missionopt.limits){advice}")
