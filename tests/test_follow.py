@@ -240,3 +240,13 @@ def test_follow_result_uses_a_given_scenario_and_rejects_bad_documents() -> None
         follow_result(broken)
     with pytest.raises(ValueError, match="unknown controller"):
         follow_result(doc, controller="lqr")
+
+
+def test_parallel_following_gives_the_same_tracks() -> None:
+    doc = _result_document(through_obstacle=False)
+    serial = follow_result(doc)
+    parallel = follow_result(doc, jobs=2)
+    for uav in ("A", "B"):
+        np.testing.assert_array_equal(serial.uavs[uav].track.rows(),
+                                      parallel.uavs[uav].track.rows())
+    assert parallel.summary_json()["targets"] == serial.summary_json()["targets"]

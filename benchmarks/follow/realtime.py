@@ -2,7 +2,8 @@
 
 Targets on the paper's Section 5.1 plan with the NMPC: max cross-track error < 1 m, simulated
 arrival spread per coalition < 0.1 s, real-time factor (simulated mission seconds per wall
-second, all UAVs simulated one after the other) above 10 on the project's 2-core machine.
+second, all UAVs simulated one after the other, or in two processes) above 10 on the
+project's 2-core machine.
 
     /work/venv/bin/python benchmarks/follow/realtime.py [RESULT.json] [--repeat 3]
 
@@ -25,11 +26,13 @@ from missionopt.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 
+# name: (controller factory, worker processes)
 SETTINGS = {
-    "nmpc 20 x 0.15 s (default)": lambda: NMPCController(),
-    "nmpc 25 x 0.10 s": lambda: NMPCController(horizon=25, dt=0.1),
-    "nmpc 15 x 0.20 s": lambda: NMPCController(horizon=15, dt=0.2),
-    "pure pursuit L = R_min": lambda: PurePursuitController(),
+    "nmpc 20 x 0.15 s (default)": (NMPCController, 1),
+    "nmpc default, 2 processes": (NMPCController, 2),
+    "nmpc 25 x 0.10 s": (lambda: NMPCController(horizon=25, dt=0.1), 1),
+    "nmpc 15 x 0.20 s": (lambda: NMPCController(horizon=15, dt=0.2), 1),
+    "pure pursuit L = R_min": (PurePursuitController, 1),
 }
 
 
@@ -47,8 +50,8 @@ def main() -> None:
         print(f"solved paper 5.1 in {time.perf_counter() - tic:.1f} s")
     print(f"{'controller':<28}{'xte max m':>10}{'spread ms':>10}{'arr err ms':>11}"
           f"{'sat %':>7}{'RTF wall':>9}{'RTF cpu':>8}  obstacle")
-    for name, make in SETTINGS.items():
-        runs = [follow_result(result, controller=make()) for _ in range(args.repeat)]
+    for name, (make, jobs) in SETTINGS.items():
+        runs = [follow_result(result, controller=make(), jobs=jobs) for _ in range(args.repeat)]
         best = min(runs, key=lambda r: r.wall_time)
         spread = best.max_spread
         error = best.max_arrival_error

@@ -142,6 +142,15 @@ class NMPCController:
                                      self.max_iter, self.tol)
         self._table: PathTable | None = None
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle the settings only; the CasADi solver is rebuilt on unpickling."""
+        return {f: getattr(self, f) for f in
+                ("horizon", "dt", "weights", "max_iter", "tol", "name")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.__post_init__()
+
     def start(self, table: PathTable, speed: float, omega_max: float) -> None:
         self._table, self._speed, self._omega_max = table, float(speed), float(omega_max)
         self._guess: FloatArray | None = None

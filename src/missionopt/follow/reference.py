@@ -23,6 +23,8 @@ FloatArray = NDArray[np.float64]
 
 # Rows per block in the windowed nearest-point search (bounds its memory use).
 _BLOCK = 2048
+# Coarse-pass spacing of the nearest-point search, in samples (2 m at the default ds).
+_COARSE_STRIDE = 8
 
 
 @dataclass(frozen=True)
@@ -99,24 +101,33 @@ class PathTable:
         """Nearest path point to each point, searched within ``s_guess +- window``.
 
         Returns (signed distance, arc length of the foot point, path heading there); the
-        distance is positive left of the path. The nearest sample is refined by projecting onto
-        the two sample intervals beside it, so the result is exact up to the chord error.
+        distance is positive left of the path. The window is scanned every 8 samples, the
+        samples around the best of those are scanned one by one, and the nearest sample is
+        refined by projecting onto the two sample intervals beside it (exact up to the chord
+        error for points nearer the path than its radius of curvature).
         """
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         guess = np.broadcast_to(np.asarray(s_guess, dtype=float), (len(pts),))
-        half = max(1, int(np.ceil(window / self.ds)))
-        offsets = np.arange(-half, half + 1)
         n = len(self.s)
+        # Coarse pass on every `stride`-th sample of the window, then a fine pass on the samples
+        # around the coarse winner (the window holds up to thousands of samples).
+        half = max(1, int(np.ceil(window / self.ds)))
+        stride = max(1, min(_COARSE_STRIDE, half))
+        coarse = np.arange(-half, half + 1, stride)
+        fine = np.arange(-stride, stride + 1)
         dist = np.empty(len(pts))
         foot_s = np.empty(len(pts))
         foot_heading = np.empty(len(pts))
         for lo in range(0, len(pts), _BLOCK):
             block = slice(lo, lo + _BLOCK)
             p = pts[block]
+            rows = np.arange(len(p))
             centre = np.clip(np.rint(guess[block] / self.ds).astype(np.int64), 0, n - 1)
-            cand = np.clip(centre[:, None] + offsets[None, :], 0, n - 1)
-            d2 = np.sum((self.xy[cand] - p[:, None, :]) ** 2, axis=2)
-            best = cand[np.arange(len(p)), np.argmin(d2, axis=1)]
+            best = centre
+            for offsets in (coarse, fine):
+                cand = np.clip(best[:, None] + offsets[None, :], 0, n - 1)
+                d2 = np.sum((self.xy[cand] - p[:, None, :]) ** 2, axis=2)
+                best = cand[rows, np.argmin(d2, axis=1)]
             d, fs, fh = self._refine(p, best)
             dist[block], foot_s[block], foot_heading[block] = d, fs, fh
         return dist, foot_s, foot_heading

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -281,26 +282,43 @@ def evaluate_track(uav_id: str, track: Track, legs: Sequence[Leg], world: World 
         obstacle_hit=hit, left_region=left)
 
 
+def _fly(job: tuple[Any, ...]) -> Track:
+    """One UAV's flight (a process-pool task)."""
+    paths, speed, radius, controller, initial_state, dt, tail = job
+    return simulate(paths, speed, radius, controller, initial_state=initial_state, dt=dt,
+                    tail=tail)
+
+
 def follow_legs(scenario: Scenario, legs: Mapping[str, Sequence[Leg]],
                 controller: str | Controller = "nmpc", *, dt: float = 0.05,
                 capture_radius: float = DEFAULT_CAPTURE_RADIUS,
-                tail: float = DEFAULT_TAIL) -> FollowReport:
-    """Fly every UAV of ``legs`` ({uav id: legs in flight order}) from its start pose at t = 0."""
+                tail: float = DEFAULT_TAIL, jobs: int = 1) -> FollowReport:
+    """Fly every UAV of ``legs`` ({uav id: legs in flight order}) from its start pose at t = 0.
+
+    The UAVs are independent: with ``jobs > 1`` they are flown in that many worker processes
+    (same results; the controller is pickled to each worker, an NMPC rebuilding its NLP there).
+    """
+    if jobs < 1:
+        raise ValueError(f"jobs must be at least 1, got {jobs}")
     ctrl = make_controller(controller)
     world = World.from_scenario(scenario, margin=0.0)
     unknown = sorted(set(legs) - {u.id for u in scenario.uavs})
     if unknown:
         raise ScenarioError("result", "paths", f"UAVs not in the scenario: {', '.join(unknown)}")
-    uavs: dict[str, UavFollow] = {}
+    flying = [(uav, list(legs[uav.id])) for uav in scenario.uavs if legs.get(uav.id)]
+    tasks = [([leg.path for leg in flight], uav.speed, uav.min_turn_radius, ctrl,
+              [*uav.position, uav.heading], dt, tail) for uav, flight in flying]
     tic, cpu = time.perf_counter(), time.process_time()
-    for uav in scenario.uavs:
-        flight = list(legs.get(uav.id, ()))
-        if not flight:
-            continue
-        track = simulate([leg.path for leg in flight], uav.speed, uav.min_turn_radius, ctrl,
-                         initial_state=[*uav.position, uav.heading], dt=dt, tail=tail)
-        uavs[uav.id] = evaluate_track(uav.id, track, flight, world, capture_radius)
-    wall, cpu = time.perf_counter() - tic, time.process_time() - cpu
+    if jobs > 1 and len(tasks) > 1:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
+            tracks = list(pool.map(_fly, tasks))
+        worker_cpu = sum(track.cpu_time for track in tracks)
+    else:
+        tracks = [_fly(task) for task in tasks]
+        worker_cpu = 0.0
+    uavs = {uav.id: evaluate_track(uav.id, track, flight, world, capture_radius)
+            for (uav, flight), track in zip(flying, tracks, strict=True)}
+    wall, cpu = time.perf_counter() - tic, time.process_time() - cpu + worker_cpu
     targets: dict[str, TargetFollow] = {}
     for target in scenario.targets:
         members = {u: f.arrivals[f.targets.index(target.id)]
