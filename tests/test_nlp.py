@@ -87,7 +87,7 @@ def test_forced_ipopt_failure_reports_and_falls_back_to_pso(scenario, world):
         [query], world, seed=5)[0]
     assert est.status == "fallback-pso"
     assert est.info["ipopt_status"] == "Maximum_Iterations_Exceeded"
-    assert [t["seed"] for t in est.info["tries"]] == ["geometric", "ph-pso"]
+    assert [t["seed"] for t in est.info["tries"]] == ["screened", "ph-pso"]
     pso = get_estimator("ph-pso", **pso_options).estimate_many([query], world, seed=5)[0]
     assert est.length == pytest.approx(pso.length)
     assert est.feasible == pso.feasible

@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from ..geometry.ph import PHPath, PHQuintic, hermite
 from ..geometry.world import CircleKeepOut, ConvexKeepOut
+from .shape import RATIO_BOUNDS
 
 FloatArray = NDArray[np.float64]
 Complex = tuple[ca.MX, ca.MX]
@@ -71,12 +72,16 @@ def _bernstein(degree: int, t: FloatArray) -> FloatArray:
 
 @dataclass(frozen=True)
 class Structure:
-    """What fixes the NLP's shape: segments, samples per segment, circles and convex pieces."""
+    """What fixes the NLP's shape: segments, samples per segment, circles, convex pieces and
+    region walls that get constraints."""
 
     segments: int
     samples: int
     circles: int
     pieces: int
+    walls: int = 0
+    curvature_samples: int = 16
+    corners: int = 0
 
 
 @dataclass
@@ -132,6 +137,15 @@ class PathSeed:
                             for k in range(self.segments)))
 
 
+def polygon_vertices(piece: ConvexKeepOut) -> FloatArray:
+    """Vertices of a convex piece: crossings of consecutive edge lines (rows are in ring
+    order, as ``World`` builds them)."""
+    a, b = piece.A, piece.b
+    prev = np.roll(np.arange(len(b)), 1)
+    return np.array([np.linalg.solve(np.vstack([a[i], a[j]]), [b[i], b[j]])
+                     for i, j in zip(prev, range(len(b)), strict=True)])
+
+
 def _wrap(a: FloatArray) -> FloatArray:
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
 
@@ -155,6 +169,7 @@ class PathBlock:
         self.structure = st = structure
         n, ns = st.segments, st.samples
         self.t_samples = np.linspace(0.0, 1.0, ns)
+        self.t_curvature = np.linspace(0.0, 1.0, st.curvature_samples)
         # Parameters (scaled frame).
         self.p_start = opti.parameter(2)
         self.p_goal = opti.parameter(2)
@@ -171,7 +186,11 @@ class PathBlock:
         self.p_circles = opti.parameter(3, max(st.circles, 1))
         self.p_plane_a = opti.parameter(2 * max(st.pieces, 1), n * ns)
         self.p_plane_b = opti.parameter(max(st.pieces, 1), n * ns)
-        self.p_region = opti.parameter(4)
+        nc = max(st.corners, 1)
+        self.p_corner_from = opti.parameter(nc, n * ns)  # one-hot rows: chord start sample
+        self.p_corner_to = opti.parameter(nc, n * ns)  # one-hot rows: chord end sample
+        self.p_corner = opti.parameter(3, nc)  # vertex x, y and side (+-1, 0 = inactive)
+        self.p_walls = opti.parameter(3, max(st.walls, 1))  # rows a_x, a_y, b: a.x >= b
         self.p_region_margin = opti.parameter()
         self.p_goal_range = opti.parameter(2)
         self.p_heading_range = opti.parameter(2, max(n - 1, 1))
@@ -207,9 +226,9 @@ class PathBlock:
         opti, st = self.opti, self.structure
         n = st.segments
         b5 = _bernstein(5, self.t_samples)
-        b2 = _bernstein(2, self.t_samples)
-        db = np.column_stack([-(1.0 - self.t_samples), 1.0 - 2.0 * self.t_samples,
-                              self.t_samples]) * 2.0  # d/dt of the quadratic Bernstein basis
+        b2 = _bernstein(2, self.t_curvature)
+        tc = self.t_curvature
+        db = np.column_stack([-(1.0 - tc), 1.0 - 2.0 * tc, tc]) * 2.0  # d/dt of the basis
         q2 = _bernstein(2, _GL_T)
         dq = np.column_stack([-(1.0 - _GL_T), 1.0 - 2.0 * _GL_T, _GL_T]) * 2.0
         self.segments: list[SegmentW] = []
@@ -295,10 +314,19 @@ class PathBlock:
         for j in range(st.pieces):
             ax, ay = self.p_plane_a[2 * j, :].T, self.p_plane_a[2 * j + 1, :].T
             opti.subject_to(ax * x + ay * y - self.p_plane_b[j, :].T >= infl)
+        # Polygon corners: the chord between the two samples passing a vertex keeps the vertex
+        # on the polygon's side (sampled constraints alone let a curve cut a sharp corner).
+        if st.corners:
+            ax, ay = ca.mtimes(self.p_corner_from, x), ca.mtimes(self.p_corner_from, y)
+            dx, dy = ca.mtimes(self.p_corner_to, x) - ax, ca.mtimes(self.p_corner_to, y) - ay
+            vx, vy, side = self.p_corner[0, :].T, self.p_corner[1, :].T, self.p_corner[2, :].T
+            cross = dx * (vy - ay) - dy * (vx - ax)
+            opti.subject_to(side * cross - side**2 * infl * ca.sqrt(dx**2 + dy**2 + 1e-12)
+                            >= 0)
         # Region walls with their own margin: the start may sit on a wall.
-        region, rm = self.p_region, self.p_region_margin
-        opti.subject_to(opti.bounded(region[0] + rm, x, region[2] - rm))
-        opti.subject_to(opti.bounded(region[1] + rm, y, region[3] - rm))
+        for j in range(st.walls):
+            wall = self.p_walls[:, j]
+            opti.subject_to(wall[0] * x + wall[1] * y - wall[2] >= self.p_region_margin)
         self.sample_x, self.sample_y = x, y
 
     def _add_bounds(self) -> None:
@@ -318,12 +346,13 @@ class PathBlock:
 
     def set_values(self, seed: PathSeed, frame: Frame, *, min_turn_radius: float,
                    keep_outs: list[CircleKeepOut | ConvexKeepOut],
-                   region: tuple[float, float, float, float] | None, inflation: float,
+                   walls: list[tuple[float, float, float]], inflation: float,
                    region_margin: float,
                    cost: tuple[float, float], goal_sector: tuple[float, float] | None,
                    kmax_factor: float = 1.0, waypoint_box: float | None = None,
                    sigma_min_fraction: float = 0.05) -> None:
-        """Parameters and initial guess from a seed (world units), in the scaled frame."""
+        """Parameters and initial guess from a seed (world units), in the scaled frame. ``walls``
+        are region walls (a_x, a_y, b) in world units, feasible where a . x >= b."""
         opti, st, s = self.opti, self.structure, frame.scale
         n = st.segments
         if seed.segments != n:
@@ -348,10 +377,11 @@ class PathBlock:
             opti.set_value(self.p_wp_centre, np.zeros((2, 1)))
             opti.set_value(self.p_wp_box, 0.0)
             opti.set_value(self.p_heading_range, np.zeros((2, 1)))
-        # Moduli relative to the chord, so they cannot run off to kilometres.
-        base = np.maximum(chords, 1e-6)
-        lo = np.minimum(0.05 * base[None, :].repeat(2, 0), 0.5 * mod.T)
-        hi = np.maximum(4.0 * base[None, :].repeat(2, 0), 2.0 * mod.T)
+        # Moduli relative to the seed chord (shape's RATIO_BOUNDS), so they cannot run off to
+        # kilometres; widened if the seed itself lies outside.
+        base = np.maximum(chords, 1e-6)[None, :].repeat(2, 0)
+        lo = np.minimum(RATIO_BOUNDS[0] * base, 0.9 * mod.T)
+        hi = np.maximum(RATIO_BOUNDS[1] * base, 1.1 * mod.T)
         opti.set_value(self.p_h_lo, lo)
         opti.set_value(self.p_h_hi, hi)
         opti.set_initial(self.v_moduli, mod.T)
@@ -379,11 +409,12 @@ class PathBlock:
             shift = 2.0 * np.pi * np.round((hd[-1] - 0.5 * (lo_g + hi_g)) / (2.0 * np.pi))
             opti.set_value(self.p_goal_range, [lo_g + shift, hi_g + shift])
         opti.set_initial(self.v_goal_heading, hd[-1])
-        if region is None:
-            big = 1e6
-            opti.set_value(self.p_region, [-big, -big, big, big])
-        else:
-            opti.set_value(self.p_region, frame.to_scaled(np.array(region).reshape(2, 2)).ravel())
+        if len(walls) != st.walls:
+            raise ValueError("wall count does not match the NLP structure")
+        wall_data = np.zeros((3, max(st.walls, 1)))
+        for j, (ax, ay, b) in enumerate(walls):
+            wall_data[:, j] = [ax, ay, (b - ax * frame.origin[0] - ay * frame.origin[1]) / s]
+        opti.set_value(self.p_walls, wall_data)
         self._set_keep_outs(seed, frame, keep_outs)
         opti.set_value(self.p_cost, cost)
 
@@ -408,6 +439,42 @@ class PathBlock:
             plane_b[j] = b_s[rows]
         self.opti.set_value(self.p_plane_a, plane_a)
         self.opti.set_value(self.p_plane_b, plane_b)
+        self._set_corners(samples, pieces, frame)
+
+    def _set_corners(self, samples: FloatArray, pieces: list[ConvexKeepOut],
+                     frame: Frame) -> None:
+        """For each polygon vertex, the seed chord passing it (the vertex projects inside the
+        chord) and the side of that chord where the polygon lies; inactive when none."""
+        st = self.structure
+        nc, total, ns = max(st.corners, 1), samples.shape[0], st.samples
+        start = np.zeros((nc, total))
+        end = np.zeros((nc, total))
+        data = np.zeros((3, nc))
+        verts = [(v, piece) for piece in pieces for v in polygon_vertices(piece)]
+        if len(verts) != st.corners:
+            raise ValueError("corner count does not match the NLP structure")
+        # Chords between consecutive samples of the same segment.
+        first = np.array([i for i in range(total - 1) if (i + 1) % ns])
+        a, d = samples[first], samples[first + 1] - samples[first]
+        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-24)
+        for k, (v_world, piece) in enumerate(verts):
+            v = frame.to_scaled(v_world)
+            u = np.einsum("ij,ij->i", v - a, d) / dd
+            inside = (u >= 0.0) & (u <= 1.0)
+            data[:2, k] = v
+            if not inside.any():
+                start[k, 0] = end[k, 0] = 1.0
+                continue
+            dist = np.abs(d[:, 0] * (v[1] - a[:, 1]) - d[:, 1] * (v[0] - a[:, 0])) / np.sqrt(dd)
+            j = int(np.flatnonzero(inside)[np.argmin(dist[inside])])
+            i = int(first[j])
+            start[k, i], end[k, i + 1] = 1.0, 1.0
+            centre = frame.to_scaled(np.mean(polygon_vertices(piece), axis=0))
+            cross = d[j, 0] * (centre[1] - a[j, 1]) - d[j, 1] * (centre[0] - a[j, 0])
+            data[2, k] = 1.0 if cross >= 0.0 else -1.0
+        self.opti.set_value(self.p_corner_from, start)
+        self.opti.set_value(self.p_corner_to, end)
+        self.opti.set_value(self.p_corner, data)
 
     def seed_samples(self, seed: PathSeed) -> FloatArray:
         """World points of the seed at the NLP's sample parameters, segment by segment."""

@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from ..geometry.ph import PHPath
-from ..geometry.world import CircleKeepOut, ConvexKeepOut, NoPathError, World
+from ..geometry.world import CircleKeepOut, ConvexKeepOut, NoPathError, World, sample_path
 from .base import (
     CoalitionPlan,
     LegEstimate,
@@ -47,6 +47,15 @@ CHECK_SPACING = 1.0
 # Inflation (m) of the sampled obstacle constraints before any tightening: the strict check's
 # spacing / 2 plus a buffer for what the NLP samples miss between them.
 BASE_INFLATION = 1.5
+# Target spacing (m) of the NLP's samples along the longest segment.
+SAMPLE_SPACING = 40.0
+# Obstacles within max(REACH_FRACTION * seed length, REACH_RADII * R_min) of the seed, and
+# region walls within WALL_REACH * R_min, get NLP constraints.
+REACH_FRACTION = 0.15
+REACH_RADII = 3.0
+WALL_REACH = 2.0
+# Random decision vectors screened (with shape's default seeds) for the warm start.
+SCREEN_COUNT = 61
 
 
 @dataclass
@@ -65,14 +74,16 @@ class Check:
 
 
 def check_path(path: PHPath, world: World, min_turn_radius: float) -> Check:
-    """Exact curvature, join jumps and strict 1 m clearance of ``path``."""
+    """Exact curvature, join jumps and strict 1 m clearance of ``path`` (one sampling pass:
+    every sample outside the obstacles and the region, and at least spacing / 2 clear)."""
     kmax = path.max_curvature()
     jumps = path.curvature_jumps()
     jump = float(np.max(jumps)) if jumps.size else 0.0
     flyable = (kmax <= (1.0 + CURVATURE_RTOL) / min_turn_radius
                and jump <= JUMP_TOL / min_turn_radius)
-    clear = world.path_clear(path, spacing=CHECK_SPACING, strict=True)
-    clearance = world.path_clearance(path, spacing=CHECK_SPACING) if world.obstacles else math.inf
+    samples = sample_path(path, CHECK_SPACING)
+    clearance = float(np.min(world.clearance(samples))) if world.obstacles else math.inf
+    clear = not world.collides(samples).any() and clearance >= 0.5 * CHECK_SPACING
     return Check(kmax, jump, clear, clearance, flyable)
 
 
@@ -107,15 +118,50 @@ def geometric_seed(spec: LegSpec, world: World) -> PathSeed:
     return PathSeed.from_path(group.decode(group.seeds()[0, 0]))
 
 
+def screened_seed(spec: LegSpec, world: World, rng: np.random.Generator,
+                  count: int = SCREEN_COUNT) -> PathSeed:
+    """The best of shape's default seeds and ``count`` random decision vectors by the PSO
+    fitness (one batched evaluation): a cheap global look that picks the turning side and
+    Hermite branches IPOPT then refines locally."""
+    group = LegGroup([spec], world)
+    lower, upper = group.bounds()
+    candidates = np.concatenate([group.seeds()[0],
+                                 rng.uniform(lower[0], upper[0], size=(count, group.dim))])
+    fitness = group.evaluate(candidates[None]).fitness[0]
+    return PathSeed.from_path(group.decode(candidates[int(np.argmin(fitness))]))
+
+
 def _relevant_keep_outs(world: World, samples: FloatArray, reach: float) -> list[KeepOut]:
     """Keep-out pieces within ``reach`` of the seed's samples (the others cannot be met by a
     local solve; the final check covers every obstacle anyway)."""
     return [k for k in world.keep_out_constraints() if np.min(k.separation(samples)) < reach]
 
 
-def _samples_for(seed: PathSeed, spacing: float = 30.0) -> int:
+def _reach(seed: PathSeed, min_turn_radius: float) -> float:
+    """Distance from the seed within which obstacles get constraints (the others are checked
+    afterwards and added in the next round if the answer comes close)."""
+    return max(REACH_FRACTION * seed.path().length(), REACH_RADII * min_turn_radius)
+
+
+def _corner_count(keep: list[KeepOut]) -> int:
+    return sum(len(k.b) for k in keep if isinstance(k, ConvexKeepOut))
+
+
+def _relevant_walls(world: World, samples: FloatArray,
+                    reach: float) -> list[tuple[float, float, float]]:
+    """Region walls (a_x, a_y, b), feasible where a . x >= b, within ``reach`` of the seed."""
+    if world.region is None:
+        return []
+    xmin, ymin, xmax, ymax = world.region
+    walls = [(1.0, 0.0, xmin), (0.0, 1.0, ymin), (-1.0, 0.0, -xmax), (0.0, -1.0, -ymax)]
+    return [w for w in walls if np.min(samples @ np.array(w[:2]) - w[2]) < reach]
+
+
+def _samples_for(seed: PathSeed, spacing: float = SAMPLE_SPACING) -> int:
+    """Samples per segment: 16, 24, 32 or 48, so the longest segment is sampled about every
+    ``spacing`` metres where possible."""
     longest = float(np.max(seed.path().segment_lengths()))
-    return int(16 * min(4, max(1, math.ceil(longest / spacing / 16))))
+    return int(8 * min(6, max(2, math.ceil(longest / spacing / 8))))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -127,7 +173,11 @@ def _ipopt_options(max_iter: int, max_wall_time: float, tol: float) -> tuple[dic
     return ({"expand": True, "print_time": False, "error_on_fail": False},
             {"print_level": 0, "sb": "yes", "max_iter": max_iter, "max_wall_time": max_wall_time,
              "tol": tol, "constr_viol_tol": 1e-10, "acceptable_tol": 1e-6,
-             "acceptable_constr_viol_tol": 1e-9, "mu_strategy": "adaptive"})
+             "acceptable_constr_viol_tol": 1e-9,
+             # Warm starts are close to the answer: start with a small barrier and keep the
+             # initial point (fewer iterations than the adaptive default in our trials).
+             "mu_strategy": "monotone", "mu_init": 1e-4, "bound_push": 1e-6,
+             "bound_frac": 1e-6})
 
 
 @dataclass
@@ -185,19 +235,22 @@ class _LegSolver:
         frame = Frame(np.asarray(query.start, float), ref_length)
         cost = cost_multipliers(query, ref_length, ref_length, length_before)
         samples = _samples_for(seed)
-        reach = max(0.3 * seed.path().length(), 4.0 * query.min_turn_radius)
+        reach = _reach(seed, query.min_turn_radius)
         inflation, kfac = BASE_INFLATION, 1.0
         status, iters, last = "not-solved", 0, None
+        retries: list[str] = []
         for rounds in range(1, self.max_rounds + 1):
             seed_pts = np.vstack([s.point(np.linspace(0, 1, samples)) for s in
                                   seed.path().segments])
             keep = _relevant_keep_outs(world, seed_pts, reach)
+            walls = _relevant_walls(world, seed_pts, WALL_REACH * query.min_turn_radius)
             circles = sum(isinstance(k, CircleKeepOut) for k in keep)
-            structure = Structure(seed.segments, samples, circles, len(keep) - circles)
+            structure = Structure(seed.segments, samples, circles, len(keep) - circles,
+                                  len(walls), corners=_corner_count(keep))
             prob = self.problem(structure, target_length is not None)
             prob.block.set_values(
                 seed, frame, min_turn_radius=query.min_turn_radius, keep_outs=keep,
-                region=world.region, inflation=inflation,
+                walls=walls, inflation=inflation,
                 region_margin=inflation - BASE_INFLATION, cost=cost,
                 goal_sector=query.goal_sector, kmax_factor=kfac)
             if prob.length_target is not None:
@@ -205,7 +258,7 @@ class _LegSolver:
             status, it = _solve(prob.opti)
             iters += it
             if status not in _ACCEPTED:
-                return _LegResult(last, status, iters, rounds)
+                return _LegResult(last, status, iters, rounds, info={"retries": retries})
             try:
                 path = prob.block.extract(frame, prob.opti)
             except ValueError as exc:  # a degenerate join: treat as a failed solve
@@ -214,13 +267,16 @@ class _LegSolver:
             last = path
             if check.ok:
                 return _LegResult(path, "optimal", iters, rounds, check,
-                                  {"inflation": inflation, "kmax_factor": kfac})
+                                  {"inflation": inflation, "kmax_factor": kfac,
+                                   "retries": retries})
             # Tighten what failed and warm-start from the current answer.
             bound = 1.0 / query.min_turn_radius
             if check.max_curvature > bound * (1.0 + CURVATURE_RTOL):
                 kfac *= (bound / check.max_curvature) * (1.0 - 1e-5)
+                retries.append(f"curvature {check.max_curvature * query.min_turn_radius:.6f}")
             if not check.clear:
                 inflation += max(1.0, CHECK_SPACING - check.clearance)
+                retries.append(f"clearance {check.clearance:.3f}")
             seed = PathSeed.from_path(path)
         return _LegResult(None, "unverified", iters, self.max_rounds, check)
 
@@ -263,10 +319,11 @@ class PHIpoptEstimator:
                 out[k] = LegEstimate(length=math.inf, feasible=False, status="no-path",
                                      info={"message": str(error)})
                 continue
-            result = self._solver.solve(query, world, geometric_seed(spec, world),
+            rng = np.random.default_rng(seeds[k])
+            result = self._solver.solve(query, world, screened_seed(spec, world, rng),
                                         spec.ref_length)
             info = {"ref_length": spec.ref_length, "runtime": time.perf_counter() - start,
-                    "tries": [{"seed": "geometric", "status": result.status,
+                    "tries": [{"seed": "screened", "status": result.status,
                                "iter": result.iterations, "rounds": result.rounds}]}
             if result.status == "optimal":
                 out[k] = _estimate(result, query, spec.ref_length, info)
@@ -523,15 +580,17 @@ class IpoptCoalitionPlanner:
             frame = Frame(np.asarray(c.state.position, float), c.spec.ref_length)
             samples = _samples_for(seed)
             pts = np.vstack([s.point(np.linspace(0, 1, samples)) for s in seed.path().segments])
-            reach = max(0.3 * seed.path().length(), 4.0 * c.state.min_turn_radius)
+            reach = _reach(seed, c.state.min_turn_radius)
             keep = _relevant_keep_outs(world, pts, reach)
+            walls = _relevant_walls(world, pts, WALL_REACH * c.state.min_turn_radius)
             circles = sum(isinstance(k, CircleKeepOut) for k in keep)
             block = PathBlock(opti, Structure(seed.segments, samples, circles,
-                                              len(keep) - circles))
+                                              len(keep) - circles, len(walls),
+                                              corners=_corner_count(keep)))
             info = c.result.info
             inflation = float(info.get("inflation", BASE_INFLATION))
             block.set_values(seed, frame, min_turn_radius=c.state.min_turn_radius,
-                             keep_outs=keep, region=world.region, inflation=inflation,
+                             keep_outs=keep, walls=walls, inflation=inflation,
                              region_margin=inflation - BASE_INFLATION,
                              cost=cost_multipliers(c.query, c.spec.ref_length, frame.scale,
                                                    c.state.length_before),
