@@ -114,7 +114,7 @@ def _build_solver(horizon: int, dt: float, weights: NMPCWeights, max_iter: int,
         "ipopt.max_iter": max_iter,
         "ipopt.tol": tol,
         "ipopt.warm_start_init_point": "yes",
-        "ipopt.mu_init": 1e-3,
+        "ipopt.mu_init": 1e-5,
     }
     return ca.nlpsol("nmpc", "ipopt", nlp, options)
 
@@ -123,8 +123,8 @@ def _build_solver(horizon: int, dt: float, weights: NMPCWeights, max_iter: int,
 class NMPCController:
     """Time-indexed NMPC tracking (module doc). ``dt`` is the control interval; the horizon
     covers ``horizon * dt`` seconds (default 20 x 0.15 s = 3 s, 150 m at 50 m/s). ``tol`` is
-    IPOPT's; 1e-4 costs about two iterations per warm-started solve and moves the track by
-    well under a millimetre against 1e-6."""
+    IPOPT's; with mu_init 1e-5 a warm-started solve takes about one iteration, and the track
+    moves by well under a millimetre against tol 1e-6."""
 
     horizon: int = 20
     dt: float = 0.15
