@@ -2,27 +2,33 @@
 
 1. *Natural paths.* Each member's own best path to the target (the ph-pso problem, with
    J_length = (L_before + L) / (L_before + L_ref), Eq. 29) gives its earliest arrival
-   t_i = (L_before_i + L_i) / V_i.
-2. *Reachable lengths.* The latest natural arrival T is the first reference. A member that must
-   fly more than ``lengthen_threshold`` (relative) beyond its natural path gets an *excursion
-   node* off its first chord (see :mod:`.shape`): the path detours through it, every segment
-   still a PH quintic under the curvature bound. Its reach is set so that the reachable
-   interval [L_i, ~2 reach + chord] contains the needed V_i T - L_before_i; so the intervals of
-   all members overlap at T before the cooperative search starts.
-3. *CPSO.* One sub-swarm per member (Eq. 27). Each iteration every sub-swarm's global best is
-   its representative; the representative arriving last is the reference p_ref, and every
-   particle of the other sub-swarms pays Eq. 31's penalty 100 |L_ij - L_ref|^2 in the cost's
-   own units: the length gap V_i t_ref - (L_before_i + L_ij), in metres of flight at the
-   member's speed, divided by the member's J_length scale L_before_i + L_ref,i. Personal bests
-   are rescored whenever the reference changes.
-4. *Exact refinement.* Lengths are closed-form, so each non-reference member's arrival is then
-   matched to the reference by a 1-D search: the excursion offset d (or, without an excursion,
-   a common scale of its moduli) is scanned for a feasible bracket of the needed length and
-   bisected to 1e-9 relative. Candidates are checked with the exact curvature maximum and the
-   sampled clearance rule of :mod:`.shape`; the final paths are re-checked at 1 m spacing.
+   t_i = (L_before_i + L_i) / V_i. A member cannot arrive earlier than that, so the member
+   arriving last is the reference and T = max t_i is the earliest common arrival: member i must
+   fly L*_i = V_i T - L_before_i >= L_i.
+2. *Reachable lengths.* Every member's reachable interval is [L_i, large), reached
+   continuously by three mechanisms tried in order, each a 1-D family of decision vectors that
+   starts at a feasible path and is scanned for a feasible bracket of L*_i, then bisected
+   (to 1e-9 relative) on exact lengths with exact curvature and sampled clearance checks:
+   (a) in place, through the natural path: a common scale of the moduli, the waypoint offsets,
+   the waypoint and arrival headings (a gentle bend, enough for a few per cent);
+   (b) a detour through an *excursion node* off the first chord (see :mod:`.shape`) with reach
+   ``extra / 2 + chord + 2 R_min``: the detour, or a loop when E is far out, is made of PH
+   quintics under the curvature bound. Its vectors come from the cooperative phase (3);
+   the families run from the best candidates towards candidates on the other side of L*_i and
+   along the excursion offset, position and moduli;
+   (c) the same with twice the reach and a fresh sub-swarm when (b) found no bracket.
+   Only when all three fail is the member reported unreachable, with the longest flyable path
+   found: its interval then ends below T and the coalition cannot be synchronised.
+3. *CPSO.* The members needing (b) get one sub-swarm each (Eq. 27), the reference's
+   representative is its natural path, and every particle pays Eq. 31's penalty
+   100 |L_ij - L*_i|^2 with the gap measured in units of the member's R_min (so a gap of a few
+   metres still matters against the dimensionless Eq. 25 cost). Sub-swarms of members with
+   the same layout run as one batched swarm; the final personal bests are re-checked exactly
+   and feed step 2's families.
 
 The plan is ``synchronised`` when the arrival spread is within ``sync_tolerance`` seconds, and
-``feasible`` when every path passes the exact checks; otherwise ``message`` says why.
+``feasible`` when every path passes the exact checks (curvature exactly, clearance at 1 m);
+otherwise ``message`` says why.
 """
 
 from __future__ import annotations
@@ -35,33 +41,41 @@ from typing import Any
 
 import numpy as np
 
-from ..geometry import NoPathError, PHPath, World
+from ..geometry import NoPathError, World
 from .base import CoalitionPlan, LegQuery, MemberState, register_planner, spawn_seeds
 from .estimators import solve_specs
-from .pso import PSOOptions, Swarm
-from .shape import PENALTY, LegGroup, check_path, leg_spec
+from .pso import PSOOptions, minimize
+from .shape import PENALTY, LegGroup, LegSpec, check_path, leg_spec
+
+# Relative length tolerance of the bisection (about 1e-8 s on a 2 km leg at 50 m/s).
+_LENGTH_RTOL = 1e-9
+# Points scanned along one 1-D family before bisecting.
+_SCAN_POINTS = 33
+# Candidates used as family anchors, and partners per anchor on the other side of L*.
+_ANCHORS = 4
+_PARTNERS = 6
 
 
 @dataclass
-class _Member:
-    state: MemberState
+class _Leg:
+    """A member's chosen path: its group (layout), decision vector and how it was found."""
+
     group: LegGroup
-    swarm: Swarm
-    pbest_raw: np.ndarray
-    pbest_len: np.ndarray
-    scale: float
+    x: np.ndarray
+    mechanism: str
+    reached: bool
+    longest: float
 
 
 @dataclass
 class CPSOPlanner:
     """Options: sub-swarm ``population`` and ``iterations`` of the cooperative phase,
-    ``natural_iterations`` for the natural paths, ``lengthen_threshold``, ``sync_tolerance``
-    (seconds) and ``samples_per_segment`` of the clearance rule."""
+    ``natural_iterations`` for the natural paths, ``sync_tolerance`` (seconds) and
+    ``samples_per_segment`` of the clearance rule."""
 
     population: int = 50
     iterations: int = 150
     natural_iterations: int = 100
-    lengthen_threshold: float = 0.03
     sync_tolerance: float = 0.02
     samples_per_segment: int = 32
     name: str = "cpso"
@@ -87,130 +101,122 @@ class CPSOPlanner:
                                          iterations=self.natural_iterations,
                                          stall_iterations=15),
                               self.samples_per_segment)
-        arrival = [(m.length_before + e.length) / m.speed for m, e in zip(members, natural,
-                                                                          strict=True)]
-        t_ref = max(arrival)
-        crew: list[_Member] = []
-        for k, (m, spec, est) in enumerate(zip(members, specs, natural, strict=True)):
-            needed = m.speed * t_ref - m.length_before
-            extra = needed - est.length
-            if extra > self.lengthen_threshold * est.length:
-                reach = 0.5 * extra + math.dist(spec.start, spec.goal) + 2.0 * m.min_turn_radius
-                spec = replace(spec, excursion_reach=reach)
-                group = LegGroup([spec], world, self.samples_per_segment)
-                start = group.seeds()
+        legs = [_Leg(LegGroup([e.info["spec"]], world, self.samples_per_segment),
+                     e.info["x"], "natural", True, e.length) for e in natural]
+        if not all(e.feasible for e in natural):
+            bad = [m.uav for m, e in zip(members, natural, strict=True) if not e.feasible]
+            return self._report(target, members, legs, f"no flyable path for UAVs {bad}",
+                                world, time.perf_counter() - t0)
+        t_ref = max((m.length_before + e.length) / m.speed
+                    for m, e in zip(members, natural, strict=True))
+        needed = [m.speed * t_ref - m.length_before for m in members]
+
+        detour: list[int] = []
+        for k, (leg, est, want) in enumerate(zip(legs, natural, needed, strict=True)):
+            if want - est.length <= _LENGTH_RTOL * want:
+                continue
+            x = _match(leg.group, leg.x[None], want, _knob_ends)
+            if x is not None:
+                legs[k] = replace(leg, x=x, mechanism="in-place")
             else:
-                group = LegGroup([spec], world, self.samples_per_segment)
-                start = np.concatenate([est.info["x"][None, None], group.seeds()], axis=1)
-            lower, upper = group.bounds()
-            options = PSOOptions(population=self.population, iterations=self.iterations)
-            swarm = Swarm(lower, upper, np.random.default_rng(seeds[len(members) + k]), options,
-                          start)
-            crew.append(_Member(m, group, swarm, np.full(self.population, np.inf),
-                                np.zeros(self.population), spec.length_before + spec.ref_length))
-        self._cooperate(crew, t0, time_limit)
-        paths, xs = self._finish(crew)
-        refined, note = self._refine(crew, xs)
-        return self._report(target, crew, refined, note, world, paths,
+                detour.append(k)
+
+        cpso_lengths: dict[int, float] = {}
+        for attempt, widen in enumerate((1.0, 2.0)):
+            if not detour or (attempt and _late(t0, time_limit)):
+                break
+            reaches = [widen * (0.5 * (needed[k] - natural[k].length)
+                                + math.dist(specs[k].start, specs[k].goal)
+                                + 2.0 * members[k].min_turn_radius) for k in detour]
+            found = self._cooperate([replace(specs[k], excursion_reach=r)
+                                     for k, r in zip(detour, reaches, strict=True)],
+                                    [needed[k] for k in detour],
+                                    [seeds[(attempt + 1) * len(members) + k] for k in detour],
+                                    world, t0, time_limit)
+            still = []
+            for k, (group, candidates, best) in zip(detour, found, strict=True):
+                cpso_lengths[members[k].uav] = best
+                x = _match(group, candidates, needed[k], _excursion_ends)
+                if x is not None:
+                    legs[k] = _Leg(group, x, "excursion", True, needed[k])
+                    continue
+                # Keep the longest flyable path found, so that the spread says how far off.
+                best = _longest(group, candidates)
+                if best is not None and best[1] > legs[k].longest:
+                    legs[k] = _Leg(group, best[0], "excursion", False, best[1])
+                else:
+                    legs[k] = replace(legs[k], reached=False)
+                still.append(k)
+            detour = still
+
+        notes = [f"UAV {members[k].uav}: no flyable path of length {needed[k]:.1f} m found "
+                 f"(longest {legs[k].longest:.1f} m): its reachable lengths end before the "
+                 f"coalition's earliest common arrival {t_ref:.3f} s"
+                 for k in detour]
+        plan = self._report(target, members, legs, "; ".join(notes), world,
                             time.perf_counter() - t0)
+        plan.info["cpso_lengths"] = cpso_lengths
+        plan.info["natural_lengths"] = {m.uav: e.length
+                                        for m, e in zip(members, natural, strict=True)}
+        return plan
 
     # ------------------------------------------------------------------ CPSO phase
 
-    def _penalties(self, crew: Sequence[_Member], lengths: Sequence[np.ndarray],
-                   ref: int) -> list[np.ndarray]:
-        t_ref = (crew[ref].state.length_before + crew[ref].pbest_len[
-            np.argmin(crew[ref].pbest_raw)]) / crew[ref].state.speed
-        out = []
-        for i, (c, length) in enumerate(zip(crew, lengths, strict=True)):
-            if i == ref:
-                out.append(np.zeros_like(length))
-                continue
-            gap = c.state.speed * t_ref - (c.state.length_before + length)
-            out.append(PENALTY * (gap / c.scale) ** 2)
-        return out
+    def _cooperate(self, specs: Sequence[LegSpec], needed: Sequence[float],
+                   seeds: Sequence[int], world: World, t0: float, time_limit: float | None
+                   ) -> list[tuple[LegGroup, np.ndarray, float]]:
+        """One sub-swarm per spec against the reference's arrival (Eq. 31 penalty); members
+        of one layout share a batched swarm. Per spec: its one-leg group, the exactly
+        feasible final personal bests sorted by penalised fitness (or all of them by
+        violation when none is feasible), and the best length."""
+        out: list[tuple[LegGroup, np.ndarray, float] | None] = [None] * len(specs)
+        by_layout: dict[tuple[int, bool, bool], list[int]] = {}
+        for k, spec in enumerate(specs):
+            by_layout.setdefault(spec.layout, []).append(k)
+        left = None if time_limit is None else max(time_limit - (time.perf_counter() - t0),
+                                                   0.1 * time_limit)
+        options = PSOOptions(population=self.population, iterations=self.iterations,
+                             time_limit=left)
+        for chunk in by_layout.values():
+            group = LegGroup([specs[k] for k in chunk], world, self.samples_per_segment)
+            target = np.array([needed[k] for k in chunk])
+            scale = group.r_min
 
-    def _reference(self, crew: Sequence[_Member]) -> int:
-        times = [(c.state.length_before + c.pbest_len[np.argmin(c.pbest_raw)]) / c.state.speed
-                 for c in crew]
-        return int(np.argmax(times))
+            def objective(x: np.ndarray, index: np.ndarray, group: LegGroup = group,
+                          target: np.ndarray = target, scale: np.ndarray = scale
+                          ) -> np.ndarray:
+                ev = group.evaluate(x, index)
+                gap = (ev.length - target[index][:, None]) / scale[index][:, None]
+                return ev.fitness + PENALTY * gap**2
 
-    def _cooperate(self, crew: Sequence[_Member], t0: float, time_limit: float | None) -> None:
-        one = np.array([0])
-        for it in range(self.iterations + 1):
-            if time_limit is not None and time.perf_counter() - t0 > time_limit:
-                break
-            evals = [c.group.evaluate(c.swarm.x, one) for c in crew]
-            if it == 0:
-                for c, ev in zip(crew, evals, strict=True):
-                    c.pbest_raw, c.pbest_len = ev.fitness[0].copy(), ev.length[0].copy()
-                    c.swarm.pbest_x[0] = c.swarm.x[0]
-            ref = self._reference(crew)
-            pen_now = self._penalties(crew, [ev.length[0] for ev in evals], ref)
-            pen_best = self._penalties(crew, [c.pbest_len for c in crew], ref)
-            for c, ev, pn, pb in zip(crew, evals, pen_now, pen_best, strict=True):
-                now = ev.fitness[0] + pn
-                best = c.pbest_raw + pb
-                take = now < best
-                c.pbest_raw = np.where(take, ev.fitness[0], c.pbest_raw)
-                c.pbest_len = np.where(take, ev.length[0], c.pbest_len)
-                c.swarm.pbest_x[0] = np.where(take[:, None], c.swarm.x[0], c.swarm.pbest_x[0])
-                c.swarm.pbest_f[0] = np.minimum(now, best)
-                c.swarm.refresh_gbest(one)
-                if it < self.iterations:
-                    c.swarm.step(one)
+            lower, upper = group.bounds()
+            result = minimize(objective, lower, upper,
+                              [np.random.default_rng(seeds[k]) for k in chunk], options,
+                              _detour_seeds(group, target))
+            for p, k in enumerate(chunk):
+                single = LegGroup([specs[k]], world, self.samples_per_segment)
+                cand = result.pbest_x[p]
+                ev = single.evaluate(cand[None], exact=True)
+                gap = (ev.length[0] - needed[k]) / specs[k].min_turn_radius
+                score = ev.fitness[0] + PENALTY * gap**2
+                ok = ev.feasible[0]
+                order = (np.flatnonzero(ok)[np.argsort(score[ok])] if ok.any()
+                         else np.argsort(ev.violation[0]))
+                out[k] = (single, cand[order], float(ev.length[0, order[0]]))
+        return [o for o in out if o is not None]
 
-    def _finish(self, crew: Sequence[_Member]) -> tuple[list[PHPath], list[np.ndarray]]:
-        """Per member the best exactly-feasible personal best under the final penalty."""
-        ref = self._reference(crew)
-        evals = [c.group.evaluate(c.swarm.pbest_x, np.array([0]), exact=True) for c in crew]
-        pens = self._penalties(crew, [ev.length[0] for ev in evals], ref)
-        xs = []
-        for c, ev, pen in zip(crew, evals, pens, strict=True):
-            score = np.where(ev.feasible[0], ev.fitness[0] + pen, np.inf)
-            best = int(np.argmin(score)) if np.isfinite(score).any() else int(
-                np.argmin(ev.violation[0]))
-            xs.append(c.swarm.pbest_x[0, best].copy())
-        return [c.group.decode(x) for c, x in zip(crew, xs, strict=True)], xs
+    # ------------------------------------------------------------------ report
 
-    # ------------------------------------------------------------------ exact refinement
-
-    def _refine(self, crew: Sequence[_Member], xs: list[np.ndarray]
-                ) -> tuple[list[np.ndarray], str]:
-        lengths = [float(c.group.evaluate(x[None, None]).length[0, 0])
-                   for c, x in zip(crew, xs, strict=True)]
-        times = [(c.state.length_before + L) / c.state.speed
-                 for c, L in zip(crew, lengths, strict=True)]
-        ref = int(np.argmax(times))
-        t_ref = times[ref]
-        notes = []
-        out = list(xs)
-        for i, c in enumerate(crew):
-            if i == ref:
-                continue
-            needed = c.state.speed * t_ref - c.state.length_before
-            found = None
-            for knob in _knobs(c.group, xs[i]):
-                found = _match_length(c.group, knob, needed)
-                if found is not None:
-                    break
-            if found is None:
-                notes.append(f"UAV {c.state.uav}: no flyable path of length {needed:.1f} m")
-            else:
-                out[i] = found
-        return out, "; ".join(notes)
-
-    def _report(self, target: int, crew: Sequence[_Member], xs: Sequence[np.ndarray],
-                note: str, world: World, cpso_paths: Sequence[PHPath],
-                runtime: float) -> CoalitionPlan:
+    def _report(self, target: int, members: Sequence[MemberState], legs: Sequence[_Leg],
+                note: str, world: World, runtime: float) -> CoalitionPlan:
         paths, lengths, times, headings, checks = {}, {}, {}, {}, {}
-        for c, x in zip(crew, xs, strict=True):
-            path = c.group.decode(x)
-            uav = c.state.uav
-            paths[uav] = path
-            lengths[uav] = path.length()
-            times[uav] = (c.state.length_before + lengths[uav]) / c.state.speed
-            headings[uav] = path.end_pose()[2]
-            checks[uav] = check_path(path, world, c.state.min_turn_radius)
+        for m, leg in zip(members, legs, strict=True):
+            path = leg.group.decode(leg.x)
+            paths[m.uav] = path
+            lengths[m.uav] = path.length()
+            times[m.uav] = (m.length_before + lengths[m.uav]) / m.speed
+            headings[m.uav] = path.end_pose()[2]
+            checks[m.uav] = check_path(path, world, m.min_turn_radius)
         spread = max(times.values()) - min(times.values())
         feasible = all(ch.ok for ch in checks.values())
         synchronised = spread <= self.sync_tolerance
@@ -222,61 +228,150 @@ class CPSOPlanner:
             messages.append(f"arrival spread {spread:.3f} s exceeds {self.sync_tolerance} s")
         status = ("synchronised" if synchronised and feasible
                   else "infeasible" if not feasible else "unsynchronised")
-        info: dict[str, Any] = {"checks": checks, "runtime": runtime,
-                                "cpso_lengths": {c.state.uav: p.length()
-                                                 for c, p in zip(crew, cpso_paths, strict=True)},
-                                "excursion": {c.state.uav: bool(c.group.n_excursion)
-                                              for c in crew}}
+        info: dict[str, Any] = {
+            "checks": checks, "runtime": runtime,
+            "mechanism": {m.uav: leg.mechanism for m, leg in zip(members, legs, strict=True)},
+            "excursion": {m.uav: bool(leg.group.n_excursion)
+                          for m, leg in zip(members, legs, strict=True)},
+        }
         return CoalitionPlan(target, paths, lengths, times, headings, spread, feasible,
                              synchronised, status, "; ".join(messages), info)
 
 
-def _knobs(group: LegGroup, x: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """1-D families x(s) for the refinement: (grid of vectors (n, dim), parameter grid)."""
-    lower, upper = group.bounds()
-    lo, hi = lower[0], upper[0]
-    families = []
-    if group.n_excursion:
-        k = group.excursion_slice.start + 1
-        sign = 1.0 if x[k] >= 0 else -1.0
-        d = np.linspace(0.0, hi[k], 257) * sign
-        grid = np.repeat(x[None], d.size, axis=0)
-        grid[:, k] = d
-        families.append((grid, d))
-    scale = np.linspace(0.3, 3.0, 257)
-    grid = np.repeat(x[None], scale.size, axis=0)
-    grid[:, group.ratio_slice] = np.clip(x[group.ratio_slice] * scale[:, None],
-                                         lo[group.ratio_slice], hi[group.ratio_slice])
-    families.append((grid, scale))
-    return families
+def _detour_seeds(group: LegGroup, needed: np.ndarray) -> np.ndarray:
+    """The layout's generic seeds plus symmetric detours sized to the needed length: E at
+    u on the first chord (length c) with offset d makes the first chord's two legs about
+    sqrt((u c)^2 + d^2) + sqrt(((1 - u) c)^2 + d^2) = c + extra, solved for d at u = 1/2."""
+    base = group.seeds()
+    x0 = base[:, 0]
+    nodes = group.nodes(x0[:, None], np.arange(len(group)))[:, 0]
+    first = nodes[:, 2] - nodes[:, 0]  # start to the node after E
+    chord = np.abs(first)
+    rest = np.abs(np.diff(nodes[:, 2:], axis=-1)).sum(axis=-1)
+    extra = np.maximum(needed - chord - rest, 0.0)
+    d = np.minimum(0.5 * np.sqrt(np.maximum((chord + extra) ** 2 - chord**2, 0.0)),
+                   group.reach)
+    rows = []
+    for side in (1.0, -1.0):
+        for u in (0.5, 0.3, 0.7):
+            x = x0.copy()
+            x[:, group.excursion_slice.start] = u
+            x[:, group.excursion_slice.start + 1] = side * d
+            rows.append(x)
+    return np.concatenate([np.stack(rows, axis=1), base], axis=1)
 
 
-def _match_length(group: LegGroup, knob: tuple[np.ndarray, np.ndarray], needed: float
-                  ) -> np.ndarray | None:
-    """Scan a family for neighbouring feasible vectors whose lengths bracket ``needed`` and
-    bisect between them (linear interpolation of the vectors, which is what the families are)."""
-    grid, _ = knob
-    ev = group.evaluate(grid[None], exact=True)
-    length, ok = ev.length[0], ev.feasible[0]
-    above = length >= needed
-    pairs = np.flatnonzero(ok[:-1] & ok[1:] & (above[:-1] != above[1:]))
-    for j in pairs:
-        a, b = grid[j].copy(), grid[j + 1].copy()
-        fa_above = bool(above[j])
-        for _ in range(60):
-            mid = 0.5 * (a + b)
-            e = group.evaluate(mid[None, None], exact=True)
-            if not e.feasible[0, 0]:
-                break
-            if (e.length[0, 0] >= needed) == fa_above:
-                a = mid
-            else:
-                b = mid
-            if abs(e.length[0, 0] - needed) <= 1e-9 * needed:
-                return mid
-        else:
-            return 0.5 * (a + b)
+# ---------------------------------------------------------------------- 1-D length matching
+
+def _knob_ends(group: LegGroup, x: np.ndarray) -> list[np.ndarray]:
+    """Far ends of the in-place families through ``x``: moduli scaled to their bounds, the
+    waypoint offsets, and the interior and arrival headings pushed to either bound."""
+    lo, hi = (b[0] for b in group.bounds())
+    ends = []
+    ratios = group.ratio_slice
+    for bound in (hi, lo):
+        scale = np.min(bound[ratios] / x[ratios]) if bound is hi else np.max(
+            bound[ratios] / x[ratios])
+        end = x.copy()
+        end[ratios] = np.clip(x[ratios] * scale, lo[ratios], hi[ratios])
+        ends.append(end)
+    for block in (group.offset_slice, group.heading_slice,
+                  slice(group.arrival_index, group.arrival_index + 1)):
+        if block.stop > block.start:
+            for bound in (hi, lo):
+                end = x.copy()
+                end[block] = bound[block]
+                ends.append(end)
+    return ends
+
+
+def _excursion_ends(group: LegGroup, x: np.ndarray) -> list[np.ndarray]:
+    """Families through ``x`` of an excursion layout: the offset d out to its bound on the
+    same side and back to 0, the position u to either end, then the in-place families."""
+    lo, hi = (b[0] for b in group.bounds())
+    u_at, d_at = group.excursion_slice.start, group.excursion_slice.start + 1
+    ends = []
+    for value in ((hi[d_at] if x[d_at] >= 0 else lo[d_at]), 0.0):
+        end = x.copy()
+        end[d_at] = value
+        ends.append(end)
+    for value in (lo[u_at], hi[u_at]):
+        end = x.copy()
+        end[u_at] = value
+        ends.append(end)
+    return ends + _knob_ends(group, x)
+
+
+def _match(group: LegGroup, candidates: np.ndarray, needed: float,
+           ends: Any) -> np.ndarray | None:
+    """A feasible vector of length ``needed`` (to _LENGTH_RTOL) on a segment from one of the
+    best feasible candidates (n, dim) towards a candidate on the other side of ``needed`` or
+    the end of one of its 1-D families ``ends(group, x)``; None if no segment brackets it."""
+    ev = group.evaluate(candidates[None], exact=True)
+    ok, length = ev.feasible[0], ev.length[0]
+    feasible = np.flatnonzero(ok)
+    if feasible.size == 0:
+        return None
+    hit = feasible[np.abs(length[feasible] - needed) <= _LENGTH_RTOL * needed]
+    if hit.size:
+        return candidates[hit[0]].copy()
+    lo, hi = (b[0] for b in group.bounds())
+    span = np.maximum(hi - lo, 1e-12)
+    anchors = feasible[np.argsort(np.abs(length[feasible] - needed))][:_ANCHORS]
+    for a in anchors:
+        below = length[a] < needed
+        other = feasible[(length[feasible] < needed) != below]
+        near = other[np.argsort(np.linalg.norm((candidates[other] - candidates[a]) / span,
+                                               axis=1))][:_PARTNERS]
+        for end in [*candidates[near], *ends(group, candidates[a])]:
+            x = _bracket(group, candidates[a], end, needed)
+            if x is not None:
+                return x
     return None
+
+
+def _bracket(group: LegGroup, start: np.ndarray, end: np.ndarray, needed: float
+             ) -> np.ndarray | None:
+    """Scan start + s (end - start), s in [0, 1], along its feasible run from ``start``
+    (feasible); bisect the first sub-interval whose lengths straddle ``needed``."""
+    s = np.linspace(0.0, 1.0, _SCAN_POINTS)
+    grid = start[None] + s[:, None] * (end - start)[None]
+    ev = group.evaluate(grid[None], exact=True)
+    ok, length = ev.feasible[0], ev.length[0]
+    run = int(np.argmin(ok)) if not ok.all() else ok.size
+    above = length[:run] >= needed
+    cross = np.flatnonzero(above[:-1] != above[1:])
+    if cross.size == 0:
+        return None
+    j = int(cross[0])
+    a, b, a_above = grid[j], grid[j + 1], bool(above[j])
+    for _ in range(80):
+        mid = 0.5 * (a + b)
+        e = group.evaluate(mid[None, None], exact=True)
+        if not e.feasible[0, 0]:
+            return None
+        value = float(e.length[0, 0])
+        if abs(value - needed) <= _LENGTH_RTOL * needed:
+            return mid
+        if (value >= needed) == a_above:
+            a = mid
+        else:
+            b = mid
+    return None
+
+
+def _longest(group: LegGroup, candidates: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """The longest exactly feasible candidate and its length (None if none is feasible)."""
+    ev = group.evaluate(candidates[None], exact=True)
+    ok = np.flatnonzero(ev.feasible[0])
+    if ok.size == 0:
+        return None
+    best = ok[np.argmax(ev.length[0, ok])]
+    return candidates[best].copy(), float(ev.length[0, best])
+
+
+def _late(t0: float, time_limit: float | None) -> bool:
+    return time_limit is not None and time.perf_counter() - t0 > time_limit
 
 
 def _failed(target: int, message: str) -> CoalitionPlan:
@@ -285,8 +380,8 @@ def _failed(target: int, message: str) -> CoalitionPlan:
 
 @register_planner("cpso")
 def make_cpso(**options: Any) -> CPSOPlanner:
-    known = {"population", "iterations", "natural_iterations", "lengthen_threshold",
-             "sync_tolerance", "samples_per_segment"}
+    known = {"population", "iterations", "natural_iterations", "sync_tolerance",
+             "samples_per_segment"}
     unknown = set(options) - known
     if unknown:
         raise ValueError(f"unknown cpso options {sorted(unknown)} (known: {sorted(known)})")
