@@ -169,8 +169,9 @@ def _huge_scenario(path: Path, n_targets: int, n_uavs: int = 1) -> None:
             for i in range(n_uavs)]
     head = json.dumps({"name": "huge", "region": {"bounds": [0, 0, 10000, 10000]},
                        "uavs": uavs})[:-1]
+    pairs = enumerate(zip(xy, need, strict=True))
     rows = ",".join(f'{{"id": "T{j}", "position": [{x}, {y}], "requirement": [{a}, {b}], '
-                    '"value": 10.0}' for j, ((x, y), (a, b)) in enumerate(zip(xy, need)))
+                    '"value": 10.0}' for j, ((x, y), (a, b)) in pairs)
     path.write_text(f'{head}, "targets": [{rows}]}}')
 
 
@@ -199,4 +200,5 @@ def test_solve_refuses_beyond_documented_limits(tmp_path: Path,
     assert main(["solve", str(path), *SOLVE_FLAGS]) == EXIT_INPUT
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1
-    assert "too large for estimator 'straight'" in err and "documented limit" in err
+    assert "too large for any solver" in err and "leg-table cells" in err
+    assert "documented limit is 20,000,000" in err
