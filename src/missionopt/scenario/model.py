@@ -13,7 +13,7 @@ import numpy as np
 Point = tuple[float, float]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class UAV:
     """One UAV: initial pose, carried resources and performance limits."""
 
@@ -30,7 +30,7 @@ class UAV:
         return 1.0 / self.min_turn_radius
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Target:
     """One stationary target: resource requirement and initial value (Eqs. 1-2).
 
@@ -44,7 +44,7 @@ class Target:
     entry_sector: tuple[float, float] | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Obstacle:
     """A polygon (``vertices``) or a circle (``center`` and ``radius``)."""
 
@@ -68,7 +68,7 @@ class Obstacle:
         return polygon.buffer(margin, join_style="mitre") if margin > 0 else polygon
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Params:
     """Mission parameters (Table 3 and the settled points of the brief).
 
@@ -85,7 +85,7 @@ class Params:
     safety_margin: float = 10.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Scenario:
     """A complete mission-planning instance."""
 
