@@ -65,7 +65,7 @@ def _cmd_versions(args: argparse.Namespace) -> int:
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
-    from .pipeline import SolveOptions, plan, summary_text
+    from .pipeline import SolveInputError, SolveOptions, plan, summary_text
 
     scenario = load_scenario(args.scenario)
     options = SolveOptions(estimator=args.estimator, allocator=args.allocator,
@@ -73,7 +73,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
                            follow=args.follow)
     try:
         mission = plan(scenario, options)
-    except ValueError as exc:
+    except SolveInputError as exc:
         raise UsageError(str(exc)) from None
     print(summary_text(mission, trace=args.trace))
     if args.json:

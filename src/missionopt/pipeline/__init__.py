@@ -1,7 +1,16 @@
 """The hierarchical planner: ``plan(scenario, SolveOptions(...)) -> MissionPlan``."""
 
-from .core import MissionPlan, SolveOptions, estimate_legs, flight_order, plan, planned_problem
+from .core import (
+    MissionPlan,
+    SolveInputError,
+    SolveOptions,
+    check_options,
+    estimate_legs,
+    flight_order,
+    plan,
+    planned_problem,
+)
 from .report import summary_text
 
-__all__ = ["MissionPlan", "SolveOptions", "estimate_legs", "flight_order", "plan",
-           "planned_problem", "summary_text"]
+__all__ = ["MissionPlan", "SolveInputError", "SolveOptions", "check_options", "estimate_legs",
+           "flight_order", "plan", "planned_problem", "summary_text"]

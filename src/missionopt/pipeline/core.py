@@ -25,6 +25,31 @@ from ..allocation import (
 from ..limits import check_size
 from ..scenario import Scenario, scenario_to_dict, write_atomic
 
+
+class SolveInputError(ValueError):
+    """The solve cannot start: an unknown method name or an instance beyond a solver's
+    documented size limit. Raised before any work is done."""
+
+
+def check_options(scenario: Scenario, options: SolveOptions) -> None:
+    """Refuse unknown method names and oversized instances up front."""
+    from ..allocation import get_allocator
+
+    try:
+        get_allocator(options.allocator)
+        if options.estimator != "straight":
+            from ..paths import get_estimator
+
+            get_estimator(options.estimator)
+        if options.planner != "none":
+            from ..paths import get_planner
+
+            get_planner(options.planner)
+        check_size(scenario, options.allocator, options.estimator, options.planner)
+    except ValueError as exc:
+        raise SolveInputError(str(exc)) from None
+
+
 # Allocators that call the coalition planner after each round (Algorithm 1, line 12).
 ROUND_PLANNING_ALLOCATORS = frozenset({"negotiation", "welfare"})
 
@@ -294,7 +319,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
     from ..paths import spawn_seeds
 
     options = replace(options or SolveOptions(), **overrides)
-    check_size(scenario, options.allocator, options.estimator, options.planner)
+    check_options(scenario, options)
     clock = _Clock(options.time_limit)
     seeds = spawn_seeds(options.seed, 3) if options.seed is not None else [None] * 3
     timings: dict[str, float] = {}
