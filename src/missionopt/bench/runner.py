@@ -448,9 +448,8 @@ def run_bench(options: BenchOptions,
     finally:
         bar.close()
         log.close()
-    wanted = {s.key for s in specs}
-    rows = [r for k, r in log.rows.items() if k in wanted]
-    return finalize(rows, suites, options, out, ran=len(todo),
+    # Everything in the log: a resumed sweep with another estimator or solver list adds to it.
+    return finalize(list(log.rows.values()), suites, options, out, ran=len(todo),
                     elapsed=time.perf_counter() - started)
 
 
