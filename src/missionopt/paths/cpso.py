@@ -17,14 +17,17 @@
    the families run from the best candidates towards candidates on the other side of L*_i and
    along the excursion offset, position and moduli;
    (c) the same with twice the reach and a fresh sub-swarm when (b) found no bracket.
-   Only when all three fail is the member reported unreachable, with the longest flyable path
-   found: its interval then ends below T and the coalition cannot be synchronised.
+   Only when all three fail is the member reported unreachable, with the flyable path found
+   nearest L*_i (its reachable interval, as far as the search can tell, misses T): the
+   coalition is then reported unsynchronised with its true spread.
 3. *CPSO.* The members needing (b) get one sub-swarm each (Eq. 27), the reference's
    representative is its natural path, and every particle pays Eq. 31's penalty
    100 |L_ij - L*_i|^2 with the gap measured in units of the member's R_min (so a gap of a few
-   metres still matters against the dimensionless Eq. 25 cost). Sub-swarms of members with
-   the same layout run as one batched swarm; the final personal bests are re-checked exactly
-   and feed step 2's families.
+   metres still matters against the dimensionless Eq. 25 cost). An infeasible particle also
+   pays a constant above any such penalty, so a personal best is flyable whenever the
+   sub-swarm has met a flyable particle (the families need flyable anchors). Sub-swarms of
+   members with the same layout run as one batched swarm; the final personal bests are
+   re-checked exactly and feed step 2's families.
 
 The plan is ``synchronised`` when the arrival spread is within ``sync_tolerance`` seconds, and
 ``feasible`` when every path passes the exact checks (curvature exactly, clearance at 1 m);
@@ -51,6 +54,11 @@ from .shape import PENALTY, LegGroup, LegSpec, check_path, leg_spec
 _LENGTH_RTOL = 1e-9
 # Points scanned along one 1-D family before bisecting.
 _SCAN_POINTS = 33
+# Excursion reach of the successive sub-swarm attempts, relative to extra / 2 + chord + 2 R_min
+# (the last one a fresh swarm at the first reach).
+_REACH_FACTORS = (1.0, 2.0, 1.0)
+# Added to the cooperative fitness of an infeasible particle (above any length penalty).
+_INFEASIBLE = 1e9
 # Candidates used as family anchors, and partners per anchor on the other side of L*.
 _ANCHORS = 4
 _PARTNERS = 6
@@ -64,7 +72,7 @@ class _Leg:
     x: np.ndarray
     mechanism: str
     reached: bool
-    longest: float
+    length: float
 
 
 @dataclass
@@ -89,7 +97,7 @@ class CPSOPlanner:
         if len({m.uav for m in members}) != len(members):
             raise ValueError("coalition members must have distinct uav ids")
         t0 = time.perf_counter()
-        seeds = spawn_seeds(seed, 3 * len(members))
+        seeds = spawn_seeds(seed, (1 + len(_REACH_FACTORS)) * len(members))
         try:
             specs = [leg_spec(LegQuery(m.position, m.heading, goal, m.min_turn_radius,
                                        goal_sector, smooth_weight), world,
@@ -122,7 +130,7 @@ class CPSOPlanner:
                 detour.append(k)
 
         cpso_lengths: dict[int, float] = {}
-        for attempt, widen in enumerate((1.0, 2.0)):
+        for attempt, widen in enumerate(_REACH_FACTORS):
             if not detour or (attempt and _late(t0, time_limit)):
                 break
             reaches = [widen * (0.5 * (needed[k] - natural[k].length)
@@ -140,9 +148,10 @@ class CPSOPlanner:
                 if x is not None:
                     legs[k] = _Leg(group, x, "excursion", True, needed[k])
                     continue
-                # Keep the longest flyable path found, so that the spread says how far off.
-                best = _longest(group, candidates)
-                if best is not None and best[1] > legs[k].longest:
+                # Keep the flyable path nearest the need, so that the spread says how far off.
+                best = _nearest(group, candidates, needed[k])
+                if best is not None and abs(best[1] - needed[k]) < abs(legs[k].length
+                                                                       - needed[k]):
                     legs[k] = _Leg(group, best[0], "excursion", False, best[1])
                 else:
                     legs[k] = replace(legs[k], reached=False)
@@ -150,8 +159,8 @@ class CPSOPlanner:
             detour = still
 
         notes = [f"UAV {members[k].uav}: no flyable path of length {needed[k]:.1f} m found "
-                 f"(longest {legs[k].longest:.1f} m): its reachable lengths end before the "
-                 f"coalition's earliest common arrival {t_ref:.3f} s"
+                 f"(nearest {legs[k].length:.1f} m) for the coalition's earliest common "
+                 f"arrival {t_ref:.3f} s"
                  for k in detour]
         plan = self._report(target, members, legs, "; ".join(notes), world,
                             time.perf_counter() - t0)
@@ -187,7 +196,10 @@ class CPSOPlanner:
                           ) -> np.ndarray:
                 ev = group.evaluate(x, index)
                 gap = (ev.length - target[index][:, None]) / scale[index][:, None]
-                return ev.fitness + PENALTY * gap**2
+                # Feasibility first: a flyable path of the wrong length can be matched by the
+                # 1-D families, an unflyable one of the right length cannot.
+                return (ev.fitness + PENALTY * gap**2
+                        + np.where(ev.feasible, 0.0, _INFEASIBLE))
 
             lower, upper = group.bounds()
             result = minimize(objective, lower, upper,
@@ -233,6 +245,7 @@ class CPSOPlanner:
             "mechanism": {m.uav: leg.mechanism for m, leg in zip(members, legs, strict=True)},
             "excursion": {m.uav: bool(leg.group.n_excursion)
                           for m, leg in zip(members, legs, strict=True)},
+            "reached": {m.uav: leg.reached for m, leg in zip(members, legs, strict=True)},
         }
         return CoalitionPlan(target, paths, lengths, times, headings, spread, feasible,
                              synchronised, status, "; ".join(messages), info)
@@ -312,9 +325,9 @@ def _match(group: LegGroup, candidates: np.ndarray, needed: float,
     feasible = np.flatnonzero(ok)
     if feasible.size == 0:
         return None
-    hit = feasible[np.abs(length[feasible] - needed) <= _LENGTH_RTOL * needed]
-    if hit.size:
-        return candidates[hit[0]].copy()
+    for k in feasible[np.abs(length[feasible] - needed) <= _LENGTH_RTOL * needed]:
+        if check_path(group.decode(candidates[k]), group.world, float(group.r_min[0])).ok:
+            return candidates[k].copy()
     lo, hi = (b[0] for b in group.bounds())
     span = np.maximum(hi - lo, 1e-12)
     anchors = feasible[np.argsort(np.abs(length[feasible] - needed))][:_ANCHORS]
@@ -333,18 +346,25 @@ def _match(group: LegGroup, candidates: np.ndarray, needed: float,
 def _bracket(group: LegGroup, start: np.ndarray, end: np.ndarray, needed: float
              ) -> np.ndarray | None:
     """Scan start + s (end - start), s in [0, 1], along its feasible run from ``start``
-    (feasible); bisect the first sub-interval whose lengths straddle ``needed``."""
+    (feasible); bisect each sub-interval whose lengths straddle ``needed`` in turn (one may
+    hold a jump of the least-energy Hermite branch rather than a root) and return the first
+    root whose path also passes the dense 1 m check."""
     s = np.linspace(0.0, 1.0, _SCAN_POINTS)
     grid = start[None] + s[:, None] * (end - start)[None]
     ev = group.evaluate(grid[None], exact=True)
     ok, length = ev.feasible[0], ev.length[0]
     run = int(np.argmin(ok)) if not ok.all() else ok.size
     above = length[:run] >= needed
-    cross = np.flatnonzero(above[:-1] != above[1:])
-    if cross.size == 0:
-        return None
-    j = int(cross[0])
-    a, b, a_above = grid[j], grid[j + 1], bool(above[j])
+    for j in np.flatnonzero(above[:-1] != above[1:]):
+        x = _bisect(group, grid[j], grid[j + 1], bool(above[j]), needed)
+        if x is not None and check_path(group.decode(x), group.world,
+                                        float(group.r_min[0])).ok:
+            return x
+    return None
+
+
+def _bisect(group: LegGroup, a: np.ndarray, b: np.ndarray, a_above: bool, needed: float
+            ) -> np.ndarray | None:
     for _ in range(80):
         mid = 0.5 * (a + b)
         e = group.evaluate(mid[None, None], exact=True)
@@ -360,14 +380,16 @@ def _bracket(group: LegGroup, start: np.ndarray, end: np.ndarray, needed: float
     return None
 
 
-def _longest(group: LegGroup, candidates: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """The longest exactly feasible candidate and its length (None if none is feasible)."""
+def _nearest(group: LegGroup, candidates: np.ndarray, needed: float
+             ) -> tuple[np.ndarray, float] | None:
+    """The flyable candidate (exact check and dense 1 m check) whose length is nearest
+    ``needed``, with its length; None if none is flyable."""
     ev = group.evaluate(candidates[None], exact=True)
     ok = np.flatnonzero(ev.feasible[0])
-    if ok.size == 0:
-        return None
-    best = ok[np.argmax(ev.length[0, ok])]
-    return candidates[best].copy(), float(ev.length[0, best])
+    for k in ok[np.argsort(np.abs(ev.length[0, ok] - needed))]:
+        if check_path(group.decode(candidates[k]), group.world, float(group.r_min[0])).ok:
+            return candidates[k].copy(), float(ev.length[0, k])
+    return None
 
 
 def _late(t0: float, time_limit: float | None) -> bool:

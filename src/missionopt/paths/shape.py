@@ -49,7 +49,7 @@ Constraints, as dimensionless violations (0 when met):
   from ``World.keep_out_constraints()``: exact for circles, a lower bound for polygons) and arc
   length delta_j between them (exact, closed form), clearance is 1-Lipschitz in arc length, so
   c_j + c_{j+1} >= delta_j guarantees clearance >= 0 on the whole arc between them. The
-  violation is the summed deficit over L_ref; the region walls are checked at the samples;
+  violation is the summed deficit over L_ref; the region walls by the same rule;
 * curvature continuity at the joins (the paper's paths are G2): the PSO cannot hit equality
   constraints, so the squared jumps |kappa_end - kappa_start| / kappa_max are a penalty term of
   weight JOIN_WEIGHT added to J, and the largest jump is reported.
@@ -399,7 +399,8 @@ class LegGroup:
         cost = weight * (before + length) / (before + ref) + (1.0 - weight) * rref * energy
         curvature_violation = np.maximum(kmax_curve / kref - 1.0, 0.0)
         clearance_violation = per_leg(deficit, np.sum) / ref
-        region_violation = per_leg(self._outside_region(pts, lo_box, hi_box), np.sum) / ref
+        region_violation = per_leg(self._outside_region(pts, arc, lo_box, hi_box),
+                                   np.sum) / ref
         if n_seg > 1:
             with np.errstate(divide="ignore", invalid="ignore"):
                 ends = batch.end_curvatures.reshape(*shape, n_seg, 2)
@@ -443,17 +444,20 @@ class LegGroup:
             out[rows] = np.minimum(out[rows], sep)
         return out
 
-    def _outside_region(self, pts: ComplexArray, lo_box: ComplexArray, hi_box: ComplexArray
-                        ) -> FloatArray:
-        out = np.zeros(pts.shape)
+    def _outside_region(self, pts: ComplexArray, arc: FloatArray, lo_box: ComplexArray,
+                        hi_box: ComplexArray) -> FloatArray:
+        """Deficits of the clearance rule against the region's walls (B, samples - 1): the
+        distance d to the outside is 1-Lipschitz, so d_j + d_{j+1} >= delta_j keeps the arc
+        between two samples inside. Segments whose control box is inside are skipped."""
+        out = np.zeros((pts.shape[0], pts.shape[1] - 1))
         if self.world.region is None:
             return out
         xmin, ymin, xmax, ymax = self.world.region
         rows = np.flatnonzero((lo_box.real < xmin) | (hi_box.real > xmax)
                               | (lo_box.imag < ymin) | (hi_box.imag > ymax))
         x, y = pts[rows].real, pts[rows].imag
-        out[rows] = (np.maximum(xmin - x, 0.0) + np.maximum(x - xmax, 0.0)
-                     + np.maximum(ymin - y, 0.0) + np.maximum(y - ymax, 0.0))
+        inside = np.minimum(np.minimum(x - xmin, xmax - x), np.minimum(y - ymin, ymax - y))
+        out[rows] = np.maximum(np.diff(arc[rows], axis=1) - inside[:, 1:] - inside[:, :-1], 0.0)
         return out
 
 
