@@ -451,8 +451,9 @@ class PathBlock:
         end = np.zeros((nc, total))
         data = np.zeros((3, nc))
         verts = [(v, piece) for piece in pieces for v in polygon_vertices(piece)]
-        if len(verts) != st.corners:
-            raise ValueError("corner count does not match the NLP structure")
+        if len(verts) > st.corners:
+            raise ValueError("more polygon corners than the NLP structure has slots")
+        start[len(verts):, 0] = end[len(verts):, 0] = 1.0  # unused slots: inactive
         # Chords between consecutive samples of the same segment.
         first = np.array([i for i in range(total - 1) if (i + 1) % ns])
         a, d = samples[first], samples[first + 1] - samples[first]

@@ -47,8 +47,13 @@ CHECK_SPACING = 1.0
 # Inflation (m) of the sampled obstacle constraints before any tightening: the strict check's
 # spacing / 2 plus a buffer for what the NLP samples miss between them.
 BASE_INFLATION = 1.5
-# Target spacing (m) of the NLP's samples along the longest segment.
-SAMPLE_SPACING = 40.0
+# NLP samples per segment (see _samples_for).
+SAMPLES = 24
+LONG_SAMPLES = 40
+LONG_SEGMENT = 1500.0
+# Corner-constraint slots come in multiples of this (unused slots are inactive), again so that
+# fewer distinct NLPs are built.
+CORNER_SLOTS = 4
 # Obstacles within max(REACH_FRACTION * seed length, REACH_RADII * R_min) of the seed, and
 # region walls within WALL_REACH * R_min, get NLP constraints.
 REACH_FRACTION = 0.15
@@ -143,8 +148,21 @@ def _reach(seed: PathSeed, min_turn_radius: float) -> float:
     return max(REACH_FRACTION * seed.path().length(), REACH_RADII * min_turn_radius)
 
 
+def _region_margin(world: World, query: LegQuery, inflation: float) -> float:
+    """Margin from the region walls: grows with the obstacle inflation in tightening rounds,
+    but never beyond the ends' own distance from the walls (a start may sit on a wall)."""
+    if world.region is None:
+        return 0.0
+    xmin, ymin, xmax, ymax = world.region
+    ends = np.array([query.start, query.goal], float)
+    room = np.min(np.concatenate([ends[:, 0] - xmin, xmax - ends[:, 0], ends[:, 1] - ymin,
+                                  ymax - ends[:, 1]]))
+    return float(max(0.0, min(inflation - BASE_INFLATION, room)))
+
+
 def _corner_count(keep: list[KeepOut]) -> int:
-    return sum(len(k.b) for k in keep if isinstance(k, ConvexKeepOut))
+    corners = sum(len(k.b) for k in keep if isinstance(k, ConvexKeepOut))
+    return CORNER_SLOTS * math.ceil(corners / CORNER_SLOTS)
 
 
 def _relevant_walls(world: World, samples: FloatArray,
@@ -157,11 +175,13 @@ def _relevant_walls(world: World, samples: FloatArray,
     return [w for w in walls if np.min(samples @ np.array(w[:2]) - w[2]) < reach]
 
 
-def _samples_for(seed: PathSeed, spacing: float = SAMPLE_SPACING) -> int:
-    """Samples per segment: 16, 24, 32 or 48, so the longest segment is sampled about every
-    ``spacing`` metres where possible."""
+def _samples_for(seed: PathSeed) -> int:
+    """Samples per segment: SAMPLES, or LONG_SAMPLES when a segment is longer than
+    LONG_SEGMENT. Few distinct values keep the number of distinct NLPs (each built and expanded
+    once, ~0.1-0.2 s) small; corners and dips between samples are handled by the corner
+    constraints and the verify-and-tighten rounds."""
     longest = float(np.max(seed.path().segment_lengths()))
-    return int(8 * min(6, max(2, math.ceil(longest / spacing / 8))))
+    return LONG_SAMPLES if longest > LONG_SEGMENT else SAMPLES
 
 
 # ----------------------------------------------------------------------------------------------
@@ -251,7 +271,7 @@ class _LegSolver:
             prob.block.set_values(
                 seed, frame, min_turn_radius=query.min_turn_radius, keep_outs=keep,
                 walls=walls, inflation=inflation,
-                region_margin=inflation - BASE_INFLATION, cost=cost,
+                region_margin=_region_margin(world, query, inflation), cost=cost,
                 goal_sector=query.goal_sector, kmax_factor=kfac)
             if prob.length_target is not None:
                 prob.opti.set_value(prob.length_target, target_length / ref_length)
@@ -308,7 +328,12 @@ class PHIpoptEstimator:
 
     def estimate_many(self, queries: Sequence[LegQuery], world: World,
                       seed: int | None = None) -> list[LegEstimate]:
-        seeds = spawn_seeds(seed, len(queries))
+        return self.estimate_seeded(queries, world, spawn_seeds(seed, len(queries)))
+
+    def estimate_seeded(self, queries: Sequence[LegQuery], world: World,
+                        seeds: Sequence[int]) -> list[LegEstimate]:
+        """Like ``estimate_many`` with one explicit seed per query (the screening stream and
+        the ph-pso fallback's stream)."""
         out: list[LegEstimate | None] = [None] * len(queries)
         pending: list[tuple[int, LegSpec, dict[str, Any]]] = []
         for k, query in enumerate(queries):
@@ -591,7 +616,7 @@ class IpoptCoalitionPlanner:
             inflation = float(info.get("inflation", BASE_INFLATION))
             block.set_values(seed, frame, min_turn_radius=c.state.min_turn_radius,
                              keep_outs=keep, walls=walls, inflation=inflation,
-                             region_margin=inflation - BASE_INFLATION,
+                             region_margin=_region_margin(world, c.query, inflation),
                              cost=cost_multipliers(c.query, c.spec.ref_length, frame.scale,
                                                    c.state.length_before),
                              goal_sector=c.query.goal_sector,
