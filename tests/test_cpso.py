@@ -5,12 +5,15 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from missionopt.geometry import World
 from missionopt.paths import MemberState, get_planner
 from missionopt.paths.shape import check_path
+from missionopt.pipeline import SolveOptions, plan
 from missionopt.scenario import load_scenario
+from missionopt.scenario.model import Obstacle
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -37,12 +40,14 @@ def assert_good(plan, members, world, goal):
     assert plan.synchronised and plan.feasible, plan.message
     assert plan.status == "synchronised"
     assert plan.spread <= 0.020
+    raw = World(world.obstacles, margin=0.0, region=world.region)
     times = []
     for m in members:
         path = plan.paths[m.uav]
         check = check_path(path, world, m.min_turn_radius, spacing=1.0)
         assert check.max_curvature <= (1.0 + 1e-6) / m.min_turn_radius
         assert check.clear
+        assert raw.path_clear(path, spacing=1.0)
         x, y, h = path.start_pose()
         assert math.hypot(x - m.position[0], y - m.position[1]) < 1e-6
         assert abs(math.remainder(h - m.heading, 2 * math.pi)) < 1e-9
@@ -82,6 +87,102 @@ def test_modified_cpso_accounts_for_length_before(scenario, world):
     assert_good(plan, members, world, goal)
     # The member coming from T1 flew 1400 m already: its leg is shorter by about that much.
     assert plan.leg_lengths[0] - plan.leg_lengths[3] == pytest.approx(1400.0, abs=0.02 * 50)
+
+
+def test_small_lengthening_is_matched_exactly(scenario, world):
+    """5.1's T2: U1 and U3 from their starts, U4 from T1 after ~1653 m (the pipeline's
+    coalition, which once came out 8-12 m short and unsynchronised)."""
+    goal = scenario.target("T2").position
+    u4 = scenario.uav("U4")
+    members = [*members_from_start(scenario, ["U3", "U1"]),
+               MemberState(3, scenario.target("T1").position, -1.700422463277199,
+                           1652.8429091478897, u4.speed, u4.min_turn_radius)]
+    plan = get_planner("cpso").plan(1, goal, members, world, seed=2672662549)
+    assert_good(plan, members, world, goal)
+    assert plan.info["mechanism"][3] == "natural"
+
+
+def random_case(seed):
+    """2-4 members in a 3000 m square with 2-4 obstacles; some come from a previous target
+    with length_before > 0, speeds and turning radii differ."""
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(rng.integers(2, 5)):
+        cx, cy = rng.uniform(600, 2400, 2)
+        if rng.random() < 0.5:
+            obstacles.append(Obstacle(center=(cx, cy), radius=float(rng.uniform(100, 250))))
+        else:
+            w, h = rng.uniform(150, 500, 2) / 2
+            obstacles.append(Obstacle(vertices=((cx - w, cy - h), (cx + w, cy - h),
+                                                (cx + w, cy + h), (cx - w, cy + h))))
+    world = World(obstacles, margin=10.0, region=(0.0, 0.0, 3000.0, 3000.0))
+
+    def free_point():
+        while True:
+            p = rng.uniform(200, 2800, 2)
+            if world.nearest_obstacle_distance(p[None])[0] > 150:
+                return (float(p[0]), float(p[1]))
+
+    goal = free_point()
+    members = [MemberState(i, free_point(), float(rng.uniform(-math.pi, math.pi)),
+                           float(rng.uniform(300, 2000)) if rng.random() < 0.4 else 0.0,
+                           float(rng.choice([40.0, 50.0, 60.0])), float(rng.choice([40.0, 50.0])))
+               for i in range(rng.integers(2, 5))]
+    return goal, members, world
+
+
+# Seeds 9 and 10 need a member to fly 2-17x its natural length (346 m -> 5.8 km, 1.6 -> 3.3 km):
+# one excursion node does not reach that yet (known weakness, reported unsynchronised).
+_TOO_LONG = pytest.mark.xfail(strict=True, reason="needs more than one detour loop")
+
+
+@pytest.mark.parametrize("seed", [*range(9), pytest.param(9, marks=_TOO_LONG),
+                                  pytest.param(10, marks=_TOO_LONG), 11])
+def test_random_coalitions_with_obstacles_are_synchronised(seed):
+    goal, members, world = random_case(seed)
+    plan = get_planner("cpso").plan(0, goal, members, world, seed=seed)
+    assert_good(plan, members, world, goal)
+    lengths = plan.info["natural_lengths"]
+    # Nobody flies shorter than its own natural path; the latest one keeps it.
+    assert all(plan.leg_lengths[u] >= lengths[u] * (1 - 1e-9) for u in lengths)
+
+
+def test_member_that_cannot_lengthen_enough_is_reported_unsynchronised():
+    """A member 346 m from the target must fly ~5.8 km inside a 3 km square: no single detour
+    reaches it, and the plan says so with its real spread instead of pretending."""
+    goal, members, world = random_case(9)
+    plan = get_planner("cpso").plan(0, goal, members, world, seed=9)
+    assert not plan.synchronised and plan.status == "unsynchronised"
+    assert plan.spread > 1.0 and f"{plan.spread:.3f} s" in plan.message
+    times = plan.arrival_times
+    assert max(times.values()) - min(times.values()) == pytest.approx(plan.spread)
+    assert not all(plan.info["reached"].values())
+
+
+@pytest.mark.parametrize(("estimator", "coalitions"), [
+    ("ph-pso", {"T1": {"U3", "U4"}, "T2": {"U1", "U2"}}),
+    ("straight", {"T1": {"U1", "U3"}, "T2": {"U2", "U4"}}),
+])
+def test_section_5_2_coalitions_are_synchronised(estimator, coalitions):
+    mission = plan(load_scenario(MODELS / "paper_5_2.toml"),
+                   SolveOptions(estimator=estimator, seed=0))
+    ids = [u.id for u in mission.scenario.uavs]
+    raw = World.from_scenario(mission.scenario, margin=0.0)
+    for j, cp in mission.coalition_plans.items():
+        target = mission.scenario.targets[j]
+        assert {ids[i] for i in cp.paths} == coalitions[target.id]
+        assert cp.synchronised and cp.feasible, cp.message
+        assert cp.spread <= 0.020
+        for i, path in cp.paths.items():
+            radius = mission.scenario.uavs[i].min_turn_radius
+            assert path.max_curvature() <= (1 + 1e-6) / radius
+            assert raw.path_clear(path, spacing=1.0)
+    if estimator == "straight":
+        # The straight estimate puts U3 with the far U1: U3 must lengthen by hundreds of metres.
+        t1 = next(j for j, t in enumerate(mission.scenario.targets) if t.id == "T1")
+        cp = mission.coalition_plans[t1]
+        u3 = ids.index("U3")
+        assert cp.leg_lengths[u3] > cp.info["natural_lengths"][u3] + 300.0
 
 
 def test_unknown_option_and_duplicate_members_are_rejected(scenario, world):
