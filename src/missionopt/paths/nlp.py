@@ -405,7 +405,9 @@ def make_ph_ipopt(**options: Any) -> PHIpoptEstimator:
 # Extra length (fraction of the member's shortest leg) the NLP is asked to add by moduli and
 # waypoint moves alone, before an excursion node is inserted.
 _SMALL_EXTRA = 0.03
-# Excursion positions tried along the first chord (the ``u`` of shape's excursion node).
+# Lengthening seeds tried per member before it is reported as unable to reach the time.
+MAX_LENGTHEN_TRIES = 8
+# Excursion positions tried along a chord (the ``u`` of shape's excursion node).
 _EXCURSION_U = (0.5, 0.3, 0.7, 0.15, 0.85)
 
 
@@ -429,68 +431,87 @@ def _excursion_depth(chord: float, u: float, extra: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def excursion_seeds(spec: LegSpec, world: World, extra: float) -> list[PathSeed]:
-    """Seeds lengthened by about ``extra`` metres with shape's excursion node: a node E off
-    the first chord, start + u (n1 - start) + d n. A far node is an out-and-back loop whose
-    hairpin the NLP rounds to the turning radius; every seed is a chain of PH quintics."""
-    base = LegGroup([spec], world)
-    first = np.asarray(spec.goal, float)
-    if len(spec.waypoints):  # the first waypoint as the seed places it (R_min / 2 off)
-        out = base.outward[0, 0]
-        first = spec.waypoints[0] + 0.5 * spec.min_turn_radius * np.array([out.real, out.imag])
-    chord = float(np.linalg.norm(first - np.asarray(spec.start, float)))
-    reach = chord + extra
-    ext_spec = LegSpec(spec.start, spec.start_heading, spec.goal, spec.min_turn_radius,
-                       spec.waypoints, spec.ref_length, spec.goal_sector, spec.smooth_weight,
-                       excursion_reach=reach, length_before=spec.length_before)
-    group = LegGroup([ext_spec], world)
-    template = group.seeds()[0, 0].copy()
+def _excursion_nodes(nodes: FloatArray, chord: int, u: float, depth: float) -> FloatArray:
+    """``nodes`` with an excursion node inserted into chord ``chord`` (nodes[chord] to
+    nodes[chord + 1]) at fraction u, ``depth`` metres to its left (negative: right)."""
+    a, b = nodes[chord], nodes[chord + 1]
+    d = b - a
+    node = a + u * d + depth * np.array([-d[1], d[0]]) / np.linalg.norm(d)
+    return np.vstack([nodes[: chord + 1], node, nodes[chord + 1:]])
+
+
+def _detour_clear(world: World, pts: FloatArray, chord: int) -> bool:
+    """The two chords through the inserted excursion node (index chord + 1) are clear and the
+    node lies in free space inside the region."""
+    node = pts[chord + 1]
+    return world.visible(pts[chord], node) and world.visible(node, pts[chord + 2])
+
+
+def _excursion_options(nodes: FloatArray) -> list[tuple[int, float, float]]:
+    """(chord, u, side) to try, longest chords first."""
+    lengths = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
+    return [(int(k), u, side) for k in np.argsort(-lengths) for u in _EXCURSION_U
+            for side in (1.0, -1.0)]
+
+
+def excursion_seeds(path: PHPath, world: World, extra: float, start_heading: float,
+                    goal_sector: tuple[float, float] | None = None) -> list[PathSeed]:
+    """Seeds about ``extra`` metres longer than ``path``: its nodes with one excursion node E
+    inserted off one of its chords (shape's excursion node, on any chord). A far node makes an
+    out-and-back loop whose hairpin the NLP rounds to the turning radius; every seed is a chain
+    of PH quintics (bisector headings, chord moduli, least-energy branches)."""
+    nodes = PathSeed.from_path(path).waypoints
+    goal_heading = path.end_pose()[2]
     seeds = []
-    for u in _EXCURSION_U:
-        depth = _excursion_depth(chord, u, extra)
-        for side in (1.0, -1.0):
-            x = template.copy()
-            x[group.excursion_slice.start] = u
-            x[group.excursion_slice.start + 1] = side * depth
-            nodes = group.nodes(x[None, None], np.array([0]))[0, 0]
-            if not world.polyline_clear(np.column_stack([nodes.real, nodes.imag])):
-                continue
-            try:
-                seeds.append(PathSeed.from_path(group.decode(x)))
-            except ValueError:
-                continue
+    for chord, u, side in _excursion_options(nodes):
+        c = float(np.linalg.norm(nodes[chord + 1] - nodes[chord]))
+        pts = _excursion_nodes(nodes, chord, u, side * _excursion_depth(c, u, extra))
+        if not _detour_clear(world, pts, chord):
+            continue
+        seeds.append(_polyline_seed(pts, start_heading, goal_heading, goal_sector))
     return seeds
 
 
-def reachable_extra(spec: LegSpec, world: World, limit: float = 1e6) -> float:
-    """About how much one excursion node can add to the seed polyline while it stays clear
-    (and inside the region): the largest clear depth over the tried positions, by doubling
-    then bisection. An estimate of the top of the member's reachable length interval."""
-    best = 0.0
-    start = np.asarray(spec.start, float)
-    first = np.asarray(spec.waypoints[0] if len(spec.waypoints) else spec.goal, float)
-    rest = np.vstack([spec.waypoints, np.asarray(spec.goal, float)[None]])
-    chord = first - start
-    c = float(np.linalg.norm(chord))
-    if c <= 0.0:
-        return 0.0
-    normal = np.array([-chord[1], chord[0]]) / c
-    for u in _EXCURSION_U:
-        for side in (1.0, -1.0):
-            def clear(d: float, u: float = u, side: float = side) -> bool:
-                node = start + u * chord + side * d * normal
-                return world.polyline_clear(np.vstack([start, node, rest]))
+def _polyline_seed(pts: FloatArray, start_heading: float, goal_heading: float,
+                   goal_sector: tuple[float, float] | None) -> PathSeed:
+    chords = np.diff(pts, axis=0)
+    lengths = np.linalg.norm(chords, axis=1)
+    unit = chords / lengths[:, None]
+    bis = unit[:-1] + unit[1:]
+    headings = np.concatenate([[start_heading], np.arctan2(bis[:, 1], bis[:, 0]),
+                               [math.atan2(unit[-1, 1], unit[-1, 0])]])
+    if goal_sector is not None:
+        headings[-1] = goal_heading  # the shortest path's arrival lies in the sector
+    headings = headings[0] + np.concatenate([[0.0], np.cumsum(_wrap(np.diff(headings)))])
+    return PathSeed.from_hermite(pts, headings, np.column_stack([lengths, lengths]))
 
-            lo, hi = 0.0, max(c, spec.min_turn_radius)
-            while hi < limit and clear(hi):
-                lo, hi = hi, 2.0 * hi
-            if lo == 0.0 and not clear(0.5 * hi):
-                continue
-            for _ in range(30):
-                mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if clear(mid) else (lo, mid)
-            extra = math.hypot(u * c, lo) + math.hypot((1 - u) * c, lo) - c
-            best = max(best, extra)
+
+def _wrap(a: FloatArray) -> FloatArray:
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+
+
+def reachable_extra(path: PHPath, world: World, limit: float = 1e6) -> float:
+    """About how much one excursion node can add to ``path``'s node polyline while it stays
+    clear (and inside the region): the largest clear depth over the tried chords and
+    positions, by doubling then bisection. An estimate of the top of the member's reachable
+    length interval (several excursions or loops could reach further)."""
+    nodes = PathSeed.from_path(path).waypoints
+    best = 0.0
+    for chord, u, side in _excursion_options(nodes):
+        c = float(np.linalg.norm(nodes[chord + 1] - nodes[chord]))
+
+        def clear(d: float, chord: int = chord, u: float = u, side: float = side) -> bool:
+            return _detour_clear(world, _excursion_nodes(nodes, chord, u, side * d), chord)
+
+        lo, hi = 0.0, 50.0
+        while hi < limit and clear(hi):
+            lo, hi = hi, 2.0 * hi
+        if lo == 0.0:
+            continue
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if clear(mid) else (lo, mid)
+        best = max(best, math.hypot(u * c, lo) + math.hypot((1 - u) * c, lo) - c)
     return best
 
 
@@ -548,7 +569,7 @@ class IpoptCoalitionPlanner:
         earliest = [(c.state.length_before + c.shortest.path.length()) / c.state.speed
                     for c in crew if c.shortest.path is not None]
         t0 = max(earliest)
-        latest = [t + reachable_extra(c.spec, world) / c.state.speed
+        latest = [t + reachable_extra(c.shortest.path, world) / c.state.speed
                   for c, t in zip(crew, earliest, strict=True)]
         info: dict[str, Any] = {
             "reachable_times": {c.state.uav: (t, t_max)
@@ -559,10 +580,10 @@ class IpoptCoalitionPlanner:
             return self._report(target, crew, f"members {short} cannot reach the common arrival "
                                 f"time {t0:.3f} s: reachable arrival intervals do not overlap",
                                 info)
-        for c, t_min in zip(crew, earliest, strict=True):
+        for c in crew:
             if time.perf_counter() > deadline:
                 return self._report(target, crew, "time limit reached while lengthening", info)
-            c.result = self._lengthen(c, world, t0, t_min)
+            c.result = self._lengthen(c, world, t0, deadline)
         late = [c.state.uav for c in crew if c.result is None]
         if late:
             return self._report(target, crew, f"members {late} cannot reach the common arrival "
@@ -574,8 +595,10 @@ class IpoptCoalitionPlanner:
             status = "optimal" if polished == "optimal" else status
         return self._report(target, crew, "", info, status)
 
-    def _lengthen(self, c: _Member, world: World, t0: float, t_min: float) -> _LegResult | None:
-        """A verified path of length V T0 - L_before, or None."""
+    def _lengthen(self, c: _Member, world: World, t0: float,
+                  deadline: float) -> _LegResult | None:
+        """A verified path of length V T0 - L_before, or None (after MAX_LENGTHEN_TRIES
+        seeds or at the deadline)."""
         assert c.shortest.path is not None
         target = c.state.speed * t0 - c.state.length_before
         extra = target - c.shortest.path.length()
@@ -584,8 +607,11 @@ class IpoptCoalitionPlanner:
         seeds = []
         if extra <= _SMALL_EXTRA * c.shortest.path.length():
             seeds.append(PathSeed.from_path(c.shortest.path))
-        seeds += excursion_seeds(c.spec, world, extra)
-        for s in seeds:
+        seeds += excursion_seeds(c.shortest.path, world, extra, c.state.heading,
+                                 c.query.goal_sector)
+        for s in seeds[:MAX_LENGTHEN_TRIES]:
+            if time.perf_counter() > deadline:
+                break
             result = self._legs.solve(c.query, world, s, c.spec.ref_length, target_length=target,
                                       length_before=c.state.length_before)
             if result.status == "optimal" and result.path is not None \
