@@ -1,0 +1,606 @@
+"""Large-neighbourhood search (LNS): an anytime allocator that starts from the negotiation plan.
+
+The search keeps one current plan (initially the negotiation heuristic's) and the best plan
+found. Every candidate plan is scored by :func:`~missionopt.allocation.evaluate.evaluate` and
+nothing else; a fast internal recomputation of the same objective only decides which candidates
+are worth sending to the evaluator.
+
+1. **Cheap moves** (local search, first improvement over the targets in random order): drop a
+   member whose resources the rest of the coalition can replace; swap a member for another UAV,
+   inserted at its best position in that UAV's sequence; move a target to another position of a
+   member's sequence; with ``serve_all = false``, drop a target. (Adding a member alone never
+   raises the objective: the coalition's arrival is a maximum over more members and it costs
+   another speed term; it only pays as half of a swap.)
+2. **Destroy**: ``destroy_min``..``destroy_max`` targets, chosen by relatedness (Shaw removal):
+   the first is drawn with weight rising with its arrival rank (late targets first); each next
+   one is drawn close to an already chosen one in the order of shortest leg between them (min
+   over UAVs in the leg table) plus a penalty when they share no member, with a cubic bias
+   towards the most related.
+3. **Repair**, exact where the model is small enough (at most ``MAX_MILP_ARCS`` arc variables,
+   e.g. 8 UAVs x 30 targets): one :class:`~missionopt.allocation.milp.AllocationMILP` of the
+   whole problem is built once; for a repair, every kept target's membership is fixed, the
+   destroyed targets may only take members among the neighbourhood's UAVs (their old members
+   plus the ``neighbourhood_uavs`` closest candidates), and the routes of every UAV outside the
+   neighbourhood are fixed arc by arc. HiGHS then finds the best coalitions for the destroyed
+   targets together with the neighbourhood UAVs' sequences and all arrival times (the freed
+   resources and timing follow from the fixed rest). The current plan lies in the neighbourhood,
+   so the repair is never worse than it up to the MILP's gap. Beyond ``MAX_MILP_ARCS`` (where
+   building the model alone would cost more than the budget) the repair is greedy instead:
+   destroyed targets are re-inserted one at a time with the negotiation's exact coalition
+   choice (:func:`~missionopt.allocation.negotiation.best_coalition`) over each UAV's best
+   insertion position and spare resources.
+4. The repaired plan is improved by cheap moves on the touched targets and replaces the current
+   plan if the evaluator scores it higher.
+
+Budget: ``time_limit`` (seconds, wall, including the negotiation start) defaults to
+``DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR x`` the negotiation's runtime;
+``iterations`` caps the destroy-repair iterations and ``max_stall`` stops after that many in a
+row without improvement. With an iteration budget (and a time limit that is not reached) the
+result depends only on the seed; when the wall budget stops the search, or a MILP repair hits
+``repair_time_limit``, the result can vary with machine speed.
+
+``feedback`` (a path-planner hook) is accepted and unused: lns is not a round-planning
+allocator, so the pipeline plans every coalition's paths after the search (it does not skip
+coalitions unchanged from the negotiation start).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from itertools import pairwise
+from typing import Any
+
+import numpy as np
+
+from ._exact import RANGE_TOLERANCE, candidate_members
+from .evaluate import arrival_times, evaluate
+from .negotiation import best_coalition, greedy_consumption, negotiation
+from .problem import Allocation, AllocationProblem, AllocatorResult, register_allocator
+
+DEFAULT_BASE_SECONDS = 10.0
+DEFAULT_NEGOTIATION_FACTOR = 10.0
+# Arc variables (sum over UAVs of candidate target pairs) up to which the MILP repair is used.
+MAX_MILP_ARCS = 6000
+# Improvements below this (relative) are float noise, not progress.
+_IMPROVEMENT = 1e-9
+# The MILP repair's cutoff sits this far (relative) below the current plan's utility.
+_CUTOFF_SLACK = 1e-7
+
+Sequences = tuple[tuple[int, ...], ...]
+Consumption = Mapping[int, Mapping[int, tuple[int, ...]]]
+# handover's verdict for a coalition that cannot cover its target whatever the consumption.
+_IMPOSSIBLE: Consumption = {}
+
+
+@dataclass(frozen=True)
+class _Plan:
+    allocation: Allocation
+    utility: float
+    times: dict[int, float]
+
+    @property
+    def sequences(self) -> Sequences:
+        return tuple(tuple(s) for s in self.allocation.sequences)
+
+
+class _Search:
+    """One LNS run: the fast scorer, the moves, destroy and repair."""
+
+    def __init__(self, problem: AllocationProblem, rng: np.random.Generator, deadline: float,
+                 *, destroy_min: int, destroy_max: int,
+                 neighbourhood_uavs: int, swap_candidates: int, repair_time_limit: float,
+                 milp_share: float, seed: int | None, use_milp: bool) -> None:
+        p = problem
+        self.problem, self.rng, self.deadline = p, rng, deadline
+        self.destroy_min, self.destroy_max = destroy_min, destroy_max
+        self.neighbourhood_uavs, self.swap_candidates = neighbourhood_uavs, swap_candidates
+        self.repair_time_limit, self.milp_share, self.seed = repair_time_limit, milp_share, seed
+        speed = p.speed.astype(float)
+        self.start_time = (p.start_leg / speed[:, None]).tolist()
+        self.leg_time = (p.leg / speed[:, None, None]).tolist()
+        self.speed = speed.tolist()
+        self.endurance = (p.max_range * (1 + RANGE_TOLERANCE) / speed).tolist()
+        self.reward = (p.w1 * p.value).tolist()
+        self.cost = p.w2 / p.length_unit
+        self.cand = candidate_members(p)
+        between = p.leg.min(axis=0) if p.n_uavs else np.zeros((p.n_targets,) * 2)
+        self.closeness = between / max(float(between.max(initial=0.0)), 1e-12)
+        self.evaluations = 0
+        self.milp: _MilpRepair | None = None
+        self.milp_error = ""
+        if use_milp:
+            self.milp = _MilpRepair(p, seed)
+
+    # ------------------------------------------------------------ scoring
+    def late(self) -> bool:
+        return time.perf_counter() > self.deadline
+
+    def score(self, seqs: Sequences) -> float | None:
+        """The evaluator's objective of these sequences (None on deadlock or range excess);
+        resources are not checked here."""
+        members: dict[int, list[int]] = {}
+        for i, seq in enumerate(seqs):
+            for j in seq:
+                members.setdefault(j, []).append(i)
+        at = dict.fromkeys(members, 0)
+        ready = []
+        for seq in seqs:
+            if seq:
+                at[seq[0]] += 1
+                if at[seq[0]] == len(members[seq[0]]):
+                    ready.append(seq[0])
+        n = len(seqs)
+        avail, last, pos = [0.0] * n, [-1] * n, [0] * n
+        total, done = 0.0, 0
+        start, leg, speed = self.start_time, self.leg_time, self.speed
+        while ready:
+            j = ready.pop()
+            group = members[j]
+            t = max(avail[i] + (start[i][j] if last[i] < 0 else leg[i][last[i]][j])
+                    for i in group)
+            done += 1
+            total += (self.reward[j] * math.exp(-self.problem.beta * t)
+                      - self.cost * t * sum(speed[i] for i in group))
+            for i in group:
+                if t > self.endurance[i]:
+                    return None
+                avail[i], last[i] = t, j
+                pos[i] += 1
+                if pos[i] < len(seqs[i]):
+                    nxt = seqs[i][pos[i]]
+                    at[nxt] += 1
+                    if at[nxt] == len(members[nxt]):
+                        ready.append(nxt)
+        return total if done == len(members) else None
+
+    def confirm(self, seqs: Sequences, consumption: Consumption | None) -> _Plan | None:
+        """The evaluator's verdict on a candidate; without a consumption, one is found by
+        max flow."""
+        allocation = Allocation.from_sequences(self.problem, seqs, consumption)
+        self.evaluations += 1
+        verdict = evaluate(self.problem, allocation)
+        if not verdict.feasible or verdict.utility is None:
+            return None
+        return _Plan(allocation, verdict.utility, dict(verdict.arrival_times))
+
+    def better(self, candidate: float, incumbent: float) -> bool:
+        return candidate > incumbent + _IMPROVEMENT * max(1.0, abs(incumbent))
+
+    # ------------------------------------------------------------ cheap moves
+    def improve(self, plan: _Plan, focus: Sequence[int]) -> _Plan:
+        """First-improvement local search over ``focus`` until no move helps."""
+        improved = True
+        while improved and not self.late():
+            improved = False
+            order = list(focus)
+            self.rng.shuffle(order)
+            for j in order:
+                if self.late():
+                    break
+                found = self.best_move(plan, int(j))
+                if found is not None:
+                    plan, improved = found, True
+        return plan
+
+    def best_move(self, plan: _Plan, j: int) -> _Plan | None:
+        """The best improving cheap move on target j that the evaluator accepts.
+
+        A move that changes j's coalition hands the leaving member's share to the remaining
+        members' spare resources; only when that fails is the best such move tried once with
+        a max-flow consumption (a global rebalance)."""
+        seqs = plan.sequences
+        members = [i for i, seq in enumerate(seqs) if j in seq]
+        if not members:
+            return None
+        spare = self.problem.resources.astype(np.int64).copy()
+        for row in plan.allocation.consumption.values():
+            for i, amounts in row.items():
+                spare[i] -= np.asarray(amounts, dtype=np.int64)
+        same = plan.allocation.consumption
+        moves: list[tuple[float, Sequences, Consumption | None]] = []
+
+        def consider(candidate: Sequences, value: float | None,
+                     consumption: Consumption | None) -> None:
+            if value is not None and self.better(value, plan.utility):
+                moves.append((value, candidate, consumption))
+
+        def replaced(base: Sequences, i: int, seq: tuple[int, ...]) -> Sequences:
+            return (*base[:i], seq, *base[i + 1:])
+
+        for i in members:
+            without = tuple(t for t in seqs[i] if t != j)
+            removed = replaced(seqs, i, without)
+            if len(members) > 1:
+                stay = [k for k in members if k != i]
+                consider(removed, self.score(removed), self.handover(plan, spare, j, i, stay))
+            here = seqs[i].index(j)
+            for position in range(len(without) + 1):
+                if position != here:
+                    moved = replaced(seqs, i, (*without[:position], j, *without[position:]))
+                    consider(moved, self.score(moved), same)
+            for other in self.swap_partners(plan, j, members):
+                best: tuple[float, Sequences] | None = None
+                for position in range(len(seqs[other]) + 1):
+                    seq = (*seqs[other][:position], j, *seqs[other][position:])
+                    candidate = replaced(removed, other, seq)
+                    value = self.score(candidate)
+                    if value is not None and (best is None or value > best[0]):
+                        best = (value, candidate)
+                if best is not None:
+                    stay = [other, *(k for k in members if k != i)]
+                    consider(best[1], best[0], self.handover(plan, spare, j, i, stay))
+        if not self.problem.serve_all:
+            dropped = tuple(tuple(t for t in seq if t != j) for seq in seqs)
+            consumption = {t: row for t, row in same.items() if t != j}
+            consider(dropped, self.score(dropped), consumption)
+        moves.sort(key=lambda move: -move[0])
+        flow_tried = False
+        for _, candidate, consumption in moves:
+            if consumption is _IMPOSSIBLE:
+                continue
+            if consumption is None:
+                if flow_tried:
+                    continue
+                flow_tried = True
+            found = self.confirm(candidate, consumption)
+            if found is not None and self.better(found.utility, plan.utility):
+                return found
+        return None
+
+    def could_cover(self, j: int, coalition: Sequence[int]) -> bool:
+        """Whether the coalition's whole holdings meet j's requirement (necessary for any
+        consumption)."""
+        p = self.problem
+        held = np.minimum(p.resources[list(coalition)], p.requirement[j]).sum(axis=0)
+        return bool(np.all(held >= p.requirement[j]))
+
+    def handover(self, plan: _Plan, spare: np.ndarray, j: int, leaving: int,
+                 staying: Sequence[int]) -> Consumption | None:
+        """The plan's consumption with ``leaving``'s share of j taken over by ``staying``
+        (in order, each up to its spare resources); None when only a global rebalance (max
+        flow) could tell, ``_IMPOSSIBLE`` when the coalition cannot cover j at all."""
+        row = plan.allocation.consumption.get(j, {})
+        lacking = np.asarray(row.get(leaving, (0,) * self.problem.n_types), dtype=np.int64)
+        new_row = {i: np.asarray(row.get(i, (0,) * self.problem.n_types), dtype=np.int64)
+                   for i in staying}
+        for i in staying:
+            given = np.minimum(spare[i], lacking)
+            new_row[i] = new_row[i] + given
+            lacking = lacking - given
+        if lacking.any():
+            return None if self.could_cover(j, staying) else _IMPOSSIBLE
+        consumption = dict(plan.allocation.consumption)
+        consumption[j] = {i: tuple(int(a) for a in c) for i, c in new_row.items()}
+        return consumption
+
+    def swap_partners(self, plan: _Plan, j: int, members: Sequence[int]) -> list[int]:
+        """Non-members that could serve j, closest first (by their nearest leg into j)."""
+        p = self.problem
+        seqs = plan.sequences
+        others = [i for i in range(p.n_uavs) if i not in members and self.cand[i, j]]
+        def nearest(i: int) -> float:
+            return min([float(p.start_leg[i, j]), *(float(p.leg[i, a, j]) for a in seqs[i])])
+        return sorted(others, key=lambda i: (nearest(i), i))[:self.swap_candidates]
+
+    # ------------------------------------------------------------ destroy
+    def destroy(self, plan: _Plan, count: int) -> list[int]:
+        """Shaw removal: late targets seed, related targets follow (see module docstring)."""
+        m = self.problem.n_targets
+        latest = max(plan.times.values(), default=0.0) + 1.0
+        arrival = np.array([plan.times.get(j, latest) for j in range(m)])
+        rank = np.empty(m)
+        rank[np.argsort(arrival, kind="stable")] = np.arange(1, m + 1)
+        chosen = [int(self.rng.choice(m, p=rank / rank.sum()))]
+        members = [set(plan.allocation.coalitions.get(j, ())) for j in range(m)]
+        while len(chosen) < count:
+            ref = chosen[int(self.rng.integers(len(chosen)))]
+            rest = [b for b in range(m) if b not in chosen]
+            related = sorted(rest, key=lambda b: (self.closeness[ref, b]
+                                                  + (0.0 if members[ref] & members[b] else 0.5),
+                                                  b))
+            chosen.append(related[int(len(related) * self.rng.random() ** 3)])
+        return sorted(chosen)
+
+    def neighbourhood(self, plan: _Plan, destroyed: Sequence[int]) -> list[int]:
+        """The destroyed targets' members plus the closest other candidates, in turn."""
+        p = self.problem
+        chosen = sorted({i for j in destroyed for i in plan.allocation.coalitions.get(j, ())})
+        seqs = plan.sequences
+        ranked = []
+        for j in destroyed:
+            for i in range(p.n_uavs):
+                if self.cand[i, j] and i not in chosen:
+                    near = min([float(p.start_leg[i, j]),
+                                *(float(p.leg[i, a, j]) for a in seqs[i])])
+                    ranked.append((near, i))
+        for _, i in sorted(ranked):
+            if len(chosen) >= max(self.neighbourhood_uavs, 1):
+                break
+            if i not in chosen:
+                chosen.append(i)
+        return sorted(chosen)
+
+    # ------------------------------------------------------------ repair
+    def repair(self, plan: _Plan, destroyed: list[int]) -> _Plan | None:
+        """Exact (MILP) repair with probability ``milp_share`` when the model exists,
+        otherwise greedy re-insertion."""
+        uavs = self.neighbourhood(plan, destroyed)
+        if self.milp is not None and self.rng.random() < self.milp_share:
+            budget = min(self.repair_time_limit, self.deadline - time.perf_counter())
+            if budget <= 0:
+                return None
+            seqs = self.milp.repair(plan.sequences, destroyed, uavs, budget, plan.utility)
+            return None if seqs is None else self.confirm(seqs, None)
+        return self.greedy_repair(plan, destroyed)
+
+    def greedy_repair(self, plan: _Plan, destroyed: list[int]) -> _Plan | None:
+        """Re-insert the destroyed targets one at a time in random order, each with the best
+        coalition over the UAVs' best insertion positions and spare resources."""
+        p = self.problem
+        gone = set(destroyed)
+        seqs = [[t for t in seq if t not in gone] for seq in plan.sequences]
+        spare = p.resources.astype(np.int64).copy()
+        consumption = {j: row for j, row in plan.allocation.consumption.items() if j not in gone}
+        for row in consumption.values():
+            for i, amounts in row.items():
+                spare[i] -= np.asarray(amounts, dtype=np.int64)
+        for j in self.rng.permutation(destroyed).tolist():
+            frozen = tuple(tuple(s) for s in seqs)
+            times = arrival_times(p, frozen)
+            if times is None:
+                return None
+            eta = np.full(p.n_uavs, np.inf)
+            where: dict[int, int] = {}
+            for i in range(p.n_uavs):
+                if not self.cand[i, j] or (p.requirement[j].any() and not spare[i].any()):
+                    continue
+                eta[i], where[i] = self.insertion(frozen[i], i, j, times)
+            need = p.requirement[j] > 0
+            applicants = [i for i in where if not need.any() or (spare[i][need] > 0).any()]
+            choice = best_coalition(p, j, eta, spare, applicants)
+            if choice is None or (not p.serve_all and choice.utility < 0):
+                if p.serve_all:
+                    return None
+                continue
+            spent = greedy_consumption(p, j, choice.members, spare)
+            consumption[j] = spent
+            for i in choice.members:
+                spare[i] -= np.asarray(spent[i], dtype=np.int64)
+                seqs[i].insert(where[i], j)
+        return self.confirm(tuple(tuple(s) for s in seqs), consumption)
+
+    def insertion(self, seq: tuple[int, ...], i: int, j: int, times: dict[int, float]
+                  ) -> tuple[float, int]:
+        """UAV i's earliest arrival at j over insertion positions, and that position, with
+        the delay it pushes onto i's next target as the tie-breaker's price."""
+        best: tuple[float, float, int] | None = None
+        for position in range(len(seq) + 1):
+            before = seq[position - 1] if position > 0 else None
+            ready = 0.0 if before is None else times[before]
+            eta = ready + (self.start_time[i][j] if before is None
+                           else self.leg_time[i][before][j])
+            delay = 0.0
+            if position < len(seq):
+                nxt = seq[position]
+                delay = max(0.0, eta + self.leg_time[i][j][nxt] - times[nxt])
+            key = (eta + delay, eta, position)
+            if best is None or key < best:
+                best = key
+        assert best is not None
+        return best[1], best[2]
+
+
+
+class _MilpRepair:
+    """The exact repair: one MILP of the whole problem, parts of it fixed per repair."""
+
+    def __init__(self, problem: AllocationProblem, seed: int | None) -> None:
+        import pyomo.environ as pyo
+
+        from .milp import AllocationMILP
+
+        self.pyo = pyo
+
+        # Symmetry breaking orders identical UAVs, which a fixed plan need not respect.
+        self.milp = AllocationMILP(problem, symmetry_breaking=False)
+        self.model = self.milp.model
+        self.problem, self.seed = problem, seed
+        model = self.model
+        self.base_fixed = {key for key in model.x if model.x[key].fixed}
+        self.y_fixed = {j for j in model.y if model.y[j].fixed}
+
+    def covers(self, seqs: Sequences) -> bool:
+        """Every membership of the plan is a variable of the model (not pruned away)."""
+        return all(self.milp.cand[i, j] for i, seq in enumerate(seqs) for j in seq)
+
+    def repair(self, seqs: Sequences, destroyed: Sequence[int], uavs: Sequence[int],
+               time_limit: float, cutoff: float = -math.inf) -> Sequences | None:
+        """The best plan keeping everything but ``destroyed`` and the routes of ``uavs``
+        (see the module docstring), worth at least ``cutoff``; None if HiGHS found none."""
+        if not self.covers(seqs):
+            return None
+        model, p = self.model, self.problem
+        gone, free = set(destroyed), set(uavs)
+        member = {(i, j) for i, seq in enumerate(seqs) for j in seq}
+        arcs = {(i, a, b) for i, seq in enumerate(seqs) for a, b in pairwise(seq)}
+        firsts = {(i, seq[0]) for i, seq in enumerate(seqs) if seq}
+        lasts = {(i, seq[-1]) for i, seq in enumerate(seqs) if seq}
+        fixed: list[Any] = []
+
+        def fix(var: Any, value: float) -> None:
+            var.fix(value)
+            fixed.append(var)
+
+        for i in range(p.n_uavs):
+            for j in range(p.n_targets):
+                if (i, j) in self.base_fixed:
+                    continue
+                if j not in gone or i not in free:
+                    fix(model.x[i, j], 1.0 if (i, j) in member else 0.0)
+        # A free UAV keeps the order of its kept targets: the destroyed ones may only be
+        # inserted into the gaps (before the first, between consecutive ones, after the last).
+        kept = [tuple(j for j in seq if j not in gone) for seq in seqs]
+        kept_next = {(i, a, b) for i, seq in enumerate(kept) for a, b in pairwise(seq)}
+        kept_first = {(i, seq[0]) for i, seq in enumerate(kept) if seq}
+        kept_last = {(i, seq[-1]) for i, seq in enumerate(kept) if seq}
+        for i, j in model.P:
+            if i not in free:
+                fix(model.start[i, j], 1.0 if (i, j) in firsts else 0.0)
+                fix(model.end[i, j], 1.0 if (i, j) in lasts else 0.0)
+            elif j not in gone:
+                if (i, j) not in kept_first:
+                    fix(model.start[i, j], 0.0)
+                if (i, j) not in kept_last:
+                    fix(model.end[i, j], 0.0)
+        for i, a, b in model.A:
+            if i not in free:
+                fix(model.arc[i, a, b], 1.0 if (i, a, b) in arcs else 0.0)
+            elif a not in gone and b not in gone and (i, a, b) not in kept_next:
+                fix(model.arc[i, a, b], 0.0)
+        if not p.serve_all:
+            served = {j for _, j in member}
+            for j in range(p.n_targets):
+                if j not in gone and j not in self.y_fixed:
+                    fix(model.y[j], 1.0 if j in served else 0.0)
+        # The current plan satisfies the chords (they over-estimate its reward), so asking for
+        # at least its true utility keeps it feasible and prunes every worse branch.
+        if math.isfinite(cutoff):
+            model.lns_cutoff = self.pyo.Constraint(
+                expr=model.utility >= cutoff - _CUTOFF_SLACK * max(1.0, abs(cutoff)))
+        try:
+            result = self.milp.solve(time_limit, seed=self.seed)
+        finally:
+            if model.find_component("lns_cutoff") is not None:
+                model.del_component("lns_cutoff")
+            for var in fixed:
+                var.unfix()
+        if result.status not in ("optimal", "feasible", "time_limit"):
+            return None
+        return tuple(tuple(s) for s in result.allocation.sequences)
+
+
+@register_allocator("lns")
+def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: float | None = None,
+        feedback: Any = None, iterations: int | None = None, max_stall: int | None = 150,
+        destroy_min: int = 2, destroy_max: int = 3, neighbourhood_uavs: int = 6,
+        swap_candidates: int = 8, repair_time_limit: float = 5.0,
+        milp_repair: bool | None = None, milp_share: float = 0.3, **options: Any
+        ) -> AllocatorResult:
+    """Large-neighbourhood search from the negotiation plan (see the module docstring).
+
+    ``iterations``: destroy-repair iterations at most (None: until the time budget or
+    ``max_stall``); ``max_stall``: stop after this many iterations in a row without
+    improvement (None: never); ``destroy_min``/``destroy_max``: targets destroyed per
+    iteration; ``neighbourhood_uavs``: UAVs the MILP repair may re-route; ``swap_candidates``:
+    UAVs tried per member swap; ``repair_time_limit``: seconds per MILP repair; ``milp_repair``:
+    force the exact repair on or off (default: on when the model has at most ``MAX_MILP_ARCS``
+    arc variables); ``milp_share``: the fraction of iterations repaired by the MILP when it is
+    on (the rest re-insert greedily, which costs milliseconds instead of about a second).
+    ``info["trajectory"]`` lists (seconds since the call, best utility) at the start and at
+    each improvement.
+    """
+    del feedback
+    if options:
+        raise ValueError(f"lns: unknown options {', '.join(sorted(options))}")
+    if destroy_min < 1 or destroy_max < destroy_min:
+        raise ValueError(f"lns needs 1 <= destroy_min <= destroy_max, got {destroy_min}, "
+                         f"{destroy_max}")
+    if iterations is not None and iterations < 0:
+        raise ValueError(f"lns: iterations must be >= 0, got {iterations}")
+    started = time.perf_counter()
+    start = negotiation(problem)
+    negotiation_time = time.perf_counter() - started
+    budget = (DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR * negotiation_time
+              if time_limit is None else max(0.0, time_limit))
+    deadline = started + budget
+    rng = np.random.default_rng(seed)
+    arcs = sum(int(c) * (int(c) - 1) for c in candidate_members(problem).sum(axis=1))
+    use_milp = arcs <= MAX_MILP_ARCS if milp_repair is None else milp_repair
+    n, m = problem.n_uavs, problem.n_targets
+
+    verdict = evaluate(problem, start.allocation)
+    info: dict[str, Any] = {"start_utility": verdict.utility, "start_status": start.status,
+                            "negotiation_seconds": negotiation_time, "budget": budget,
+                            "milp_repair": use_milp, "iterations": 0, "improvements": 0}
+    timings = {"negotiation": negotiation_time}
+    current: _Plan | None = None
+    if verdict.feasible and verdict.utility is not None:
+        current = _Plan(start.allocation, verdict.utility, dict(verdict.arrival_times))
+    trajectory: list[tuple[float, float]] = []
+    if current is not None:
+        trajectory.append((negotiation_time, current.utility))
+
+    search: _Search | None = None
+    if n and m:
+        tick = time.perf_counter()
+        try:
+            search = _Search(problem, rng, deadline, destroy_min=destroy_min,
+                             destroy_max=destroy_max, neighbourhood_uavs=neighbourhood_uavs,
+                             swap_candidates=swap_candidates,
+                             repair_time_limit=repair_time_limit, milp_share=milp_share,
+                             seed=seed,
+                             use_milp=use_milp)
+        except ValueError as exc:  # the exact model refuses (e.g. negative weights)
+            info["milp_error"] = str(exc)
+            search = _Search(problem, rng, deadline, destroy_min=destroy_min,
+                             destroy_max=destroy_max, neighbourhood_uavs=neighbourhood_uavs,
+                             swap_candidates=swap_candidates,
+                             repair_time_limit=repair_time_limit, milp_share=milp_share,
+                             seed=seed, use_milp=False)
+        timings["setup"] = time.perf_counter() - tick
+
+    if current is None and search is not None and search.milp is not None and not search.late():
+        # An infeasible start: the whole problem is the neighbourhood.
+        found = search.milp.repair(tuple(() for _ in range(n)), list(range(m)),
+                                   list(range(n)), deadline - time.perf_counter())
+        if found is not None:
+            current = search.confirm(found, None)
+            if current is not None:
+                trajectory.append((time.perf_counter() - started, current.utility))
+
+    if current is not None and search is not None:
+        best = current
+        stall = 0
+
+        def record(plan: _Plan) -> None:
+            nonlocal best
+            if search.better(plan.utility, best.utility):
+                best = plan
+                info["improvements"] += 1
+                trajectory.append((time.perf_counter() - started, plan.utility))
+
+        current = search.improve(current, range(m))
+        record(current)
+        while not search.late() and (iterations is None or info["iterations"] < iterations):
+            if max_stall is not None and stall >= max_stall:
+                break
+            info["iterations"] += 1
+            count = int(search.rng.integers(min(destroy_min, m), min(destroy_max, m) + 1))
+            destroyed = search.destroy(current, count)
+            repaired = search.repair(current, destroyed)
+            if repaired is None:
+                stall += 1
+                continue
+            touched = {j for i in search.neighbourhood(current, destroyed)
+                       for j in repaired.allocation.sequences[i]} | set(destroyed)
+            repaired = search.improve(repaired, sorted(touched))
+            if search.better(repaired.utility, current.utility):
+                current, stall = repaired, 0
+                record(current)
+            else:
+                stall += 1
+        current = best
+        info["evaluations"] = search.evaluations
+
+    timings["allocate"] = time.perf_counter() - started
+    info["trajectory"] = trajectory
+    if current is None:
+        return AllocatorResult(start.allocation, "infeasible", "lns", None, seed, timings,
+                               start.rounds, info,
+                               start.message or "no feasible plan found")
+    info["utility"] = current.utility
+    return AllocatorResult(current.allocation, "feasible", "lns", None, seed, timings,
+                           start.rounds, info)
