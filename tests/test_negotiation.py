@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 
 from missionopt.allocation import AllocationProblem, allocate, evaluate, term_utility
-from missionopt.allocation.negotiation import best_coalition, format_rounds, negotiation
+from missionopt.allocation.negotiation import (
+    NegotiationFormation,
+    best_coalition,
+    format_rounds,
+    negotiation,
+)
+from missionopt.allocation.rounds import FormedCoalition, run_rounds
 from missionopt.scenario import load_scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -220,3 +226,36 @@ def test_large_instance_completes() -> None:
 def test_unknown_option_rejected(paper: AllocationProblem) -> None:
     with pytest.raises(ValueError, match="unknown options"):
         negotiation(paper, colour="red")
+
+
+class _Fixed:
+    """A formation strategy giving every target to UAV 0 with the given consumption."""
+
+    def __init__(self, give: tuple[int, ...] | None) -> None:
+        self.give = give
+
+    def form(self, problem, target, eta, remaining, applicants) -> FormedCoalition | None:
+        assert not remaining.flags.writeable
+        if self.give is None:
+            return None
+        return FormedCoalition((0,), {0: self.give}, 1.0, float(eta[0]), 1)
+
+
+def test_shared_round_loop_with_a_custom_strategy() -> None:
+    problem = planar_problem([[0, 0], [1000, 0]], [[500, 500], [0, 800]],
+                             [[3, 1], [1, 1]], [[1, 1], [2, 0]], [100, 80])
+    # The negotiation allocator is the loop with its own strategy.
+    same, reference = run_rounds(problem, NegotiationFormation(), solver="negotiation"), \
+        negotiation(problem)
+    assert same.allocation == reference.allocation and same.rounds == reference.rounds
+
+    nobody = run_rounds(problem, _Fixed(None), solver="none", no_coalition_reason="why not",
+                        info={"extra": 1})
+    assert nobody.status == "infeasible" and nobody.allocation.unserved == (0, 1)
+    assert all(why.startswith("why not") for why in nobody.info["dropped"].values())
+    assert nobody.info["extra"] == 1
+
+    with pytest.raises(ValueError, match="does not cover"):
+        run_rounds(problem, _Fixed((0, 0)), solver="short")
+    with pytest.raises(ValueError, match="exceeds"):
+        run_rounds(problem, _Fixed((4, 1)), solver="greedy")

@@ -1,30 +1,21 @@
 """The paper's negotiation heuristic (Algorithms 1-2, Eqs. 14-19).
 
-One target is allocated per round:
+Algorithm 1's rounds (:func:`~missionopt.allocation.rounds.run_rounds`: rewards and ETAs,
+Eqs. 14-15; pre-allocation and manager, Eqs. 16-17; applicants; the planner hook of line 12)
+with :class:`NegotiationFormation` as lines 9 and 11:
 
-1. Every UAV with resources left scores every open target with
-   Reward(i, j) = Value_j exp(-beta ETA(i, j)) (Eq. 14), where
-   ETA(i, j) = (L_before_i + leg_i(position_i, j)) / V_i (Eq. 15); ``position_i`` is the UAV's
-   last target (its start before its first one) and ``L_before_i`` the real length flown so far
-   (V_i t_prev under synchronised arrival, or what the planner hook returned).
-2. Each UAV pre-allocates its best target (Eq. 16; ties go to the lower target index); the UAV
-   of highest reward is the manager (Eq. 17; ties go to the lower UAV index) and its target is
-   this round's target.
-3. Applicants are the UAVs holding some resource the target needs (every UAV with resources
-   left when it needs none). Among all coalitions of applicants, of every size, whose summed
-   remaining resources cover the requirement, the manager takes the one of highest utility
-   (Eq. 18), utility = the target's term of Eq. 6 with synchronised arrival at the latest
-   member's ETA (:func:`~missionopt.allocation.evaluate.term_utility`).
-4. Members consume greedily in descending order of reward, i.e. ascending ETA, ties by UAV
-   index (Eq. 19); the target joins their sequences; each member is next available at the
-   target's position and arrival time. The optional planner hook (Algorithm 1, line 12) then
-   returns the real lengths of the legs into the target.
+* Line 9, Algorithm 2: among all coalitions of applicants, of every size, whose summed
+  remaining resources cover the requirement, the manager takes the one of highest utility
+  (Eq. 18), utility = the target's term of Eq. 6 with synchronised arrival at the latest
+  member's ETA (:func:`~missionopt.allocation.evaluate.term_utility`). A member must stay
+  within its range (Eq. 8): it flies V_i t_j to reach the target at t_j.
+* Line 11, Eq. 19: members consume greedily in descending order of reward, i.e. ascending ETA,
+  ties by UAV index.
 
-A target no coalition can cover is dropped for good and the round starts again without it:
-remaining resources only shrink and ETAs only grow, so it cannot become coverable later.
-With ``serve_all = false`` a target whose best coalition has negative utility is dropped the same
-way (with legs obeying the triangle inequality its best utility can only fall later). A member
-must also stay within its range (Eq. 8): it flies V_i t_j to reach the target at t_j.
+A target no coalition can cover is dropped for good: remaining resources only shrink and ETAs
+only grow, so it cannot become coverable later. With ``serve_all = false`` a target whose best
+coalition has negative utility is dropped the same way (with legs obeying the triangle
+inequality its best utility can only fall later).
 
 Coalition search (exact, see :func:`best_coalition`): for a fixed arrival time the utility falls
 linearly in the members' summed speed, and the arrival time is the latest member's ETA. So the
@@ -34,12 +25,15 @@ state, the least summed speed of a subset of the earlier applicants reaching it 
 ``max_coalition_size``, per coalition size). This is exact (equal to enumerating all subsets) and
 costs O(applicants x prod_k (R_jk + 1)) per round; it refuses, with a message, requirements whose
 tables would exceed ``MAX_TABLE_CELLS``.
+
+Variants: :func:`~missionopt.allocation.rounds.run_rounds` takes any object with the
+:class:`~missionopt.allocation.rounds.CoalitionFormation` method ``form``; wrapping
+:func:`best_coalition` with a different consumption rule (or the reverse) is a few lines.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -47,13 +41,8 @@ from typing import Any
 import numpy as np
 
 from .evaluate import term_utility
-from .problem import (
-    Allocation,
-    AllocationProblem,
-    AllocatorResult,
-    RoundFeedback,
-    register_allocator,
-)
+from .problem import AllocationProblem, AllocatorResult, RoundFeedback, register_allocator
+from .rounds import FormedCoalition, run_rounds
 
 # The programme keeps one table of (size buckets x coverage states) per applicant so that the
 # chosen coalition can be read back; beyond this many cells (160 MB) it refuses.
@@ -204,6 +193,27 @@ def greedy_consumption(problem: AllocationProblem, target: int, members: Sequenc
     return consumption
 
 
+@dataclass(frozen=True)
+class NegotiationFormation:
+    """Algorithm 2 (:func:`best_coalition`) and Eq. 19 (:func:`greedy_consumption`) as a
+    :class:`~missionopt.allocation.rounds.CoalitionFormation`; ``max_size`` caps the
+    coalition size (None: no cap)."""
+
+    max_size: int | None = None
+
+    def form(self, problem: AllocationProblem, target: int, eta: np.ndarray,
+             remaining: np.ndarray, applicants: Sequence[int]) -> FormedCoalition | None:
+        choice = best_coalition(problem, target, eta, remaining, applicants,
+                                max_size=self.max_size)
+        if choice is None:
+            return None
+        return FormedCoalition(
+            members=choice.members,
+            consumption=greedy_consumption(problem, target, choice.members, remaining),
+            utility=choice.utility, arrival_time=choice.arrival_time,
+            candidates=choice.candidates)
+
+
 @register_allocator("negotiation")
 def negotiation(problem: AllocationProblem, *, seed: int | None = None,
                 time_limit: float | None = None, feedback: RoundFeedback | None = None,
@@ -219,127 +229,9 @@ def negotiation(problem: AllocationProblem, *, seed: int | None = None,
     """
     if options:
         raise ValueError(f"negotiation: unknown options {', '.join(sorted(options))}")
-    started = time.perf_counter()
-    n, m = problem.n_uavs, problem.n_targets
-    uid, tid = problem.uav_ids, problem.target_ids
-    speed = problem.speed.astype(float)
-    remaining = problem.resources.astype(np.int64).copy()
-    position: list[int | None] = [None] * n
-    flown = np.zeros(n)
-    available = np.zeros(n)
-    sequences: list[list[int]] = [[] for _ in range(n)]
-    coalitions: dict[int, tuple[int, ...]] = {}
-    consumption: dict[int, dict[int, tuple[int, ...]]] = {}
-    open_targets = list(range(m))
-    dropped: dict[str, str] = {}
-    rounds: list[dict[str, Any]] = []
-    stopped = False
-
-    while open_targets:
-        if time_limit is not None and time.perf_counter() - started > time_limit:
-            stopped = True
-            break
-        active = [i for i in range(n) if remaining[i].any()]
-        if not active:
-            for j in open_targets:
-                dropped[tid[j]] = "no UAV has resources left"
-            break
-        legs = np.array([problem.start_leg[i] if position[i] is None
-                         else problem.leg[i, position[i]] for i in range(n)])
-        eta = (flown[:, None] + legs) / speed[:, None]  # Eq. 15, (N, M)
-        reward = problem.value[None, :] * np.exp(-problem.beta * eta)  # Eq. 14
-        excluded: list[str] = []
-        choice: CoalitionChoice | None = None
-        while open_targets:
-            pre = {i: open_targets[int(np.argmax(reward[i, open_targets]))] for i in active}
-            manager = max(active, key=lambda i: (reward[i, pre[i]], -i))  # Eq. 17
-            target = pre[manager]
-            need = problem.requirement[target] > 0
-            applicants = ([i for i in active if (remaining[i][need] > 0).any()] if need.any()
-                          else active)
-            choice = best_coalition(problem, target, eta[:, target], remaining, applicants,
-                                    max_size=max_coalition_size)
-            if choice is None:
-                reason = "no coalition of the remaining resources covers its requirement"
-            elif not problem.serve_all and choice.utility < 0:
-                reason = f"best coalition has negative utility {choice.utility:.6g}"
-            else:
-                break
-            dropped[tid[target]] = f"{reason} (round {len(rounds) + 1})"
-            excluded.append(tid[target])
-            open_targets.remove(target)
-            choice = None
-        if choice is None:
-            break
-
-        members = choice.members
-        spent = greedy_consumption(problem, target, members, remaining)
-        previous = {i: position[i] for i in members}
-        for i in members:
-            remaining[i] -= np.asarray(spent[i], dtype=np.int64)
-            sequences[i].append(target)
-        coalitions[target] = members
-        consumption[target] = spent
-        open_targets.remove(target)
-        record: dict[str, Any] = {
-            "round": len(rounds) + 1,
-            "target": tid[target],
-            "manager": uid[manager],
-            "pre_allocations": {uid[i]: [tid[j], float(reward[i, j])] for i, j in pre.items()},
-            "candidates": choice.candidates,
-            "coalition": [uid[i] for i in members],
-            "utility": choice.utility,
-            "arrival_time": choice.arrival_time,
-            "consumption": {uid[i]: list(c) for i, c in spent.items()},
-        }
-        if excluded:
-            record["dropped"] = excluded
-        if feedback is not None:
-            planned = feedback(target, members, previous)
-            for i in members:
-                length = planned.get(i) if isinstance(planned, Mapping) else None
-                if length is None or not math.isfinite(length) or length < 0:
-                    raise ValueError(f"feedback for {tid[target]} gave no valid leg length for "
-                                     f"{uid[i]} (got {length!r})")
-                flown[i] += float(length)
-                available[i] = flown[i] / speed[i]
-            record["planned_lengths"] = {uid[i]: float(planned[i]) for i in members}
-        else:
-            for i in members:
-                available[i] = choice.arrival_time
-                flown[i] = speed[i] * choice.arrival_time
-        for i in members:
-            position[i] = target
-        rounds.append(record)
-
-    served = set(coalitions)
-    unserved = tuple(j for j in range(m) if j not in served)
-    allocation = Allocation(
-        coalitions=dict(sorted(coalitions.items())),
-        sequences=tuple(tuple(seq) for seq in sequences),
-        consumption=dict(sorted(consumption.items())),
-        unserved=unserved,
-    )
-    if stopped:
-        status, message = "time_limit", f"stopped after {len(rounds)} rounds by the time limit"
-    elif unserved and problem.serve_all:
-        status = "infeasible"
-        message = "; ".join(f"{t}: {why}" for t, why in dropped.items())
-    else:
-        status, message = "feasible", ""
-    return AllocatorResult(
-        allocation=allocation,
-        status=status,
-        solver="negotiation",
-        seed=seed,
-        timings={"allocate": time.perf_counter() - started},
-        rounds=rounds,
-        info={"dropped": dropped, "flown": {uid[i]: float(flown[i]) for i in range(n)},
-              "available": {uid[i]: float(available[i]) for i in range(n)},
-              "remaining": {uid[i]: remaining[i].tolist() for i in range(n)},
-              "feedback": feedback is not None, "max_coalition_size": max_coalition_size},
-        message=message,
-    )
+    return run_rounds(problem, NegotiationFormation(max_coalition_size), solver="negotiation",
+                      seed=seed, time_limit=time_limit, feedback=feedback,
+                      info={"max_coalition_size": max_coalition_size})
 
 
 def format_rounds(problem: AllocationProblem, rounds: Sequence[Mapping[str, Any]]) -> str:

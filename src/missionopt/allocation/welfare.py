@@ -1,14 +1,10 @@
 """Modified resource-welfare allocation, the paper's second baseline (Section 5.3).
 
-Algorithm 1's rounds with lines 9 and 11 replaced:
+Algorithm 1's rounds with lines 9 and 11 replaced: the shared loop
+:func:`~missionopt.allocation.rounds.run_rounds` (rewards and ETAs, Eqs. 14-15; pre-allocation
+and manager, Eqs. 16-17; applicants; dropping a target no candidate can serve; the planner hook
+of line 12) with :class:`WelfareFormation` as the coalition formation:
 
-* Rounds (kept): every UAV with resources left scores the open targets with
-  Reward(i, j) = Value_j exp(-beta ETA(i, j)) (Eqs. 14-15), pre-allocates its best (Eq. 16; ties
-  to the lower target index), the UAV of highest reward is the manager (Eq. 17; ties to the
-  lower UAV index) and its target is allocated this round. Applicants are the UAVs holding some
-  resource the target needs. A target no candidate can serve is dropped and the round restarts
-  without it. After the round each member is next available at the target's position at the
-  synchronised arrival time, or the planner hook (Algorithm 1, line 12) returns real leg lengths.
 * Line 11, the consumption: the *balanced split* of :func:`balanced_splits` — per required type
   the members give exactly the requirement so that the fractions f_ik = (r_ik - x_ik) / C_ik of
   their initial stock C_ik they keep (r_ik remaining now, x_ik given) are leximin-optimal: the
@@ -27,29 +23,24 @@ range at the synchronised arrival time, of the least such size s and of sizes up
 s + ``extra_members``. At most sum_{k=s}^{s+extra} C(pool, k) splits per round, solved in one
 batched convex program. With ``serve_all = false`` candidates of negative utility are left out.
 
-This module keeps its own round loop: negotiation.py's loop has no hook for replacing the
-coalition choice and the consumption, which are exactly what differs here.
+:class:`WelfareFormation` is an ordinary
+:class:`~missionopt.allocation.rounds.CoalitionFormation`: its pieces (:func:`candidate_coalitions`,
+:func:`balanced_splits`, :func:`resource_welfare`) can be recombined with the negotiation's in
+another strategy for :func:`~missionopt.allocation.rounds.run_rounds`.
 """
 
 from __future__ import annotations
 
-import math
-import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
+from dataclasses import dataclass
 from itertools import combinations
-from typing import Any
 
 import numpy as np
 from scipy.sparse import csr_matrix
 
 from .evaluate import term_utility
-from .problem import (
-    Allocation,
-    AllocationProblem,
-    AllocatorResult,
-    RoundFeedback,
-    register_allocator,
-)
+from .problem import AllocationProblem, AllocatorResult, RoundFeedback, register_allocator
+from .rounds import FormedCoalition, run_rounds
 
 _RANGE_TOLERANCE = 1e-9
 # The QP solution is trusted to this accuracy when seeding the exact integer repair.
@@ -157,6 +148,42 @@ def resource_welfare(problem: AllocationProblem, target: int, members: Sequence[
     return float(kept[carried].min()) if carried.any() else 1.0
 
 
+@dataclass(frozen=True)
+class WelfareFormation:
+    """The replaced lines 9 and 11 (module docstring) as a
+    :class:`~missionopt.allocation.rounds.CoalitionFormation`: the candidate of highest resource
+    welfare after its balanced split; the round record gains its ``welfare``."""
+
+    max_applicants: int = 10
+    extra_members: int = 1
+
+    def form(self, problem: AllocationProblem, target: int, eta: np.ndarray,
+             remaining: np.ndarray, applicants: Sequence[int]) -> FormedCoalition | None:
+        found = candidate_coalitions(problem, target, eta, remaining, applicants,
+                                     max_applicants=self.max_applicants,
+                                     extra_members=self.extra_members)
+        scored = []
+        for members in found:
+            arrival = float(max(eta[i] for i in members))
+            utility = term_utility(problem, target, arrival, members)
+            if problem.serve_all or utility >= 0:
+                scored.append((members, arrival, utility))
+        if not scored:
+            return None
+        splits = balanced_splits(problem, target, [s[0] for s in scored], remaining)
+        welfare = [resource_welfare(problem, target, s[0], remaining, split)
+                   for s, split in zip(scored, splits, strict=True)]
+        best = min(range(len(scored)),
+                   key=lambda c: (-welfare[c], -scored[c][2], sorted(scored[c][0])))
+        members, arrival, utility = scored[best]
+        return FormedCoalition(
+            members=members,
+            consumption={i: tuple(int(a) for a in splits[best][row])
+                         for row, i in enumerate(members)},
+            utility=utility, arrival_time=arrival, candidates=len(scored),
+            record={"welfare": welfare[best]})
+
+
 @register_allocator("welfare")
 def welfare_allocate(problem: AllocationProblem, *, seed: int | None = None,
                      time_limit: float | None = None, feedback: RoundFeedback | None = None,
@@ -167,115 +194,7 @@ def welfare_allocate(problem: AllocationProblem, *, seed: int | None = None,
     target, added to their real flown length (L_before of later rounds)."""
     if max_applicants < 1 or extra_members < 0:
         raise ValueError("welfare needs max_applicants >= 1 and extra_members >= 0")
-    started = time.perf_counter()
-    n, m = problem.n_uavs, problem.n_targets
-    uid, tid = problem.uav_ids, problem.target_ids
-    remaining = problem.resources.astype(np.int64).copy()
-    last: list[int | None] = [None] * n
-    flown = np.zeros(n)
-    sequences: list[list[int]] = [[] for _ in range(n)]
-    coalitions: dict[int, tuple[int, ...]] = {}
-    consumption: dict[int, dict[int, tuple[int, ...]]] = {}
-    unallocated = list(range(m))
-    dropped: dict[str, str] = {}
-    rounds: list[dict[str, Any]] = []
-    stopped = False
-
-    while unallocated:
-        if time_limit is not None and time.perf_counter() - started > time_limit:
-            stopped = True
-            break
-        bidders = [i for i in range(n) if remaining[i].any()]
-        to_target = np.array([problem.start_leg[i] if last[i] is None
-                              else problem.leg[i, last[i]] for i in range(n)])
-        eta = (flown[:, None] + to_target) / problem.speed[:, None]
-        reward = problem.value[None, :] * np.exp(-problem.beta * eta)
-        decision = None
-        while unallocated and bidders and decision is None:
-            pre = {i: unallocated[int(np.argmax(reward[i, unallocated]))] for i in bidders}
-            manager = max(bidders, key=lambda i: (reward[i, pre[i]], -i))
-            target = pre[manager]
-            decision = _welfare_choice(problem, target, eta[:, target], remaining, bidders,
-                                       max_applicants, extra_members)
-            if decision is None:
-                dropped[tid[target]] = (f"no candidate coalition can serve it "
-                                        f"(round {len(rounds) + 1})")
-                unallocated.remove(target)
-        if decision is None:
-            for j in unallocated:
-                dropped[tid[j]] = "no UAV has resources left"
-            break
-
-        members, split, arrival, utility, welfare, count = decision
-        previous = {i: last[i] for i in members}
-        spent = {i: tuple(int(a) for a in split[row]) for row, i in enumerate(members)}
-        for i in members:
-            remaining[i] -= np.asarray(spent[i], dtype=np.int64)
-            sequences[i].append(target)
-            last[i] = target
-        coalitions[target], consumption[target] = members, spent
-        unallocated.remove(target)
-        record: dict[str, Any] = {
-            "round": len(rounds) + 1, "target": tid[target], "manager": uid[manager],
-            "pre_allocations": {uid[i]: [tid[j], float(reward[i, j])] for i, j in pre.items()},
-            "candidates": count, "coalition": [uid[i] for i in members], "utility": utility,
-            "welfare": welfare, "arrival_time": arrival,
-            "consumption": {uid[i]: list(c) for i, c in spent.items()},
-        }
-        if feedback is None:
-            flown[list(members)] = problem.speed[list(members)] * arrival
-        else:
-            planned = feedback(target, members, previous)
-            for i in members:
-                length = planned.get(i) if isinstance(planned, Mapping) else None
-                if length is None or not math.isfinite(length) or length < 0:
-                    raise ValueError(f"feedback for {tid[target]} gave no valid leg length for "
-                                     f"{uid[i]} (got {length!r})")
-                flown[i] += float(length)
-            record["planned_lengths"] = {uid[i]: float(planned[i]) for i in members}
-        rounds.append(record)
-
-    allocation = Allocation(coalitions=dict(sorted(coalitions.items())),
-                            sequences=tuple(tuple(s) for s in sequences),
-                            consumption=dict(sorted(consumption.items())),
-                            unserved=tuple(j for j in range(m) if j not in coalitions))
-    if stopped:
-        status, message = "time_limit", f"stopped after {len(rounds)} rounds by the time limit"
-    elif allocation.unserved and problem.serve_all:
-        status = "infeasible"
-        message = "; ".join(f"{t}: {why}" for t, why in dropped.items())
-    else:
-        status, message = "feasible", ""
-    return AllocatorResult(
-        allocation=allocation, status=status, solver="welfare", seed=seed,
-        timings={"allocate": time.perf_counter() - started}, rounds=rounds,
-        info={"dropped": dropped, "remaining": {uid[i]: remaining[i].tolist() for i in range(n)},
-              "max_applicants": max_applicants, "extra_members": extra_members,
-              "feedback": feedback is not None},
-        message=message)
-
-
-def _welfare_choice(problem: AllocationProblem, target: int, eta: np.ndarray,
-                    remaining: np.ndarray, bidders: Sequence[int], max_applicants: int,
-                    extra_members: int
-                    ) -> tuple[tuple[int, ...], np.ndarray, float, float, float, int] | None:
-    """The replaced lines 9 and 11: (members, split, arrival, utility, welfare, candidates)."""
-    need = problem.requirement[target] > 0
-    applicants = [i for i in bidders if (remaining[i][need] > 0).any()] if need.any() else bidders
-    found = candidate_coalitions(problem, target, eta, remaining, applicants,
-                                 max_applicants=max_applicants, extra_members=extra_members)
-    scored = []
-    for members in found:
-        arrival = float(max(eta[i] for i in members))
-        utility = term_utility(problem, target, arrival, members)
-        if problem.serve_all or utility >= 0:
-            scored.append((members, arrival, utility))
-    if not scored:
-        return None
-    splits = balanced_splits(problem, target, [s[0] for s in scored], remaining)
-    welfare = [resource_welfare(problem, target, s[0], remaining, split)
-               for s, split in zip(scored, splits, strict=True)]
-    best = min(range(len(scored)),
-               key=lambda c: (-welfare[c], -scored[c][2], sorted(scored[c][0])))
-    members, arrival, utility = scored[best]
-    return members, splits[best], arrival, utility, welfare[best], len(scored)
+    return run_rounds(problem, WelfareFormation(max_applicants, extra_members), solver="welfare",
+                      seed=seed, time_limit=time_limit, feedback=feedback,
+                      no_coalition_reason="no candidate coalition can serve it",
+                      info={"max_applicants": max_applicants, "extra_members": extra_members})
