@@ -89,8 +89,9 @@ class AllocationMILP:
         cand = candidate_members(p)
         cand &= self._coverable(cand)[None, :]
         self.cand = cand
-        self.lo, self.hi = arrival_time_bounds(p, cand)
         self.earliest = shortest_chain_lengths(p) / p.speed[:, None]
+        self.lo, self.hi = arrival_time_bounds(p, cand)
+        self.lo = np.minimum(np.maximum(self.lo, self._coalition_earliest()), self.hi)
         self.breakpoints = {j: self._initial_breakpoints(j) for j in range(m)
                             if cand[:, j].any()}
         lo, hi = self.lo, self.hi
@@ -150,22 +151,48 @@ class AllocationMILP:
         model.one_start = pyo.Constraint(flying, rule=lambda md, i: sum(
             md.start[i, j] for j in range(m) if cand[i, j]) <= 1)
 
-        # Synchronised arrival: t_j is at least every member's arrival (never equality).
-        def big_m(i: int, a: int, b: int) -> float:
-            return max(0.0, hi[a] + self.leg_time[i, a, b] - lo[b])
+        # t_j >= the latest member's earliest possible arrival, as a staircase over the
+        # candidates' earliest times: late[j, s] = 1 when a member is at least level s late;
+        # while no member is that late, the faster candidates alone must cover j.
+        levels = self._lateness_levels()
+        model.L = pyo.Set(initialize=[(j, s) for j, steps in levels.items()
+                                      for s in range(len(steps))], dimen=2, ordered=True)
+        model.late = pyo.Var(model.L, bounds=(0.0, 1.0))
+        model.late_if_member = pyo.Constraint(
+            [(j, s, i) for j, s in model.L for i in levels[j][s][2]],
+            rule=lambda md, j, s, i: md.late[j, s] >= md.x[i, j])
+        model.arrive_latest_member = pyo.Constraint(list(levels), rule=lambda md, j: md.t[
+            j] >= float(lo[j]) + sum(float(rise) * md.late[j, s]
+                                     for s, (rise, _, _) in enumerate(levels[j])))
+        model.cover_while_early = pyo.Constraint(
+            [(j, s, k) for j, s in model.L for k in range(kk) if p.requirement[j, k] > 0],
+            rule=lambda md, j, s, k: sum(
+                int(min(p.resources[i, k], p.requirement[j, k])) * md.x[i, j]
+                for i in levels[j][s][1]) + int(p.requirement[j, k]) * md.late[j, s]
+            >= int(p.requirement[j, k]) * md.y[j])
 
-        model.arrive_first = pyo.Constraint(model.P, rule=lambda md, i, j: md.t[j] >= float(
-            self.start_time[i, j]) * md.start[i, j])
-        model.arrive_after = pyo.Constraint(model.A, rule=lambda md, i, a, b: md.t[b] >= (
-            md.t[a] + float(self.leg_time[i, a, b]) - big_m(i, a, b) * (1 - md.arc[i, a, b])))
-        model.arrive_earliest = pyo.Constraint(model.P, rule=lambda md, i, j: md.t[j] >= float(
-            self.earliest[i, j]) * md.x[i, j])
+        # Time flow along each UAV's path: flow[i, a, b] = t_a when i flies a -> b, else 0;
+        # a member's time q_ij = t_j leaves j along its out-arc and arrives after the leg.
+        model.flow = pyo.Var(model.A, bounds=lambda _, i, a, b: (0.0, hi[a]))
+        model.flow_end = pyo.Var(model.P, bounds=lambda _, i, j: (0.0, hi[j]))
+        model.flow_low = pyo.Constraint(model.A, rule=lambda md, i, a, b: md.flow[
+            i, a, b] >= lo[a] * md.arc[i, a, b])
+        model.flow_high = pyo.Constraint(model.A, rule=lambda md, i, a, b: md.flow[
+            i, a, b] <= hi[a] * md.arc[i, a, b])
+        model.flow_end_high = pyo.Constraint(model.P, rule=lambda md, i, j: md.flow_end[
+            i, j] <= hi[j] * md.end[i, j])
+        model.time_out = pyo.Constraint(model.P, rule=lambda md, i, j: sum(
+            md.flow[i, j, b] for b in out_of[i, j]) + md.flow_end[i, j] == md.q[i, j])
+        model.time_in = pyo.Constraint(model.P, rule=lambda md, i, j: md.q[i, j] >= float(
+            self.start_time[i, j]) * md.start[i, j] + sum(
+            md.flow[i, a, j] + float(self.leg_time[i, a, j]) * md.arc[i, a, j]
+            for a in into[i, j]))
 
         # Range (Eq. 8): arrival times grow along a sequence, so V_i t_last <= L_max_i is
         # V_i t_j <= L_max_i at every target of the UAV.
         ranged = [(i, j) for i, j in pairs if endurance[i] < hi[j]]
-        model.range_limit = pyo.Constraint(ranged, rule=lambda md, i, j: md.t[j] <= float(
-            endurance[i]) + float(hi[j] - endurance[i]) * (1 - md.x[i, j]))
+        model.range_limit = pyo.Constraint(ranged, rule=lambda md, i, j: md.q[i, j] <= float(
+            endurance[i]) * md.x[i, j])
 
         # No waiting cycles across UAVs along short legs (a global order over targets, MTZ).
         short = sorted({(a, b) for i, a, b in arcs if self.leg_time[i, a, b] < _SHORT_LEG_TIME})
@@ -196,6 +223,13 @@ class AllocationMILP:
         model.enough_members = pyo.Constraint(
             [j for j in range(m) if fewest[j] > 1],
             rule=lambda md, j: sum(md.x[i, j] for i in range(n)) >= int(fewest[j]) * md.y[j])
+
+        # The members' total speed is at least that of the fewest, slowest candidates.
+        slowest = {j: float(np.sort(p.speed[cand[:, j]])[:fewest[j]].sum())
+                   for j in self.breakpoints}
+        model.speed_times_time = pyo.Constraint(list(slowest), rule=lambda md, j: sum(
+            float(p.speed[i]) * md.q[i, j] for i in range(n) if cand[i, j]) >= slowest[j] * (
+            md.t[j] - float(hi[j]) * (1 - md.y[j])))
 
         if self.symmetry_breaking and m <= _MAX_SYMMETRY_TARGETS:
             twins = self._interchangeable_pairs()
@@ -236,6 +270,38 @@ class AllocationMILP:
         capped = np.minimum(p.resources[:, None, :], p.requirement[None, :, :])
         have = np.where(cand[:, :, None], capped, 0).sum(axis=0)
         return np.all(have >= p.requirement, axis=1)
+
+    def _coalition_earliest(self) -> np.ndarray:
+        """Per target, the earliest time any covering coalition can have all its members
+        there: the least tau such that the candidates able to arrive by tau cover it."""
+        p = self.problem
+        earliest = np.zeros(p.n_targets)
+        for j in range(p.n_targets):
+            members = np.flatnonzero(self.cand[:, j])
+            if len(members) == 0:
+                continue
+            capped = np.minimum(p.resources[members], p.requirement[j])
+            order = np.argsort(self.earliest[members, j], kind="stable")
+            covered = np.all(np.cumsum(capped[order], axis=0) >= p.requirement[j], axis=1)
+            first = np.flatnonzero(covered)
+            earliest[j] = self.earliest[members[order[first[0]]], j] if len(first) else 0.0
+        return earliest
+
+    def _lateness_levels(self) -> dict[int, list[tuple[float, list[int], list[int]]]]:
+        """Per servable target, the distinct candidate earliest times above lo_j as steps
+        (rise over the previous level, the faster candidates, the candidates this late)."""
+        levels: dict[int, list[tuple[float, list[int], list[int]]]] = {}
+        for j in self.breakpoints:
+            members = np.flatnonzero(self.cand[:, j])
+            times = self.earliest[members, j]
+            previous = float(self.lo[j])
+            steps = []
+            for tau in np.unique(times[times > previous]):
+                steps.append((float(tau) - previous, members[times < tau].tolist(),
+                              members[times >= tau].tolist()))
+                previous = float(tau)
+            levels[j] = steps
+        return levels
 
     def _fewest_members(self) -> np.ndarray:
         """A lower bound on the coalition size of each target: per resource type, the fewest

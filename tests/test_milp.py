@@ -1,0 +1,131 @@
+"""The exact MILP: equal to the brute-force optimum, a valid bound, honest statuses, extensible."""
+
+from __future__ import annotations
+
+import math
+
+import pyomo.environ as pyo
+import pytest
+from instances import identical_uavs_problem, random_problem
+
+from missionopt.allocation import allocate, evaluate
+from missionopt.allocation.milp import AllocationMILP
+
+KINDS = {
+    "plain": {},
+    "coalitions": {"force_coalitions": True},
+    "coalitions-optional": {"force_coalitions": True, "serve_all": False},
+    "scarce-optional": {"scarce": True, "serve_all": False},
+    "scarce-all": {"scarce": True},
+    "range-detours": {"tight_range": True, "detours": True, "serve_all": False},
+    "coincident": {"coincident": True, "force_coalitions": True},
+}
+SEEDS_PER_KIND = 30  # 7 kinds x 30 = 210 instances
+SHAPES = [(2, 1), (2, 2), (3, 2), (3, 3), (4, 2), (2, 3), (4, 3), (3, 1)]
+
+
+def _close(a: float, b: float) -> bool:
+    return abs(a - b) <= 1e-6 * max(1.0, abs(a), abs(b))
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_milp_optimum_equals_brute_force(kind: str) -> None:
+    for seed in range(SEEDS_PER_KIND):
+        n, m = SHAPES[seed % len(SHAPES)]
+        problem = random_problem(1000 * len(kind) + seed, n, m, **KINDS[kind])
+        oracle = allocate(problem, "brute")
+        result = allocate(problem, "milp", seed=0)
+        name = f"{kind}/{problem.name}"
+        assert result.status == oracle.status, name
+        if oracle.status != "optimal":
+            continue
+        evaluation = evaluate(problem, result.allocation)
+        assert evaluation.feasible, (name, evaluation.violations)
+        assert _close(evaluation.utility, oracle.bound), (name, evaluation.utility, oracle.bound)
+        assert result.info["utility"] == pytest.approx(evaluation.utility, rel=1e-12, abs=1e-12)
+        assert result.bound >= evaluation.utility, name
+        assert result.info["gap"] <= 1e-6, name
+
+
+def test_result_reports_gap_status_nodes_and_timings() -> None:
+    problem = random_problem(7, 3, 2, force_coalitions=True)
+    result = allocate(problem, "milp", seed=3)
+    assert result.status == "optimal" and result.solver == "milp"
+    assert set(result.timings) == {"build", "solve"}
+    assert result.info["termination"] == "convergenceCriteriaSatisfied"
+    assert result.info["nodes"] >= 0 and result.info["iterations"] >= 1
+    assert result.bound >= result.info["utility"]
+    assert math.isclose(result.bound, result.info["utility"], rel_tol=1e-6, abs_tol=1e-6)
+
+
+def test_infeasible_when_resources_run_out_and_all_must_be_served() -> None:
+    problem = random_problem(11, 3, 3, scarce=True, serve_all=True)
+    result = allocate(problem, "milp")
+    assert result.status == "infeasible"
+    assert result.bound is None and "short" in result.message
+
+
+def test_time_limited_solve_is_honest() -> None:
+    problem = random_problem(4, 8, 6, 3, force_coalitions=True, serve_all=False)
+    result = allocate(problem, "milp", time_limit=1.0, seed=0)
+    assert result.status in {"time_limit", "optimal"}
+    evaluation = evaluate(problem, result.allocation)
+    assert evaluation.feasible  # serve_all is off, so even the empty plan is a valid incumbent
+    assert result.bound is not None and result.bound >= evaluation.utility
+    if result.status == "time_limit":
+        assert result.info["gap"] is None or result.info["gap"] > 1e-6
+    else:
+        assert result.info["gap"] <= 1e-6
+
+
+def test_extension_constraint_is_respected() -> None:
+    problem = random_problem(21, 3, 2, force_coalitions=True, serve_all=False)
+    base = AllocationMILP(problem).solve()
+    served = {j: members for j, members in base.allocation.coalitions.items() if members}
+    assert served, "instance should serve something"
+    j, members = next(iter(sorted(served.items())))
+    i = members[0]
+    milp = AllocationMILP(problem)
+    milp.model.forbid = pyo.Constraint(expr=milp.model.x[i, j] == 0)
+    restricted = milp.solve(time_limit=30)
+    assert restricted.status == "optimal"
+    assert i not in restricted.allocation.coalitions.get(j, ())
+    assert restricted.info["utility"] <= base.info["utility"] + 1e-9
+    assert restricted.bound >= restricted.info["utility"]
+
+
+def test_extension_objective_term_changes_the_plan() -> None:
+    problem = random_problem(21, 3, 2, force_coalitions=True, serve_all=False)
+    milp = AllocationMILP(problem)
+    milp.add_objective_term(-1000.0 * sum(milp.model.y[j] for j in milp.model.J))
+    result = milp.solve()
+    assert result.status == "optimal"
+    assert result.allocation.coalitions == {}
+    assert result.bound == pytest.approx(0.0, abs=1e-6)
+
+
+def test_interchangeable_uavs_with_symmetry_breaking_keep_the_optimum() -> None:
+    for seed in range(4):
+        problem = identical_uavs_problem(seed, n_copies=3, n_targets=2)
+        oracle = allocate(problem, "brute")
+        for symmetry in (True, False):
+            result = allocate(problem, "milp", symmetry_breaking=symmetry)
+            assert result.status == oracle.status
+            if oracle.status == "optimal":
+                assert _close(result.info["utility"], oracle.bound)
+
+
+def test_integer_consumption_reads_the_plan_from_the_model() -> None:
+    problem = random_problem(8, 3, 2, force_coalitions=True)
+    oracle = allocate(problem, "brute")
+    result = AllocationMILP(problem, integer_consumption=True).solve()
+    assert result.status == "optimal"
+    assert evaluate(problem, result.allocation).feasible
+    assert _close(result.info["utility"], oracle.bound)
+
+
+def test_rejects_objectives_that_reward_lateness() -> None:
+    problem = random_problem(1, 2, 1)
+    bad = type(problem)(**{**problem.__dict__, "w2": -0.1})
+    with pytest.raises(ValueError, match="w2 >= 0"):
+        AllocationMILP(bad)
