@@ -143,3 +143,13 @@ def test_unsynchronisable_coalition_is_reported_with_its_spread(scenario, world)
     times = list(plan.arrival_times.values())
     assert plan.spread == pytest.approx(max(times) - min(times))
     assert plan.spread > 900.0
+
+
+def test_clear_corridor_pointing_at_the_goal_is_the_straight_segment(world):
+    start, goal = (1500.0, 100.0), (1500.0, 900.0)
+    est = get_estimator("ph-ipopt").estimate_many(
+        [LegQuery(start, math.pi / 2, goal, R_MIN)], world, seed=0)[0]
+    assert est.status == "optimal" and est.info["tries"][0]["seed"] == "straight"
+    assert est.length == pytest.approx(800.0, rel=1e-12)
+    assert est.path.bending_energy() == pytest.approx(0.0, abs=1e-15)
+    _assert_flyable_and_clear(est.path, world, start, math.pi / 2, goal)

@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..geometry.ph import PHPath
+from ..geometry.ph import PHPath, PHQuintic
 from ..geometry.world import CircleKeepOut, ConvexKeepOut, NoPathError, World, sample_path
 from .base import (
     CoalitionPlan,
@@ -344,11 +344,15 @@ class PHIpoptEstimator:
                 out[k] = LegEstimate(length=math.inf, feasible=False, status="no-path",
                                      info={"message": str(error)})
                 continue
-            rng = np.random.default_rng(seeds[k])
-            result = self._solver.solve(query, world, screened_seed(spec, world, rng),
-                                        spec.ref_length)
+            result = _straight_leg(query, spec, world)
+            how = "straight"
+            if result is None:
+                rng = np.random.default_rng(seeds[k])
+                result = self._solver.solve(query, world, screened_seed(spec, world, rng),
+                                            spec.ref_length)
+                how = "screened"
             info = {"ref_length": spec.ref_length, "runtime": time.perf_counter() - start,
-                    "tries": [{"seed": "screened", "status": result.status,
+                    "tries": [{"seed": how, "status": result.status,
                                "iter": result.iterations, "rounds": result.rounds}]}
             if result.status == "optimal":
                 out[k] = _estimate(result, query, spec.ref_length, info)
@@ -378,6 +382,27 @@ class PHIpoptEstimator:
                                          cost=pso_est.cost, feasible=pso_est.feasible,
                                          status="fallback-pso", info={**pso_est.info, **info})
         return [e for e in out if e is not None]
+
+
+def _straight_leg(query: LegQuery, spec: LegSpec, world: World) -> _LegResult | None:
+    """The straight segment when the corridor is clear and the start heading points at the
+    goal (free arrival or the chord inside the sector): L = L_vis and E = 0, the least cost
+    Eq. 25 admits, so no NLP is needed. None otherwise."""
+    if len(spec.waypoints):
+        return None
+    chord = np.subtract(query.goal, query.start)
+    bearing = math.atan2(chord[1], chord[0])
+    if abs(float(_wrap(query.start_heading - bearing))) > 1e-12:
+        return None
+    if query.goal_sector is not None:
+        lo, hi = query.goal_sector
+        if not lo - 1e-12 <= lo + float(np.mod(bearing - lo, 2.0 * np.pi)) <= hi + 1e-12:
+            return None
+    length = float(np.hypot(*chord))
+    w = math.sqrt(length) * np.exp(0.5j * bearing)
+    path = PHPath((PHQuintic(w, w, w, complex(*query.start)),))
+    check = check_path(path, world, query.min_turn_radius)
+    return _LegResult(path, "optimal", 0, 0, check) if check.ok else None
 
 
 def _estimate(result: _LegResult, query: LegQuery, ref: float,
