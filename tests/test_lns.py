@@ -1,0 +1,107 @@
+"""The lns allocator: never worse than its negotiation start, reaches the brute-force optimum on
+tiny instances, deterministic for a seed and an iteration budget, anytime under a time limit."""
+
+from __future__ import annotations
+
+import time
+from itertools import pairwise
+
+import pytest
+from instances import random_problem
+
+from missionopt.allocation import allocate, evaluate
+
+
+def _utility(problem, result) -> float:
+    verdict = evaluate(problem, result.allocation)
+    assert verdict.feasible, verdict.violations
+    assert verdict.utility is not None
+    return verdict.utility
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_never_worse_than_negotiation(seed: int) -> None:
+    problem = random_problem(300 + seed, 5, 6, 3, force_coalitions=True, detours=seed % 2 == 1)
+    start = allocate(problem, "negotiation")
+    assert start.status == "feasible"
+    result = allocate(problem, "lns", seed=seed, iterations=15, milp_repair=seed % 2 == 0,
+                      time_limit=3, milp_share=0.2)
+    assert result.status == "feasible"
+    start_utility = evaluate(problem, start.allocation).utility
+    assert start_utility is not None
+    assert _utility(problem, result) >= start_utility - 1e-9
+    assert result.info["utility"] == pytest.approx(_utility(problem, result), rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_reaches_brute_force_optimum_on_tiny_instances(seed: int) -> None:
+    n_uavs, n_targets = (3, 2) if seed % 3 == 0 else (4, 3) if seed % 3 == 1 else (3, 3)
+    problem = random_problem(500 + seed, n_uavs, n_targets, force_coalitions=True,
+                             detours=seed % 2 == 1)
+    brute = allocate(problem, "brute")
+    assert brute.status == "optimal"
+    result = allocate(problem, "lns", seed=seed, iterations=25)
+    assert _utility(problem, result) == pytest.approx(brute.bound, rel=1e-6)
+
+
+def test_serve_all_false_drops_targets_only_when_it_pays() -> None:
+    problem = random_problem(77, 4, 3, serve_all=False, scarce=True)
+    brute = allocate(problem, "brute")
+    result = allocate(problem, "lns", seed=3, iterations=40)
+    assert _utility(problem, result) == pytest.approx(brute.bound, rel=1e-6)
+
+
+def test_deterministic_for_a_seed_and_iteration_budget() -> None:
+    problem = random_problem(901, 6, 5, 3, force_coalitions=True)
+    runs = [allocate(problem, "lns", seed=11, iterations=8, time_limit=600, max_stall=None)
+            for _ in range(2)]
+    assert runs[0].allocation == runs[1].allocation
+    assert runs[0].info["iterations"] == runs[1].info["iterations"] == 8
+    assert [u for _, u in runs[0].info["trajectory"]] == [u for _, u in runs[1].info["trajectory"]]
+
+
+def test_tiny_time_limit_returns_quickly_with_a_feasible_plan() -> None:
+    problem = random_problem(902, 8, 8, 3, force_coalitions=True)
+    tick = time.perf_counter()
+    result = allocate(problem, "lns", seed=1, time_limit=0.05)
+    elapsed = time.perf_counter() - tick
+    assert result.status == "feasible"
+    _utility(problem, result)
+    # Generous: the budget is 0.05 s; setup and the last confirmed move may overrun a little.
+    assert elapsed < 5.0
+
+
+def test_trajectory_is_non_decreasing_and_ends_at_the_result() -> None:
+    problem = random_problem(903, 6, 6, 3, force_coalitions=True)
+    result = allocate(problem, "lns", seed=5, iterations=10, time_limit=3)
+    trajectory = result.info["trajectory"]
+    assert trajectory
+    times = [t for t, _ in trajectory]
+    utilities = [u for _, u in trajectory]
+    assert times == sorted(times)
+    assert all(b >= a for a, b in pairwise(utilities))
+    assert utilities[-1] == pytest.approx(_utility(problem, result), rel=1e-12)
+    assert utilities[0] == pytest.approx(result.info["start_utility"], rel=1e-12)
+
+
+def test_greedy_repair_alone_is_never_worse() -> None:
+    problem = random_problem(904, 6, 7, 3, force_coalitions=True, detours=True)
+    start = evaluate(problem, allocate(problem, "negotiation").allocation).utility
+    result = allocate(problem, "lns", seed=2, iterations=30, milp_repair=False)
+    assert result.info["milp_repair"] is False
+    assert start is not None and _utility(problem, result) >= start - 1e-9
+
+
+def test_infeasible_instance_is_reported() -> None:
+    problem = random_problem(905, 3, 3, scarce=True)
+    result = allocate(problem, "lns", seed=0, iterations=5)
+    assert result.status == "infeasible"
+    assert not evaluate(problem, result.allocation).feasible
+
+
+def test_bad_options_are_refused() -> None:
+    problem = random_problem(906, 3, 2)
+    with pytest.raises(ValueError, match="unknown options"):
+        allocate(problem, "lns", bogus=1)
+    with pytest.raises(ValueError, match="destroy_min"):
+        allocate(problem, "lns", destroy_min=3, destroy_max=2)
