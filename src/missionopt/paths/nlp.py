@@ -572,6 +572,14 @@ class IpoptCoalitionPlanner:
         self.time_weight = time_weight
         self.polish = polish
         self._legs = _LegSolver(max_iter, max_wall_time, tol, max_rounds)
+        self._pso_estimator: Any = None
+
+    def _pso(self) -> Any:
+        if self._pso_estimator is None:
+            from . import get_estimator
+
+            self._pso_estimator = get_estimator("ph-pso")
+        return self._pso_estimator
 
     def plan(self, target: int, goal: tuple[float, float], members: Sequence[MemberState],
              world: World, *, goal_sector: tuple[float, float] | None = None,
@@ -581,11 +589,19 @@ class IpoptCoalitionPlanner:
             raise ValueError("a coalition needs at least one member")
         deadline = math.inf if time_limit is None else time.perf_counter() + time_limit
         crew: list[_Member] = []
-        for m in members:
+        streams = spawn_seeds(seed, len(members))
+        for m, stream in zip(members, streams, strict=True):
             query = _query(m, goal, goal_sector, smooth_weight)
             spec = leg_spec(query, world, length_before=m.length_before)
-            shortest = self._legs.solve(query, world, geometric_seed(spec, world),
-                                        spec.ref_length, length_before=m.length_before)
+            shortest = self._legs.solve(
+                query, world, screened_seed(spec, world, np.random.default_rng(stream)),
+                spec.ref_length, length_before=m.length_before)
+            if shortest.status != "optimal":
+                # As ph-ipopt does: re-solve from the member's ph-pso leg.
+                pso = self._pso().estimate_seeded([query], world, [stream])[0]
+                if pso.path is not None:
+                    shortest = self._legs.solve(query, world, PathSeed.from_path(pso.path),
+                                                spec.ref_length, length_before=m.length_before)
             crew.append(_Member(m, query, spec, shortest))
         failed = [c.state.uav for c in crew if c.shortest.path is None
                   or c.shortest.status != "optimal"]
@@ -726,7 +742,9 @@ class IpoptCoalitionPlanner:
             lengths[uav] = result.path.length()
             times[uav] = (c.state.length_before + lengths[uav]) / c.state.speed
             headings[uav] = result.path.end_pose()[2]
-        spread = max(times.values()) - min(times.values()) if times else math.inf
+        # A member without a path makes the spread unbounded, never 0.
+        spread = (max(times.values()) - min(times.values())
+                  if times and len(times) == len(crew) else math.inf)
         synchronised = not message and len(times) == len(crew) and spread <= 1e-3
         if not synchronised and not message:
             message = f"arrival spread {spread:.3g} s exceeds 1 ms"
