@@ -115,7 +115,11 @@ def test_ipopt_non_convergence_falls_back_to_pso_in_the_leg_table(paper: Scenari
     estimator = get_estimator("ph-ipopt", max_iter=1, pso_options={"iterations": 10})
     result = leg_table(small, estimator, seed=1)
     assert result.estimates
-    for estimate in result.estimates.values():
+    # A clear leg whose start heading points at the goal is the straight segment (the exact
+    # optimum, no NLP solved); every other leg must report the IPOPT failure and fall back.
+    solved = [e for e in result.estimates.values() if e.info["tries"][0]["seed"] != "straight"]
+    assert solved
+    for estimate in solved:
         assert estimate.status == "fallback-pso"
         assert estimate.info["ipopt_status"] == "Maximum_Iterations_Exceeded"
         assert math.isfinite(estimate.length) and estimate.length > 0
