@@ -17,7 +17,7 @@ are worth sending to the evaluator.
    over UAVs in the leg table) plus a penalty when they share no member, with a cubic bias
    towards the most related.
 3. **Repair**, exact where the model is small enough (at most ``MAX_MILP_ARCS`` arc variables,
-   e.g. 8 UAVs x 30 targets): one :class:`~missionopt.allocation.milp.AllocationMILP` of the
+   e.g. 6 UAVs x 20 targets): one :class:`~missionopt.allocation.milp.AllocationMILP` of the
    whole problem is built once; for a repair, every kept target's membership is fixed, the
    destroyed targets may only take members among the neighbourhood's UAVs (their old members
    plus the ``neighbourhood_uavs`` closest candidates), and the routes of every UAV outside the
@@ -62,8 +62,12 @@ from .problem import Allocation, AllocationProblem, AllocatorResult, register_al
 
 DEFAULT_BASE_SECONDS = 10.0
 DEFAULT_NEGOTIATION_FACTOR = 10.0
-# Arc variables (sum over UAVs of candidate target pairs) up to which the MILP repair is used.
-MAX_MILP_ARCS = 6000
+# Arc variables (sum over UAVs of candidate target pairs) up to which the MILP repair is used
+# (6 UAVs x 20 targets has 2280). Beyond it Pyomo's per-solve overhead on the whole model
+# (seconds) outweighs what one repair gains.
+MAX_MILP_ARCS = 2500
+# A MILP repair is not started with less budget left than this (seconds).
+_MIN_MILP_BUDGET = 0.5
 # Improvements below this (relative) are float noise, not progress.
 _IMPROVEMENT = 1e-9
 # The MILP repair's cutoff sits this far (relative) below the current plan's utility.
@@ -330,8 +334,8 @@ class _Search:
         uavs = self.neighbourhood(plan, destroyed)
         if self.milp is not None and self.rng.random() < self.milp_share:
             budget = min(self.repair_time_limit, self.deadline - time.perf_counter())
-            if budget <= 0:
-                return None
+            if budget < _MIN_MILP_BUDGET:
+                return self.greedy_repair(plan, destroyed)
             seqs = self.milp.repair(plan.sequences, destroyed, uavs, budget, plan.utility)
             return None if seqs is None else self.confirm(seqs, None)
         return self.greedy_repair(plan, destroyed)
