@@ -190,7 +190,8 @@ def _samples_for(seed: PathSeed) -> int:
 
 
 def _ipopt_options(max_iter: int, max_wall_time: float, tol: float) -> tuple[dict, dict]:
-    return ({"expand": True, "print_time": False, "error_on_fail": False},
+    return ({"expand": True, "print_time": False, "error_on_fail": False,
+             "show_eval_warnings": False},
             {"print_level": 0, "sb": "yes", "max_iter": max_iter, "max_wall_time": max_wall_time,
              "tol": tol, "constr_viol_tol": 1e-10, "acceptable_tol": 1e-6,
              "acceptable_constr_viol_tol": 1e-9,
