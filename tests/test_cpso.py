@@ -56,6 +56,10 @@ def assert_good(plan, members, world, goal):
         assert plan.leg_lengths[m.uav] == pytest.approx(path.length(), rel=1e-12)
         times.append((m.length_before + path.length()) / m.speed)
     assert max(times) - min(times) == pytest.approx(plan.spread, abs=1e-9)
+    # Curvature-continuous after the G2 repair.
+    for m in members:
+        jumps = plan.paths[m.uav].curvature_jumps()
+        assert jumps.size == 0 or jumps.max() <= 1e-3 / m.min_turn_radius
 
 
 def test_paper_5_1_coalition_into_t1(scenario, world):
@@ -71,7 +75,7 @@ def test_member_starting_next_to_the_target_is_lengthened(scenario, world):
     members = [*members_from_start(scenario, ["U2"]), close]
     plan = get_planner("cpso").plan(0, goal, members, world, seed=2)
     assert_good(plan, members, world, goal)
-    assert plan.info["excursion"][7]
+    assert plan.info["mechanism"][7] in {"excursion", "loop"}
     assert plan.leg_lengths[7] > 5 * 150.0
 
 
@@ -131,32 +135,33 @@ def random_case(seed):
     return goal, members, world
 
 
-# Seeds 9 and 10 need a member to fly 2-17x its natural length (346 m -> 5.8 km, 1.6 -> 3.3 km):
-# one excursion node does not reach that yet (known weakness, reported unsynchronised).
-_TOO_LONG = pytest.mark.xfail(strict=True, reason="needs more than one detour loop")
-
-
-@pytest.mark.parametrize("seed", [*range(9), pytest.param(9, marks=_TOO_LONG),
-                                  pytest.param(10, marks=_TOO_LONG), 11])
+@pytest.mark.parametrize("seed", range(12))
 def test_random_coalitions_with_obstacles_are_synchronised(seed):
+    """Seeds 9 and 10 need a member to fly 2-17x its natural length (346 m -> 5.8 km,
+    1.6 -> 3.3 km): only a holding loop reaches that."""
     goal, members, world = random_case(seed)
     plan = get_planner("cpso").plan(0, goal, members, world, seed=seed)
     assert_good(plan, members, world, goal)
     lengths = plan.info["natural_lengths"]
     # Nobody flies shorter than its own natural path; the latest one keeps it.
     assert all(plan.leg_lengths[u] >= lengths[u] * (1 - 1e-9) for u in lengths)
+    if seed == 9:
+        assert "loop" in plan.info["mechanism"].values()
 
 
 def test_member_that_cannot_lengthen_enough_is_reported_unsynchronised():
-    """A member 346 m from the target must fly ~5.8 km inside a 3 km square: no single detour
-    reaches it, and the plan says so with its real spread instead of pretending."""
-    goal, members, world = random_case(9)
+    """In a corridor 100 m wide no loop of radius >= 50 m fits and weaving gains little: the
+    member that must fly 3 km more is reported with its real spread instead of pretending."""
+    world = World([], margin=0.0, region=(0.0, 0.0, 3000.0, 100.0))
+    goal = (1000.0, 50.0)
+    members = [MemberState(0, (100.0, 50.0), 0.0, 0.0, 50.0, 50.0),
+               MemberState(1, (100.0, 50.0), 0.0, 3000.0, 50.0, 50.0)]
     plan = get_planner("cpso").plan(0, goal, members, world, seed=9)
     assert not plan.synchronised and plan.status == "unsynchronised"
     assert plan.spread > 1.0 and f"{plan.spread:.3f} s" in plan.message
     times = plan.arrival_times
     assert max(times.values()) - min(times.values()) == pytest.approx(plan.spread)
-    assert not all(plan.info["reached"].values())
+    assert not plan.info["reached"][0]
 
 
 @pytest.mark.parametrize(("estimator", "coalitions"), [

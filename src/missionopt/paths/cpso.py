@@ -44,9 +44,10 @@ from typing import Any
 
 import numpy as np
 
-from ..geometry import NoPathError, World
+from ..geometry import NoPathError, PHPath, World
 from .base import CoalitionPlan, LegQuery, MemberState, register_planner, spawn_seeds
 from .estimators import solve_specs
+from .loiter import curvature_jump, lengthen, smooth_joins
 from .pso import PSOOptions, minimize
 from .shape import PENALTY, LegGroup, LegSpec, check_path, leg_spec
 
@@ -59,6 +60,10 @@ _SCAN_POINTS = 33
 _REACH_FACTORS = (1.0, 2.0, 1.0)
 # Added to the cooperative fitness of an infeasible particle (above any length penalty).
 _INFEASIBLE = 1e9
+# A member needing this many times its natural length tries a holding loop before detours.
+_LOOP_FIRST = 2.0
+# Curvature jump (x R_min) below which a path counts as G2 and is not repaired.
+_JUMP_DONE = 1e-9
 # Candidates used as family anchors, and partners per anchor on the other side of L*.
 _ANCHORS = 4
 _PARTNERS = 6
@@ -73,6 +78,10 @@ class _Leg:
     mechanism: str
     reached: bool
     length: float
+    path: PHPath | None = None  # set when the path is no longer the decoded ``x`` (loops, G2)
+
+    def decoded(self) -> PHPath:
+        return self.group.decode(self.x) if self.path is None else self.path
 
 
 @dataclass
@@ -119,6 +128,7 @@ class CPSOPlanner:
                     for m, e in zip(members, natural, strict=True))
         needed = [m.speed * t_ref - m.length_before for m in members]
 
+        first = list(legs)
         detour: list[int] = []
         for k, (leg, est, want) in enumerate(zip(legs, natural, needed, strict=True)):
             if want - est.length <= _LENGTH_RTOL * want:
@@ -126,6 +136,9 @@ class CPSOPlanner:
             x = _match(leg.group, leg.x[None], want, _knob_ends)
             if x is not None:
                 legs[k] = replace(leg, x=x, mechanism="in-place")
+            elif want >= _LOOP_FIRST * est.length and self._loop(legs, k, first[k],
+                                                                   members[k], want, world):
+                continue
             else:
                 detour.append(k)
 
@@ -157,17 +170,54 @@ class CPSOPlanner:
                     legs[k] = replace(legs[k], reached=False)
                 still.append(k)
             detour = still
+        detour = [k for k in detour
+                  if not self._loop(legs, k, first[k], members[k], needed[k], world)]
 
         notes = [f"UAV {members[k].uav}: no flyable path of length {needed[k]:.1f} m found "
                  f"(nearest {legs[k].length:.1f} m) for the coalition's earliest common "
                  f"arrival {t_ref:.3f} s"
                  for k in detour]
+        jumps = self._smooth(legs, members, world)
         plan = self._report(target, members, legs, "; ".join(notes), world,
                             time.perf_counter() - t0)
+        plan.info["max_curvature_jump_before"] = jumps
         plan.info["cpso_lengths"] = cpso_lengths
         plan.info["natural_lengths"] = {m.uav: e.length
                                         for m, e in zip(members, natural, strict=True)}
         return plan
+
+    # ------------------------------------------------------------------ loops and G2
+
+    @staticmethod
+    def _loop(legs: list[_Leg], k: int, natural_leg: _Leg, member: MemberState,
+              needed: float, world: World) -> bool:
+        """Lengthen member k's natural path (made G2 first when possible) to ``needed`` with
+        a holding loop; True when one fits (legs[k] is then the looped path)."""
+        natural = natural_leg.decoded()
+        base = smooth_joins(natural, member.min_turn_radius, world, natural.length()) or natural
+        looped = lengthen(base, needed, member.min_turn_radius, world)
+        if looped is None:
+            return False
+        legs[k] = replace(natural_leg, mechanism="loop", reached=True, length=needed,
+                          path=looped)
+        return True
+
+    @staticmethod
+    def _smooth(legs: list[_Leg], members: Sequence[MemberState], world: World
+                ) -> dict[int, float]:
+        """Repair the curvature jumps of every path at its own length (``loiter.smooth_joins``);
+        a repair is kept only when it verifies. Returns the largest jump before, per UAV."""
+        before = {}
+        for k, (leg, m) in enumerate(zip(legs, members, strict=True)):
+            path = leg.decoded()
+            before[m.uav] = curvature_jump(path)
+            if before[m.uav] * m.min_turn_radius <= _JUMP_DONE:
+                continue
+            # Held to the planner's own clearance rule (check_path: 1 m samples outside).
+            fixed = smooth_joins(path, m.min_turn_radius, world, path.length(), strict=False)
+            if fixed is not None:
+                legs[k] = replace(leg, path=fixed)
+        return before
 
     # ------------------------------------------------------------------ CPSO phase
 
@@ -223,7 +273,7 @@ class CPSOPlanner:
                 note: str, world: World, runtime: float) -> CoalitionPlan:
         paths, lengths, times, headings, checks = {}, {}, {}, {}, {}
         for m, leg in zip(members, legs, strict=True):
-            path = leg.group.decode(leg.x)
+            path = leg.decoded()
             paths[m.uav] = path
             lengths[m.uav] = path.length()
             times[m.uav] = (m.length_before + lengths[m.uav]) / m.speed
@@ -246,6 +296,7 @@ class CPSOPlanner:
             "excursion": {m.uav: bool(leg.group.n_excursion)
                           for m, leg in zip(members, legs, strict=True)},
             "reached": {m.uav: leg.reached for m, leg in zip(members, legs, strict=True)},
+            "max_curvature_jump": {u: ch.max_curvature_jump for u, ch in checks.items()},
         }
         return CoalitionPlan(target, paths, lengths, times, headings, spread, feasible,
                              synchronised, status, "; ".join(messages), info)

@@ -12,8 +12,10 @@ a PH quintic, so lengths stay exact.
   of each segment's exact maximum curvature over (1 - 1e-7) / R_min (zero when within the
   bound). The nodes, the start pose and the arrival heading stay fixed. The answer is accepted
   only if it verifies exactly: jumps <= ``jump_tol`` / R_min, length within 1e-9 relative,
-  max curvature <= (1 + 1e-6) / R_min (roots of the curvature derivative) and the 1 m strict
-  clearance check; otherwise None.
+  max curvature <= (1 + 1e-6) / R_min (roots of the curvature derivative) and the 1 m
+  clearance check (strict - every sample >= 0.5 m clear - when the given path meets it, or as
+  asked); otherwise None. A clearance residual (samples short of min(2 m, the given path's
+  clearance there)) keeps the solve off the obstacles and walls.
 
 * ``holding_loop(pose, r_min, length, world, curvature_in, curvature_out)``: k identical
   closed turns from ``pose`` back to ``pose``, each a circle of radius R through the pose
@@ -63,9 +65,12 @@ _BOUND_MARGIN = 1e-7
 _LENGTH_RTOL = 1e-9
 _CURVATURE_RTOL = 1e-6
 # Heading and log-modulus moves allowed to the repair, and radial node moves to a loop (x R).
-_HEADING_MOVE = 0.6
-_LOG_MODULUS_MOVE = 1.5
+_HEADING_MOVE = 1.0
+_LOG_MODULUS_MOVE = 2.0
 _RADIAL_MOVE = 0.8
+# Parameter samples of the clearance residual and the clearance it asks for (metres).
+_CLEARANCE_T = np.linspace(0.0, 1.0, 257)[1:-1]
+_CLEARANCE_BUFFER = 2.0
 # Residual size (jumps x R_min, length / R_min) at which a solve stops.
 _SOLVED = 1e-12
 
@@ -124,9 +129,9 @@ def curvature_jump(path: PHPath) -> float:
 
 
 def verify(path: PHPath, r_min: float, world: World, target_length: float | None = None,
-           jump_tol: float = 1e-6) -> bool:
+           jump_tol: float = 1e-6, strict: bool = True) -> bool:
     """Exact curvature bound, jumps <= jump_tol / R_min, length (when given) to 1e-9
-    relative, and the strict 1 m clearance check."""
+    relative, and the 1 m clearance check (``strict``: every sample >= 0.5 m clear)."""
     if path.max_curvature() > (1.0 + _CURVATURE_RTOL) / r_min:
         return False
     if curvature_jump(path) > jump_tol / r_min:
@@ -134,14 +139,20 @@ def verify(path: PHPath, r_min: float, world: World, target_length: float | None
     if target_length is not None and abs(path.length() - target_length) > (
             _LENGTH_RTOL * target_length):
         return False
-    return world.path_clear(path, spacing=1.0, strict=True)
+    return world.path_clear(path, spacing=1.0, strict=strict)
 
 
 # ---------------------------------------------------------------------- residuals
 
 
+def _clearance_at_samples(batch: PHBatch, world: World) -> FloatArray:
+    pts = batch.points(_CLEARANCE_T).reshape(-1, 2)
+    return world.clearance(pts, respect_region=True).reshape(len(batch), -1)
+
+
 def _residuals(batch: PHBatch, r_min: float, target_length: float | None,
-               ends: tuple[float, float] | None) -> FloatArray:
+               ends: tuple[float, float] | None, world: World | None = None,
+               buffer: FloatArray | float = 0.0) -> FloatArray:
     k = batch.end_curvatures
     parts = [(k[1:, 0] - k[:-1, 1]) * r_min]
     if ends is not None:
@@ -149,6 +160,11 @@ def _residuals(batch: PHBatch, r_min: float, target_length: float | None,
     if target_length is not None:
         parts.append(np.array([(batch.lengths.sum() - target_length) / r_min]))
     parts.append(np.maximum(batch.max_curvature * r_min - (1.0 - _BOUND_MARGIN), 0.0))
+    if world is not None:
+        # Clearance (obstacles and walls) short of ``buffer`` at the samples, so that the
+        # solve stays away from what the strict 1 m check rejects.
+        short = np.maximum(buffer - _clearance_at_samples(batch, world), 0.0)
+        parts.append(short.sum(axis=1) / r_min)
     out = np.concatenate(parts)
     return np.where(np.isfinite(out), out, 1e6)
 
@@ -185,11 +201,14 @@ def _solve(fun: Callable[[FloatArray], FloatArray], x0: FloatArray, lo: FloatArr
 
 
 def smooth_joins(path: PHPath, r_min: float, world: World, target_length: float | None = None,
-                 jump_tol: float = 1e-6) -> PHPath | None:
+                 jump_tol: float = 1e-6, strict: bool | None = None) -> PHPath | None:
     """A G2 version of ``path`` (same nodes, start pose and arrival heading; length
-    ``target_length`` when given) that passes the exact checks, or None (module notes)."""
+    ``target_length`` when given) that passes the exact checks, or None (module notes).
+    ``strict``: the clearance standard (None: the strict one if ``path`` meets it)."""
+    if strict is None:
+        strict = world.path_clear(path, spacing=1.0, strict=True)
     if len(path) == 1:
-        return path if verify(path, r_min, world, target_length, jump_tol) else None
+        return path if verify(path, r_min, world, target_length, jump_tol, strict) else None
     chain = HermiteChain.from_path(path)
     n = len(chain.h0)
     base = np.concatenate([np.log(chain.h0), np.log(chain.h1), chain.headings[1:-1]])
@@ -201,15 +220,19 @@ def smooth_joins(path: PHPath, r_min: float, world: World, target_length: float 
         return HermiteChain(chain.nodes, headings, np.exp(x[:n]), np.exp(x[n:2 * n]),
                             chain.branch)
 
+    # Ask for _CLEARANCE_BUFFER, or as much as the given path has where it is tighter (its
+    # nodes stay put, so it cannot gain clearance near a node hugging an obstacle).
+    buffer = np.minimum(_clearance_at_samples(chain.batch(), world), _CLEARANCE_BUFFER)
+
     def fun(x: FloatArray) -> FloatArray:
-        return _residuals(build(x).batch(), r_min, target_length, None)
+        return _residuals(build(x).batch(), r_min, target_length, None, world, buffer)
 
     try:
         x = _solve(fun, base, base - move, base + move)
         out = build(x).path()
     except ValueError:
         return None
-    return out if verify(out, r_min, world, target_length, jump_tol) else None
+    return out if verify(out, r_min, world, target_length, jump_tol, strict) else None
 
 
 # ---------------------------------------------------------------------- holding loops
