@@ -396,7 +396,9 @@ class LegGroup:
         ref = self.ref_length[index][:, None]
         before = self.length_before[index][:, None]
         weight = self.weight[index][:, None]
-        cost = weight * (before + length) / (before + ref) + (1.0 - weight) * rref * energy
+        # Eq. 29's L_before is a constant per member: it shifts J_length but must not dilute
+        # the leg's own length against its smoothness, so the scale is the leg's reference.
+        cost = weight * (before + length) / ref + (1.0 - weight) * rref * energy
         curvature_violation = np.maximum(kmax_curve / kref - 1.0, 0.0)
         clearance_violation = per_leg(deficit, np.sum) / ref
         region_violation = per_leg(self._outside_region(pts, arc, lo_box, hi_box),
