@@ -489,7 +489,7 @@ class _MilpRepair:
 @register_allocator("lns")
 def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: float | None = None,
         feedback: Any = None, iterations: int | None = None, max_stall: int | None = 150,
-        destroy_min: int = 2, destroy_max: int = 3, neighbourhood_uavs: int = 6,
+        destroy_min: int = 2, destroy_max: int = 4, neighbourhood_uavs: int = 6,
         swap_candidates: int = 8, repair_time_limit: float = 5.0,
         milp_repair: bool | None = None, milp_share: float = 0.3, **options: Any
         ) -> AllocatorResult:
