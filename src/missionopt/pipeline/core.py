@@ -84,6 +84,7 @@ class MissionPlan:
     warnings: list[str] = field(default_factory=list)
     tracks: dict[str, Any] | None = None
     following: dict[str, Any] | None = None
+    unplanned: list[int] = field(default_factory=list)
 
     @property
     def allocation(self) -> Allocation:
@@ -144,6 +145,7 @@ class MissionPlan:
                 "spread": {problem.target_ids[j]: float(p.spread)
                            for j, p in sorted(self.coalition_plans.items())},
                 "synchronised": all(p.synchronised for p in self.coalition_plans.values()),
+                "unplanned": [problem.target_ids[j] for j in self.unplanned],
             },
             "planned_utility": None if self.planned is None else self.planned.utility,
             "paths": self.paths_json() if self.coalition_plans else {},
@@ -215,13 +217,23 @@ class _Clock:
         return max(left * share, 0.05)
 
 
-def estimate_legs(scenario: Scenario, estimator: str, seed: int | None) -> LegTable:
-    """The leg table for ``estimator``; ``straight`` needs no geometry."""
+def estimate_legs(scenario: Scenario, estimator: str, seed: int | None,
+                  budget: float | None = None) -> LegTable:
+    """The leg table for ``estimator``; ``straight`` needs no geometry. With a ``budget``
+    (seconds) the PSO-based estimator gets a matching per-batch time limit, so results then
+    depend on machine speed."""
     if estimator == "straight":
         return straight_legs(scenario)
+    from ..paths import get_estimator
     from ..paths.tables import leg_table
 
-    table = leg_table(scenario, estimator, seed=seed)
+    options: dict[str, Any] = {}
+    if budget is not None and estimator == "ph-pso":
+        n, m = len(scenario.uavs), len(scenario.targets)
+        radii = len({u.min_turn_radius for u in scenario.uavs})
+        batches = max(math.ceil((n * m + radii * m * (m - 1)) / 128), 1)
+        options["time_limit"] = max(budget / batches, 0.05)
+    table = leg_table(scenario, get_estimator(estimator, **options), seed=seed)
     return table if isinstance(table, LegTable) else table.table
 
 
@@ -242,6 +254,7 @@ class _CoalitionPlanning:
         self.length_before = dict.fromkeys(range(len(scenario.uavs)), 0.0)
         self.plans: dict[int, Any] = {}
         self.elapsed = 0.0
+        self.out_of_time = False
 
     def plan_target(self, j: int, coalition: tuple[int, ...], budget: float | None) -> Any:
         from ..paths import MemberState, spawn_seeds
@@ -265,11 +278,26 @@ class _CoalitionPlanning:
             self.pose[i] = (target.position, float(plan.arrival_headings[i]))
         return plan
 
-    def feedback(self, n_targets: int):
+    def feedback(self, problem: AllocationProblem):
+        """Algorithm 1 line 12. Once the budget is spent, rounds get synchronised estimates
+        instead of planned paths, and the pipeline reports those coalitions as unplanned."""
+
         def hook(target: int, coalition: tuple[int, ...],
                  previous: Mapping[int, int | None]) -> dict[int, float]:
-            left = max(n_targets - len(self.plans), 1)
-            plan = self.plan_target(target, tuple(coalition), self.clock.remaining(0.5 / left))
+            left = max(problem.n_targets - len(self.plans), 1)
+            budget = self.clock.remaining(0.5 / left)
+            if self.out_of_time or (budget is not None and budget <= 0.05):
+                self.out_of_time = True
+                legs = {i: problem.travel_time(i, previous[i], target) * problem.speed[i]
+                        for i in coalition}
+                arrival = max((self.length_before[i] + legs[i]) / problem.speed[i]
+                              for i in coalition)
+                grown = {i: float(problem.speed[i] * arrival - self.length_before[i])
+                         for i in coalition}
+                for i in coalition:
+                    self.length_before[i] += grown[i]
+                return grown
+            plan = self.plan_target(target, tuple(coalition), budget)
             return {i: float(plan.leg_lengths[i]) for i in coalition}
 
         return hook
@@ -326,7 +354,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
 
     tic = time.perf_counter()
     problem = AllocationProblem.from_scenario(
-        scenario, estimate_legs(scenario, options.estimator, seeds[0]))
+        scenario, estimate_legs(scenario, options.estimator, seeds[0], clock.remaining(0.4)))
     timings["estimate"] = time.perf_counter() - tic
 
     planning = None
@@ -334,11 +362,13 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
         planning = _CoalitionPlanning(scenario, options.planner, seeds[2], clock)
     feedback = None
     if planning is not None and options.allocator in ROUND_PLANNING_ALLOCATORS:
-        feedback = planning.feedback(problem.n_targets)
+        feedback = planning.feedback(problem)
 
     tic = time.perf_counter()
+    # A round-planning allocator is fast; its budget is enforced through the planning hook.
+    allocator_budget = None if feedback is not None else clock.remaining(0.6)
     result = allocate(problem, options.allocator, seed=seeds[1],
-                      time_limit=clock.remaining(0.6), feedback=feedback,
+                      time_limit=allocator_budget, feedback=feedback,
                       **dict(options.allocator_options))
     timings["allocate"] = time.perf_counter() - tic - (planning.elapsed if planning else 0.0)
     allocation = result.allocation
@@ -357,9 +387,18 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
             planning = _CoalitionPlanning(scenario, options.planner, seeds[2], clock)
             planned_inside = set()
         for n, j in enumerate(order):
-            if j not in planned_inside:
-                planning.plan_target(j, allocation.coalitions[j],
-                                     clock.remaining(0.9 / max(len(order) - n, 1)))
+            if j in planned_inside or planning.out_of_time:
+                continue
+            budget = clock.remaining(0.9 / max(len(order) - n, 1))
+            if budget is not None and budget <= 0.05:
+                planning.out_of_time = True  # later legs start from this one's pose
+                continue
+            planning.plan_target(j, allocation.coalitions[j], budget)
+        mission.unplanned = [j for j in order if j not in planning.plans]
+        if mission.unplanned:
+            mission.warnings.append(
+                "time limit: coalitions not planned (scored on estimated legs): "
+                + ", ".join(problem.target_ids[j] for j in mission.unplanned))
         timings["plan"] = planning.elapsed
         mission.coalition_plans = dict(planning.plans)
         mission.member_arrivals = {j: dict(p.arrival_times) for j, p in planning.plans.items()}
