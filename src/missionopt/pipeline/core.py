@@ -134,7 +134,8 @@ class MissionPlan:
             "status": self.status,
             "bound": self.result.bound,
             "gap": self.gap,
-            "rounds": _rounds_json(self.result.rounds),
+            "rounds": None if self.result.rounds is None else [dict(r)
+                                                                for r in self.result.rounds],
             "timings": dict(self.timings),
             "estimated": _score_json(problem, est),
             "planned": None if self.planned is None else {
@@ -171,12 +172,6 @@ def _score_json(problem: AllocationProblem, evaluation: Evaluation) -> dict[str,
             "mission_time": evaluation.mission_time,
             "arrival_times": evaluation.arrival_times_by_id(problem),
             "feasible": evaluation.feasible, "violations": list(evaluation.violations)}
-
-
-def _rounds_json(rounds: list[dict[str, Any]] | None) -> list[dict[str, Any]] | None:
-    if rounds is None:
-        return None
-    return [{k: v for k, v in r.items()} for r in rounds]
 
 
 def _infeasibility_reason(problem: AllocationProblem, evaluation: Evaluation) -> str:
