@@ -135,8 +135,10 @@ def test_ipopt_planner_accounts_for_length_before(scenario, world):
 
 
 def test_unsynchronisable_coalition_is_reported_with_its_spread(scenario, world):
+    # Without holding loops no excursion can add ~50 km to U2's leg.
     members = _members(scenario, [("U2", 0.0), ("U5", 50_000.0)])
-    plan = get_planner("ipopt").plan(0, _goal(scenario, "T1"), members, world)
+    plan = get_planner("ipopt", loops=False).plan(0, _goal(scenario, "T1"), members, world,
+                                                  seed=0)
     assert not plan.synchronised
     assert plan.status == "unsynchronised"
     assert "cannot reach" in plan.message
@@ -153,3 +155,29 @@ def test_clear_corridor_pointing_at_the_goal_is_the_straight_segment(world):
     assert est.length == pytest.approx(800.0, rel=1e-12)
     assert est.path.bending_energy() == pytest.approx(0.0, abs=1e-15)
     _assert_flyable_and_clear(est.path, world, start, math.pi / 2, goal)
+
+
+PAPER_5_2 = Path(__file__).resolve().parents[1] / "models" / "paper_5_2.toml"
+
+
+@pytest.mark.parametrize(("target_id", "uav_ids"), [("T1", ("U1", "U3")), ("T2", ("U4", "U2"))])
+def test_ipopt_planner_synchronises_members_that_must_lengthen_a_lot(target_id, uav_ids):
+    """Paper 5.2 with straight-line allocation: U3 (T1) and U2 (T2) are far closer to their
+    target than their partner behind the walls, so they must fly a long extra way."""
+    scen = load_scenario(PAPER_5_2)
+    world = World.from_scenario(scen)
+    members = []
+    for k, uav_id in enumerate(uav_ids):
+        pos, heading = _pose(scen, uav_id)
+        members.append(MemberState(k, pos, heading, 0.0, SPEED, R_MIN))
+    goal = _goal(scen, target_id)
+    plan = get_planner("ipopt").plan(0, goal, members, world, seed=0)
+    assert plan.synchronised and plan.feasible, plan.message
+    assert plan.spread <= 1e-3
+    lengths = sorted(plan.leg_lengths.values())
+    assert lengths[-1] == pytest.approx(lengths[0], rel=1e-9)
+    for k, m in enumerate(members):
+        _assert_flyable_and_clear(plan.paths[k], world, m.position, m.heading, goal)
+    # The short member really was lengthened: far beyond its straight-line distance.
+    short = min(range(len(members)), key=lambda k: math.dist(members[k].position, goal))
+    assert plan.leg_lengths[short] > 1.5 * math.dist(members[short].position, goal)

@@ -32,6 +32,7 @@ from .base import (
     spawn_seeds,
 )
 from .casadi_ph import Frame, PathBlock, PathSeed, Structure
+from .loiter import lengthen
 from .shape import LegGroup, LegSpec, leg_spec
 
 FloatArray = np.ndarray
@@ -44,6 +45,8 @@ CURVATURE_RTOL = 1e-6
 JUMP_TOL = 1e-3
 # Verification spacing (m) of the strict clearance check.
 CHECK_SPACING = 1.0
+# Round-off allowance (m) on the keep-out separations used to screen the check's samples.
+_BOUND_SLACK = 1e-6
 # Inflation (m) of the sampled obstacle constraints before any tightening: the strict check's
 # spacing / 2 plus a buffer for what the NLP samples miss between them.
 BASE_INFLATION = 1.5
@@ -51,11 +54,15 @@ BASE_INFLATION = 1.5
 SAMPLES = 24
 LONG_SAMPLES = 40
 LONG_SEGMENT = 1500.0
+# Curvature samples per segment.
+CURVATURE_SAMPLES = 16
 # Corner-constraint slots come in multiples of this (unused slots are inactive), again so that
 # fewer distinct NLPs are built.
 CORNER_SLOTS = 4
 # Obstacles within max(REACH_FRACTION * seed length, REACH_RADII * R_min) of the seed, and
 # region walls within WALL_REACH * R_min, get NLP constraints.
+# (Tighter reaches, 0.05 / 1.5 / 1.0, cut the table's CPU time by ~15 % but lost a leg in
+# tests/test_nlp.py: kept as first built.)
 REACH_FRACTION = 0.15
 REACH_RADII = 3.0
 WALL_REACH = 2.0
@@ -80,15 +87,37 @@ class Check:
 
 def check_path(path: PHPath, world: World, min_turn_radius: float) -> Check:
     """Exact curvature, join jumps and strict 1 m clearance of ``path`` (one sampling pass:
-    every sample outside the obstacles and the region, and at least spacing / 2 clear)."""
+    every sample outside the obstacles and the region, and at least spacing / 2 clear).
+
+    The keep-out pieces' separations (exact for circles, a lower bound of the distance outside
+    a polygon piece) screen the samples, so the exact distances - and the point-in-polygon
+    test - are computed only where that bound cannot certify the sample; the least clearance
+    reported is still exact."""
     kmax = path.max_curvature()
     jumps = path.curvature_jumps()
     jump = float(np.max(jumps)) if jumps.size else 0.0
     flyable = (kmax <= (1.0 + CURVATURE_RTOL) / min_turn_radius
                and jump <= JUMP_TOL / min_turn_radius)
     samples = sample_path(path, CHECK_SPACING)
-    clearance = float(np.min(world.clearance(samples))) if world.obstacles else math.inf
-    clear = not world.collides(samples).any() and clearance >= 0.5 * CHECK_SPACING
+    inside = True
+    if world.region is not None:
+        xmin, ymin, xmax, ymax = world.region
+        inside = bool(np.all((samples[:, 0] >= xmin) & (samples[:, 0] <= xmax)
+                             & (samples[:, 1] >= ymin) & (samples[:, 1] <= ymax)))
+    if not world.obstacles:
+        return Check(kmax, jump, inside, math.inf, flyable)
+    bound = np.min(np.column_stack([k.separation(samples)
+                                    for k in world.keep_out_constraints()]), axis=1)
+    bound -= _BOUND_SLACK
+    least = int(np.argmin(bound))
+    clearance = float(world.clearance(samples[least: least + 1])[0])
+    # Only samples whose bound lies below the clearance found so far can hold the minimum.
+    candidates = samples[bound < clearance]
+    if len(candidates):
+        clearance = min(clearance, float(np.min(world.clearance(candidates))))
+    suspects = samples[bound <= 0.0]
+    hit = bool(world.collides(suspects, respect_region=False).any()) if len(suspects) else False
+    clear = inside and not hit and clearance >= 0.5 * CHECK_SPACING
     return Check(kmax, jump, clear, clearance, flyable)
 
 
@@ -198,7 +227,10 @@ def _ipopt_options(max_iter: int, max_wall_time: float, tol: float) -> tuple[dic
              # Warm starts are close to the answer: start with a small barrier and keep the
              # initial point (fewer iterations than the adaptive default in our trials).
              "mu_strategy": "monotone", "mu_init": 1e-4, "bound_push": 1e-6,
-             "bound_frac": 1e-6})
+             "bound_frac": 1e-6,
+             # MUMPS with the approximate minimum fill ordering: ~30 % less time per
+             # iteration than the automatic choice on these small, dense-in-x KKT systems.
+             "mumps_pivot_order": 2})
 
 
 @dataclass
@@ -267,7 +299,7 @@ class _LegSolver:
             walls = _relevant_walls(world, seed_pts, WALL_REACH * query.min_turn_radius)
             circles = sum(isinstance(k, CircleKeepOut) for k in keep)
             structure = Structure(seed.segments, samples, circles, len(keep) - circles,
-                                  len(walls), corners=_corner_count(keep))
+                                  len(walls), CURVATURE_SAMPLES, _corner_count(keep))
             prob = self.problem(structure, target_length is not None)
             prob.block.set_values(
                 seed, frame, min_turn_radius=query.min_turn_radius, keep_outs=keep,
@@ -433,8 +465,15 @@ def make_ph_ipopt(**options: Any) -> PHIpoptEstimator:
 _SMALL_EXTRA = 0.03
 # Lengthening seeds tried per member before it is reported as unable to reach the time.
 MAX_LENGTHEN_TRIES = 8
+# The joint polish is skipped above this many segments in total (long holding loops make an
+# NLP too large to build and solve in a few seconds; the fixed-time plan is kept).
+POLISH_MAX_SEGMENTS = 40
 # Excursion positions tried along a chord (the ``u`` of shape's excursion node).
 _EXCURSION_U = (0.5, 0.3, 0.7, 0.15, 0.85)
+
+
+def _length_ok(path: PHPath, target: float) -> bool:
+    return abs(path.length() - target) <= 1e-6 * max(1.0, target)
 
 
 def _query(member: MemberState, goal: tuple[float, float],
@@ -568,8 +607,10 @@ class IpoptCoalitionPlanner:
     name = "ipopt"
 
     def __init__(self, *, max_iter: int = 500, max_wall_time: float = 10.0, tol: float = 1e-9,
-                 max_rounds: int = 4, time_weight: float = 1.0, polish: bool = True) -> None:
+                 max_rounds: int = 4, time_weight: float = 1.0, polish: bool = True,
+                 loops: bool = True) -> None:
         self.max_iter, self.max_wall_time, self.tol = max_iter, max_wall_time, tol
+        self.loops = loops
         self.time_weight = time_weight
         self.polish = polish
         self._legs = _LegSolver(max_iter, max_wall_time, tol, max_rounds)
@@ -617,49 +658,60 @@ class IpoptCoalitionPlanner:
             "reachable_times": {c.state.uav: (t, t_max)
                                 for c, t, t_max in zip(crew, earliest, latest, strict=True)},
             "reference": crew[int(np.argmax(earliest))].state.uav}
-        short = [c.state.uav for c, t_max in zip(crew, latest, strict=True) if t_max < t0]
-        if short:
-            return self._report(target, crew, f"members {short} cannot reach the common arrival "
-                                f"time {t0:.3f} s: reachable arrival intervals do not overlap",
-                                info)
+        # Members one excursion cannot lengthen enough go straight to a holding loop.
+        looped = {c.state.uav for c, t_max in zip(crew, latest, strict=True) if t_max < t0}
         for c in crew:
             if time.perf_counter() > deadline:
                 return self._report(target, crew, "time limit reached while lengthening", info)
-            c.result = self._lengthen(c, world, t0, deadline)
+            c.result = self._lengthen(c, world, t0, deadline,
+                                      excursions=c.state.uav not in looped)
         late = [c.state.uav for c in crew if c.result is None]
         if late:
             return self._report(target, crew, f"members {late} cannot reach the common arrival "
                                 f"time {t0:.3f} s (their reachable lengths do not overlap)", info)
         status = "fixed-time"
-        if self.polish and len(crew) > 1 and time.perf_counter() < deadline:
+        segments = sum(len(c.result.path.segments) for c in crew
+                       if c.result is not None and c.result.path is not None)
+        if self.polish and len(crew) > 1 and segments <= POLISH_MAX_SEGMENTS \
+                and time.perf_counter() < deadline:
             polished = self._polish(crew, world, t0, deadline)
             info["polish_status"] = polished
             status = "optimal" if polished == "optimal" else status
         return self._report(target, crew, "", info, status)
 
-    def _lengthen(self, c: _Member, world: World, t0: float,
-                  deadline: float) -> _LegResult | None:
-        """A verified path of length V T0 - L_before, or None (after MAX_LENGTHEN_TRIES
-        seeds or at the deadline)."""
+    def _lengthen(self, c: _Member, world: World, t0: float, deadline: float,
+                  excursions: bool = True) -> _LegResult | None:
+        """A verified path of length V T0 - L_before, or None. First the fixed-length NLP from
+        the shortest leg (small extras) and from excursion seeds (MAX_LENGTHEN_TRIES at most);
+        then a holding loop of PH quintics inserted into the shortest leg
+        (:func:`missionopt.paths.loiter.lengthen`), for extras one excursion cannot add."""
         assert c.shortest.path is not None
         target = c.state.speed * t0 - c.state.length_before
         extra = target - c.shortest.path.length()
         if extra <= 1e-9 * max(1.0, target):
             return c.shortest
         seeds = []
-        if extra <= _SMALL_EXTRA * c.shortest.path.length():
-            seeds.append(PathSeed.from_path(c.shortest.path))
-        seeds += excursion_seeds(c.shortest.path, world, extra, c.state.heading,
-                                 c.query.goal_sector)
+        if excursions:
+            if extra <= _SMALL_EXTRA * c.shortest.path.length():
+                seeds.append(PathSeed.from_path(c.shortest.path))
+            seeds += excursion_seeds(c.shortest.path, world, extra, c.state.heading,
+                                     c.query.goal_sector)
         for s in seeds[:MAX_LENGTHEN_TRIES]:
             if time.perf_counter() > deadline:
-                break
+                return None
             result = self._legs.solve(c.query, world, s, c.spec.ref_length, target_length=target,
                                       length_before=c.state.length_before)
             if result.status == "optimal" and result.path is not None \
-                    and abs(result.path.length() - target) <= 1e-6 * max(1.0, target):
+                    and _length_ok(result.path, target):
                 return result
-        return None
+        if not self.loops or time.perf_counter() > deadline:
+            return None
+        looped = lengthen(c.shortest.path, target, c.state.min_turn_radius, world)
+        if looped is None or not _length_ok(looped, target):
+            return None
+        check = check_path(looped, world, c.state.min_turn_radius)
+        return _LegResult(looped, "optimal", 0, 0, check, {"mechanism": "loop"}) \
+            if check.ok else None
 
     def _polish(self, crew: list[_Member], world: World, t0: float, deadline: float) -> str:
         """The joint NLP over all members with the arrival time T free."""
@@ -679,7 +731,7 @@ class IpoptCoalitionPlanner:
             circles = sum(isinstance(k, CircleKeepOut) for k in keep)
             block = PathBlock(opti, Structure(seed.segments, samples, circles,
                                               len(keep) - circles, len(walls),
-                                              corners=_corner_count(keep)))
+                                              CURVATURE_SAMPLES, _corner_count(keep)))
             info = c.result.info
             inflation = float(info.get("inflation", BASE_INFLATION))
             block.set_values(seed, frame, min_turn_radius=c.state.min_turn_radius,
@@ -723,7 +775,8 @@ class IpoptCoalitionPlanner:
                 old_cost + self.time_weight * max(before) / t0 + 1e-9:
             return "not-better"
         for p, ch, (c, _, _) in zip(paths, checks, blocks, strict=True):
-            c.result = _LegResult(p, "optimal", 0, 1, ch)
+            c.result = _LegResult(p, "optimal", 0, 1, ch,
+                                  {"mechanism": c.result.info.get("mechanism", "nlp")})
         return "optimal"
 
     def _report(self, target: int, crew: list[_Member], message: str,
@@ -751,6 +804,8 @@ class IpoptCoalitionPlanner:
             message = f"arrival spread {spread:.3g} s exceeds 1 ms"
         details = dict(info or {})
         details["checks"] = {c.state.uav: (c.result or c.shortest).check for c in crew}
+        details["mechanisms"] = {c.state.uav: (c.result or c.shortest).info.get("mechanism", "nlp")
+                                 for c in crew}
         return CoalitionPlan(target=target, paths=paths, leg_lengths=lengths,
                              arrival_times=times, arrival_headings=headings, spread=spread,
                              feasible=feasible and len(paths) == len(crew),
@@ -762,5 +817,6 @@ class IpoptCoalitionPlanner:
 @register_planner("ipopt")
 def make_ipopt_planner(**options: Any) -> IpoptCoalitionPlanner:
     """``ipopt`` planner options: max_iter, max_wall_time (s per IPOPT call), tol, max_rounds,
-    time_weight (weight of T / T0 in the joint objective), polish (run the joint NLP)."""
+    time_weight (weight of T / T0 in the joint objective), polish (run the joint NLP), loops
+    (allow holding loops for members one excursion cannot lengthen enough)."""
     return IpoptCoalitionPlanner(**options)
