@@ -124,18 +124,17 @@ def check_path(path: PHPath, world: World, min_turn_radius: float) -> Check:
 def leg_cost(path: PHPath, query: LegQuery, ref_length: float,
              length_before: float = 0.0) -> float:
     """Eq. 25 normalised as in :mod:`missionopt.paths.shape` (the same for every estimator):
-    w (L_before + L) / (L_before + L_ref) + (1 - w) R_min E_bend."""
+    w (L_before + L) / L_ref + (1 - w) R_min E_bend."""
     w = query.smooth_weight
-    return (w * (length_before + path.length()) / (length_before + ref_length)
+    return (w * (length_before + path.length()) / ref_length
             + (1.0 - w) * query.min_turn_radius * path.bending_energy())
 
 
-def cost_multipliers(query: LegQuery, ref_length: float, scale: float,
-                     length_before: float = 0.0) -> tuple[float, float]:
+def cost_multipliers(query: LegQuery, ref_length: float, scale: float) -> tuple[float, float]:
     """Multipliers of the NLP's scaled length L / scale and scaled energy E * scale that give
     :func:`leg_cost` up to its constant L_before term."""
     w = query.smooth_weight
-    return (w * scale / (length_before + ref_length),
+    return (w * scale / ref_length,
             (1.0 - w) * query.min_turn_radius / scale)
 
 
@@ -283,10 +282,10 @@ class _LegSolver:
         return self._cache[key]
 
     def solve(self, query: LegQuery, world: World, seed: PathSeed, ref_length: float,
-              target_length: float | None = None, length_before: float = 0.0) -> _LegResult:
+              target_length: float | None = None) -> _LegResult:
         """Solve from ``seed``; with ``target_length`` the path length is fixed to it."""
         frame = Frame(np.asarray(query.start, float), ref_length)
-        cost = cost_multipliers(query, ref_length, ref_length, length_before)
+        cost = cost_multipliers(query, ref_length, ref_length)
         samples = _samples_for(seed)
         reach = _reach(seed, query.min_turn_radius)
         inflation, kfac = BASE_INFLATION, 1.0
@@ -637,13 +636,13 @@ class IpoptCoalitionPlanner:
             spec = leg_spec(query, world, length_before=m.length_before)
             shortest = self._legs.solve(
                 query, world, screened_seed(spec, world, np.random.default_rng(stream)),
-                spec.ref_length, length_before=m.length_before)
+                spec.ref_length)
             if shortest.status != "optimal":
                 # As ph-ipopt does: re-solve from the member's ph-pso leg.
                 pso = self._pso().estimate_seeded([query], world, [stream])[0]
                 if pso.path is not None:
                     shortest = self._legs.solve(query, world, PathSeed.from_path(pso.path),
-                                                spec.ref_length, length_before=m.length_before)
+                                                spec.ref_length)
             crew.append(_Member(m, query, spec, shortest))
         failed = [c.state.uav for c in crew if c.shortest.path is None
                   or c.shortest.status != "optimal"]
@@ -699,8 +698,7 @@ class IpoptCoalitionPlanner:
         for s in seeds[:MAX_LENGTHEN_TRIES]:
             if time.perf_counter() > deadline:
                 return None
-            result = self._legs.solve(c.query, world, s, c.spec.ref_length, target_length=target,
-                                      length_before=c.state.length_before)
+            result = self._legs.solve(c.query, world, s, c.spec.ref_length, target_length=target)
             if result.status == "optimal" and result.path is not None \
                     and _length_ok(result.path, target):
                 return result
@@ -737,8 +735,7 @@ class IpoptCoalitionPlanner:
             block.set_values(seed, frame, min_turn_radius=c.state.min_turn_radius,
                              keep_outs=keep, walls=walls, inflation=inflation,
                              region_margin=_region_margin(world, c.query, inflation),
-                             cost=cost_multipliers(c.query, c.spec.ref_length, frame.scale,
-                                                   c.state.length_before),
+                             cost=cost_multipliers(c.query, c.spec.ref_length, frame.scale),
                              goal_sector=c.query.goal_sector,
                              kmax_factor=float(info.get("kmax_factor", 1.0)))
             arrival = (c.state.length_before + frame.scale * block.length) / c.state.speed
