@@ -187,6 +187,12 @@ def test_bad_input_is_a_value_error(tmp_path):
     (folder / "suite.toml").write_text("[bench.limits.milp]\nmax_targets = -1\n")
     with pytest.raises(ValueError, match="max_targets"):
         discover(folder)
+    (folder / "suite.toml").write_text("[suite]\nnmae = 'typo'\n")
+    with pytest.raises(ValueError, match=r"suite\.nmae: unknown key"):
+        discover(folder)
+    (folder / "suite.toml").write_text("[suite]\ndescription = 3\n")
+    with pytest.raises(ValueError, match=r"suite\.description: must be a string"):
+        discover(folder)
     assert main(["bench", "--instances", str(folder), "--out", str(tmp_path / "o")]) == 2
 
 

@@ -34,6 +34,12 @@ from ..scenario import load_scenario
 MANIFEST = "suite.toml"
 _SCENARIO_GLOBS = ("*.toml", "*.json")
 _LIMIT_KEYS = {"max_targets", "max_uavs"}
+# The keys each manifest table may hold; a misspelt key would otherwise be ignored silently.
+_MANIFEST_KEYS: Mapping[str, set[str]] = {
+    "": {"suite", "generate", "bench"},
+    "suite": {"name", "description", "instances"},
+    "bench": {"solvers", "limits", "options"},
+}
 
 
 @dataclass(frozen=True)
@@ -108,14 +114,21 @@ def _load_suite(root: Path, only: Path | None = None) -> Suite:
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise ValueError(f"{manifest}: cannot read manifest: {exc}") from None
     where = str(manifest)
+    _known_keys(doc, where, "")
     head = _table(doc.get("suite", {}), where, "suite")
     bench = _table(doc.get("bench", {}), where, "bench")
+    _table(doc.get("generate", {}), where, "generate")
+    _known_keys(head, where, "suite")
+    _known_keys(bench, where, "bench")
     name = head.get("name", root.resolve().name)
     if not isinstance(name, str) or not name.strip():
         raise ValueError(f"{where}: suite.name: must be a non-empty string")
     globs = head.get("instances", list(_SCENARIO_GLOBS))
     if not isinstance(globs, list) or not all(isinstance(g, str) for g in globs):
         raise ValueError(f"{where}: suite.instances: must be an array of glob strings")
+    description = head.get("description", "")
+    if not isinstance(description, str):
+        raise ValueError(f"{where}: suite.description: must be a string")
 
     solvers = bench.get("solvers")
     if solvers is not None and (not isinstance(solvers, list)
@@ -148,8 +161,17 @@ def _load_suite(root: Path, only: Path | None = None) -> Suite:
                                   n_targets=len(scenario.targets)))
     return Suite(name=name, root=root, instances=tuple(instances),
                  solvers=tuple(solvers) if solvers is not None else None, limits=limits,
-                 options=options, description=str(head.get("description", "")),
+                 options=options, description=description,
                  manifest=manifest if manifest.is_file() else None)
+
+
+def _known_keys(table: Mapping[str, Any], where: str, table_name: str) -> None:
+    allowed = _MANIFEST_KEYS[table_name]
+    for key in table:
+        if key not in allowed:
+            field_name = f"{table_name}.{key}" if table_name else key
+            raise ValueError(f"{where}: {field_name}: unknown key "
+                             f"(allowed: {', '.join(sorted(allowed))})")
 
 
 def _table(value: Any, where: str, field_name: str) -> Mapping[str, Any]:
