@@ -182,6 +182,11 @@ def test_bad_input_is_a_value_error(tmp_path):
         run_bench(_options(folder, tmp_path / "o", solvers=("no-such-solver",)))
     with pytest.raises(ValueError, match="planner"):
         run_bench(_options(folder, tmp_path / "o", planner="warp"))
+    with pytest.raises(ValueError, match="unknown estimator"):
+        run_bench(_options(folder, tmp_path / "o", estimator="warp"))
+    (tmp_path / "a-file").write_text("")
+    with pytest.raises(ValueError, match="cannot create the output folder"):
+        run_bench(_options(folder, tmp_path / "a-file" / "o"))
     with pytest.raises(ValueError, match="no such file"):
         run_bench(_options(tmp_path / "missing", tmp_path / "o"))
     (folder / "suite.toml").write_text("[bench.limits.milp]\nmax_targets = -1\n")

@@ -406,8 +406,9 @@ def _progress(total: int, initial: int, enabled: bool) -> Any:
 
 
 def _check_names(options: BenchOptions) -> None:
-    """Fail fast, in the main process, on solver names nobody registered."""
+    """Fail fast, in the main process, on solver and estimator names nobody registered."""
     from ..allocation import get_allocator
+    from ..paths import get_estimator
 
     for module in options.plugins:
         try:
@@ -416,6 +417,7 @@ def _check_names(options: BenchOptions) -> None:
             raise ValueError(f"bench: cannot import plugin {module!r}: {exc}") from None
     for solver in options.solvers:
         get_allocator(solver)
+    get_estimator(options.estimator)
 
 
 def run_bench(options: BenchOptions,
@@ -431,7 +433,11 @@ def run_bench(options: BenchOptions,
     out = Path(options.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: exists and is not a folder (--out)")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{out}: cannot create the output folder ({exc.strerror}) "
+                         "(--out)") from None
     log = ResultLog(out / RESULTS_LOG, options.resume)
     todo = [s for s in specs if s.key not in log]
     started = time.perf_counter()
