@@ -146,6 +146,42 @@ def test_bad_result_file_for_plot_is_an_input_error(tmp_path: Path,
     assert not (tmp_path / "f.png").exists()
 
 
+@pytest.mark.parametrize(("change", "field"), [
+    ({"coalitions": 5}, "coalitions"),
+    ({"sequences": {"U1": [1]}}, "sequences"),
+    ({"paths": "x"}, "paths"),
+    ({"paths": {"U1": {"legs": [{"target": "T1", "segments": [[1, 2]]}]}}},
+     "paths.U1.legs[0].segments"),
+    ({"tracks": {"U1": 5}}, "tracks.U1"),
+    ({"scenario": {"name": "no region"}}, "scenario: region"),
+])
+def test_malformed_result_names_file_and_field(tmp_path: Path, change: dict, field: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    good = tmp_path / "good.json"
+    assert main(["solve", str(MODELS / "paper_5_1.toml"), *FLAGS, "--json", str(good)]) == 0
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**json.loads(good.read_text()), **change}))
+    capsys.readouterr()
+    for argv in (["plot", str(bad), "--out", str(tmp_path / "f.png")], ["follow", str(bad)]):
+        assert main(argv) == EXIT_INPUT
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and f"{bad}: {field}" in err, err
+    assert not (tmp_path / "f.png").exists()
+
+
+def test_result_against_another_scenario_is_an_input_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    result = tmp_path / "r.json"
+    assert main(["solve", str(MODELS / "paper_5_1.toml"), *FLAGS, "--json", str(result)]) == 0
+    capsys.readouterr()
+    other = str(MODELS / "forest_fire.toml")
+    for argv in (["plot", str(result), "--scenario", other, "--out", str(tmp_path / "f.png")],
+                 ["follow", str(result), "--scenario", other]):
+        assert main(argv) == EXIT_INPUT
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and "UAVs not in the scenario 'forest-fire'" in err
+
+
 def test_internal_error_is_one_line_exit_1(monkeypatch: pytest.MonkeyPatch,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     import missionopt.pipeline

@@ -88,12 +88,13 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
+    from .pipeline.result import check_matches, read_result
     from .plot import mission_figure, save_figure
 
-    result = _read_result(args.result)
-    scenario = None
-    if args.scenario:
-        scenario = load_scenario(args.scenario)
+    result, embedded = read_result(args.result)
+    scenario = load_scenario(args.scenario) if args.scenario else embedded
+    if scenario is not None:
+        check_matches(result, scenario, args.result)
     save_figure(mission_figure(result, scenario), args.out)
     print(f"wrote {args.out}")
     return EXIT_OK
@@ -101,10 +102,14 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def _cmd_follow(args: argparse.Namespace) -> int:
     from .follow import follow_result, follow_summary
+    from .pipeline.result import check_matches, read_result
 
-    result = _read_result(args.result)
-    scenario = load_scenario(args.scenario) if args.scenario else None
-    report = follow_result(result, scenario, controller=args.controller)
+    result, embedded = read_result(args.result)
+    scenario = load_scenario(args.scenario) if args.scenario else embedded
+    if scenario is None:
+        raise UsageError(f"{args.result}: scenario: no embedded scenario; pass --scenario")
+    check_matches(result, scenario, args.result)
+    report = follow_result(result, scenario, controller=args.controller, source=args.result)
     print(follow_summary(report))
     if args.json:
         from .scenario import write_atomic
@@ -145,19 +150,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     print(report.summary_text())
     print(report.footer())
     return EXIT_INFEASIBLE if report.errors else EXIT_OK
-
-
-def _read_result(path: str) -> dict[str, Any]:
-    try:
-        with open(path, encoding="utf-8") as handle:
-            data = json.load(handle)
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read file ({exc.strerror or exc})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise UsageError(f"{path}: invalid JSON: {exc}") from None
-    if not isinstance(data, dict) or "coalitions" not in data:
-        raise UsageError(f"{path}: not a missionopt result (no 'coalitions' key)")
-    return data
 
 
 def _bounded(kind: type, minimum: float, strict: bool) -> Callable[[str], Any]:

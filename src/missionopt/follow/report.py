@@ -351,11 +351,11 @@ def follow_mission(mission: Any, controller: str | Controller = "nmpc",
     return follow_legs(mission.scenario, legs, controller, **options)
 
 
-def _legs_from_result(result: Mapping[str, Any]) -> dict[str, list[Leg]]:
+def _legs_from_result(result: Mapping[str, Any], source: str) -> dict[str, list[Leg]]:
     paths = result.get("paths")
     if not isinstance(paths, Mapping) or not any(
             isinstance(e, Mapping) and e.get("legs") for e in paths.values()):
-        raise ScenarioError("result", "paths",
+        raise ScenarioError(source, "paths",
                             "no planned paths to follow (solve with a path planner)")
     legs: dict[str, list[Leg]] = {}
     for uav_id, entry in paths.items():
@@ -367,20 +367,21 @@ def _legs_from_result(result: Mapping[str, Any]) -> dict[str, list[Leg]]:
                 arrival = leg.get("arrival_time")
                 planned = None if arrival is None else float(arrival)
             except (KeyError, TypeError, ValueError) as exc:
-                raise ScenarioError("result", where, f"not a planned leg ({exc})") from None
+                raise ScenarioError(source, where, f"not a planned leg ({exc})") from None
             legs.setdefault(str(uav_id), []).append(Leg(target, path, planned))
     return legs
 
 
 def follow_result(result: Mapping[str, Any], scenario: Scenario | None = None,
-                  controller: str | Controller = "nmpc", **options: Any) -> FollowReport:
+                  controller: str | Controller = "nmpc", source: str = "result",
+                  **options: Any) -> FollowReport:
     """Follow the paths of a result document (``missionopt solve --json``); the scenario
-    defaults to the one embedded in it."""
+    defaults to the one embedded in it. ``source`` names the document in error messages."""
     if scenario is None:
         if "scenario" not in result:
-            raise ScenarioError("result", "scenario", "no embedded scenario; pass one")
-        scenario = scenario_from_dict(result["scenario"], source="result")
-    return follow_legs(scenario, _legs_from_result(result), controller, **options)
+            raise ScenarioError(source, "scenario", "no embedded scenario; pass one")
+        scenario = scenario_from_dict(result["scenario"], source=source)
+    return follow_legs(scenario, _legs_from_result(result, source), controller, **options)
 
 
 def _fmt(value: float | None) -> str:
