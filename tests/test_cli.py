@@ -125,6 +125,10 @@ def test_version_and_versions(capsys: pytest.CaptureFixture[str]) -> None:
     ["solve", "x.toml", "--seed", "abc"],
     ["generate", "--uavs", "0", "--targets", "2", "--out", "x"],
     ["nosuchcommand"],
+    ["show", "x.toml", "--out", "fig.bmp"],
+    ["solve", "x.toml", "--json", "/dev/null/r.json"],
+    ["plot", "r.json", "--out", "."],
+    ["generate", "--uavs", "2", "--targets", "2", "--out", "/dev/null/suite"],
 ])
 def test_bad_flags_exit_2_without_traceback(argv: list[str],
                                             capsys: pytest.CaptureFixture[str]) -> None:
@@ -132,7 +136,7 @@ def test_bad_flags_exit_2_without_traceback(argv: list[str],
         main(argv)
     assert stop.value.code == EXIT_INPUT
     err = capsys.readouterr().err
-    assert "Traceback" not in err and "error:" in err
+    assert "Traceback" not in err and "error:" in err and len(err.splitlines()) == 1, err
 
 
 def test_bad_result_file_for_plot_is_an_input_error(tmp_path: Path,

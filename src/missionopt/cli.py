@@ -12,7 +12,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from . import __version__
 from .scenario import ScenarioError, load_scenario
@@ -169,13 +169,58 @@ def _bounded(kind: type, minimum: float, strict: bool) -> Callable[[str], Any]:
     return parse
 
 
+def _check_creatable(folder: Path, text: str) -> None:
+    """Fail now, not after a long solve, when ``folder`` can neither be found nor made."""
+    existing = folder.absolute()
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: {existing} is not a folder")
+    if not os.access(existing, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text}: cannot write in {existing}")
+
+
+def _output_file(text: str) -> str:
+    """An argparse type: a file that can be written."""
+    if Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a folder, not a file")
+    _check_creatable(Path(text).parent, text)
+    return text
+
+
+def _figure_file(text: str) -> str:
+    """An argparse type: a writable figure file whose suffix names a format matplotlib writes."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    fmt = Path(text).suffix.lstrip(".").lower() or "png"  # as save_figure reads it
+    if fmt not in FigureCanvasBase.get_supported_filetypes():
+        raise argparse.ArgumentTypeError(f"{text}: unknown figure format {fmt!r} "
+                                         "(use .png, .pdf or .svg)")
+    return _output_file(text)
+
+
+def _output_folder(text: str) -> str:
+    """An argparse type: a folder that exists or can be made."""
+    if Path(text).exists() and not Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: exists and is not a folder")
+    _check_creatable(Path(text), text)
+    return text
+
+
+class _Parser(argparse.ArgumentParser):
+    """Flag errors in one line (argparse prints the whole usage block before them)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 _positive_float = _bounded(float, 0.0, strict=True)
 _positive_int = _bounded(int, 1, strict=False)
 _nonnegative_int = _bounded(int, 0, strict=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="missionopt",
         description="Multi-UAV coalition mission planning: estimate, allocate, plan, evaluate.")
     parser.add_argument("--version", action="version", version=f"missionopt {__version__}")
@@ -192,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("show", _cmd_show, "draw a scenario: region, obstacles, UAV poses, targets")
     p.add_argument("scenario")
-    p.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
+    p.add_argument("--out", required=True, type=_figure_file,
+                   help="figure file (.png, .pdf, .svg)")
 
     command("versions", _cmd_versions, "print versions of missionopt and its solvers")
 
@@ -206,22 +252,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_nonnegative_int, default=0)
     p.add_argument("--time-limit", type=_positive_float, default=None,
                    help="wall-time budget in seconds for the whole solve")
-    p.add_argument("--json", metavar="OUT", help="write the result as JSON")
-    p.add_argument("--plot", metavar="OUT.png", help="write the mission figure")
+    p.add_argument("--json", metavar="OUT", type=_output_file, help="write the result as JSON")
+    p.add_argument("--plot", metavar="OUT.png", type=_figure_file,
+                   help="write the mission figure")
     p.add_argument("--trace", action="store_true", help="print every negotiation round")
     p.add_argument("--follow", action="store_true",
                    help="simulate NMPC path following and add the tracks")
 
     p = command("plot", _cmd_plot, "redraw a saved result")
     p.add_argument("result")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, type=_figure_file)
     p.add_argument("--scenario", help="scenario file, to draw obstacles (default: from result)")
 
     p = command("follow", _cmd_follow, "simulate path following of a saved plan")
     p.add_argument("result")
     p.add_argument("--scenario", help="scenario file (default: the one named in the result)")
     p.add_argument("--controller", default="nmpc", choices=["nmpc", "pure-pursuit"])
-    p.add_argument("--json", metavar="OUT", help="write the result with tracks added")
+    p.add_argument("--json", metavar="OUT", type=_output_file,
+                   help="write the result with tracks added")
 
     p = command("generate", _cmd_generate, "write random scenario files")
     p.add_argument("--uavs", type=_positive_int, required=True)
@@ -231,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--obstacles", type=_nonnegative_int, default=4)
     p.add_argument("--coalitions", action="store_true",
                    help="coalition-forcing distribution (requirements above one UAV's load)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, type=_output_folder)
 
     p = command("bench", _cmd_bench, "benchmark allocators against exact solutions")
     p.add_argument("--instances", required=True, help="a scenario file, a folder or a tree")
@@ -243,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=_positive_int, default=1)
     p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT")
     p.add_argument("--time-limit", type=_positive_float, default=60.0)
-    p.add_argument("--out", default="bench-out")
+    p.add_argument("--out", default="bench-out", type=_output_folder)
     p.add_argument("--resume", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     return parser
