@@ -21,6 +21,7 @@ import math
 import time
 from typing import Any
 
+import highspy
 import numpy as np
 import pyomo.environ as pyo
 from pyomo.contrib.solver.common.factory import SolverFactory
@@ -38,6 +39,8 @@ from .evaluate import evaluate
 from .problem import Allocation, AllocationProblem, AllocatorResult, register_allocator
 
 GAP_TOLERANCE = 1e-6
+# Initial chords overshoot exp(-beta t) by at most this fraction of exp(-beta lo_j).
+CHORD_TOLERANCE = 3e-3
 # HiGHS stops each chord MILP at a tenth of the target gap so refinement can reach the target.
 _MIP_REL_GAP = 1e-7
 _MIP_ABS_GAP = 1e-9
@@ -49,6 +52,11 @@ _FEASIBILITY_TOLERANCE = 1e-9
 _SHORT_LEG_TIME = 1e-3
 _MAX_SYMMETRY_TARGETS = 20
 _MIN_HIGHS_TIME = 1e-3
+# Solve without Pyomo re-syncing the model (after an explicit update and a MIP start).
+_NO_UPDATES = {key: False for key in (
+    "check_for_new_or_removed_constraints", "check_for_new_or_removed_vars",
+    "check_for_new_or_removed_params", "check_for_new_objective", "update_constraints",
+    "update_vars", "update_parameters", "update_named_expressions", "update_objective")}
 
 
 class AllocationMILP:
@@ -60,7 +68,9 @@ class AllocationMILP:
     the objective ``obj``, and the block ``exp_pw`` rebuilt at each refinement). Add constraints
     as new components of ``model``; add objective terms with :meth:`add_objective_term`.
 
-    Options: ``initial_segments`` chords per target before refinement; ``symmetry_breaking``
+    Options: ``initial_segments`` even chords per target before refinement, refined further
+    until no initial chord overshoots exp(-beta t) by more than ``chord_tolerance`` times
+    exp(-beta lo_j) (0 turns that off); ``symmetry_breaking``
     orders interchangeable UAVs (turn off when your constraints tell them apart);
     ``integer_consumption`` makes ``c`` integer and reads the plan's consumption from it
     (needed only when your constraints involve ``c``; otherwise ``c`` is continuous, which is
@@ -68,12 +78,16 @@ class AllocationMILP:
     """
 
     def __init__(self, problem: AllocationProblem, *, initial_segments: int = 2,
-                 symmetry_breaking: bool = True, integer_consumption: bool = False) -> None:
+                 chord_tolerance: float = CHORD_TOLERANCE, symmetry_breaking: bool = True,
+                 integer_consumption: bool = False) -> None:
         if initial_segments < 1:
             raise ValueError(f"initial_segments must be >= 1, got {initial_segments}")
+        if not chord_tolerance >= 0:
+            raise ValueError(f"chord_tolerance must be >= 0, got {chord_tolerance}")
         check_objective_signs(problem)
         started = time.perf_counter()
         self.initial_segments = initial_segments
+        self.chord_tolerance = chord_tolerance
         self.symmetry_breaking = symmetry_breaking
         self.integer_consumption = integer_consumption
         self.model = self.build(problem)
@@ -248,6 +262,26 @@ class AllocationMILP:
             md.t[j] - lo[j] * (1 - md.x[i, j])))
 
         model.reward_if_served = pyo.Constraint(model.J, rule=lambda md, j: md.g[j] <= md.y[j])
+        # The chords' LP relaxation is the single chord over [lo_j, hi_j]; these cuts bound the
+        # reward by exp(-beta t) at times the binaries already force (valid: t_j >= lo_j).
+        def reward_at(j: int, t: float) -> float:
+            return math.exp(-p.beta * max(float(lo[j]), t))
+
+        # A member at least level s late puts t_j at or after that level's time e_s, so the
+        # reward falls by exp(-beta e_{s-1}) - exp(-beta e_s) for each level reached.
+        level_times = {j: [float(lo[j]), *(float(lo[j]) + np.cumsum([r for r, _, _ in steps]))]
+                       for j, steps in levels.items() if steps}
+        model.reward_by_lateness = pyo.Constraint(list(level_times), rule=lambda md, j: md.g[
+            j] <= reward_at(j, 0.0) * md.y[j] - sum(
+            (reward_at(j, level_times[j][s]) - reward_at(j, level_times[j][s + 1]))
+            * md.late[j, s] for s in range(len(level_times[j]) - 1)))
+        # A member of j comes from its start or from a predecessor a, reaching j no earlier
+        # than lo_a plus its leg: j's reward is at most exp(-beta) of that.
+        model.reward_by_predecessor = pyo.Constraint(model.P, rule=lambda md, i, j: md.g[
+            j] <= reward_at(j, 0.0) * (md.y[j] - md.x[i, j]) + reward_at(
+            j, float(self.start_time[i, j])) * md.start[i, j] + sum(
+            reward_at(j, float(lo[a] + self.leg_time[i, a, j])) * md.arc[i, a, j]
+            for a in into[i, j]))
         model.utility = pyo.Expression(expr=sum(
             p.w1 * float(p.value[j]) * model.g[j] for j in range(m)) - sum(
             p.w2 * float(p.speed[i]) / p.length_unit * model.q[i, j] for i, j in pairs))
@@ -329,10 +363,12 @@ class AllocationMILP:
         return [(g[n], g[n + 1]) for g in groups.values() for n in range(len(g) - 1)]
 
     def _initial_breakpoints(self, j: int) -> list[float]:
-        """Evenly spaced over [lo_j, hi_j], plus every candidate's direct arrival time (a
+        """Evenly spaced over [lo_j, hi_j], spaced so that no chord exceeds exp(-beta t) by more
+        than ``chord_tolerance`` exp(-beta lo_j), plus every candidate's direct arrival time (a
         first target is often reached straight from the start, so those chords are exact)."""
         lo, hi = float(self.lo[j]), float(self.hi[j])
         points = set(np.linspace(lo, hi, self.initial_segments + 1).tolist())
+        points.update(_bounded_error_points(self.problem.beta, lo, hi, self.chord_tolerance))
         direct = self.start_time[self.cand[:, j], j]
         points.update(float(t) for t in direct if lo < t < hi)
         return _dedupe(sorted(points), hi)
@@ -409,16 +445,20 @@ class AllocationMILP:
                                 time.perf_counter() - started)
         if self._solver is None:
             self._solver = SolverFactory("highs")
+        warm_start = False
         for iteration in range(max_iterations):
             budget = None if deadline is None else deadline - time.perf_counter()
             if budget is not None and budget <= 0:
                 stopped = True
                 break
             tick = time.perf_counter()
+            # The start is set after updating HiGHS's model; Pyomo must not touch it again.
+            started_warm = warm_start and self._set_start()
             results = self._solver.solve(
                 model, tee=tee, threads=1,
                 time_limit=None if budget is None else max(budget, _MIN_HIGHS_TIME),
                 load_solutions=False, raise_exception_on_nonoptimal_result=False,
+                auto_updates=_NO_UPDATES if started_warm else {},
                 solver_options={"random_seed": random_seed, "mip_rel_gap": _MIP_REL_GAP,
                                 "mip_abs_gap": _MIP_ABS_GAP,
                                 "mip_feasibility_tolerance": _FEASIBILITY_TOLERANCE,
@@ -439,7 +479,7 @@ class AllocationMILP:
             bound = results.objective_bound
             if bound is not None and math.isfinite(bound):
                 upper = min(upper, float(bound))
-            added = False
+            added = warm_start = False
             if results.solution_status in (SolutionStatus.feasible, SolutionStatus.optimal):
                 results.solution_loader.load_vars()
                 plan, times, problem_note = self._read_plan()
@@ -452,6 +492,7 @@ class AllocationMILP:
                         best = (value, plan, evaluation.utility)
                     added = self._refine(evaluation.arrival_times)
                     added = self._refine(times) or added
+                    warm_start = added
                 else:
                     rejected.append("; ".join(evaluation.violations) or problem_note)
             record["upper"] = upper
@@ -465,9 +506,47 @@ class AllocationMILP:
             if _gap(upper, best) <= gap_tolerance or not added:
                 break
             self._add_piecewise(model)
+            if warm_start:
+                self._place_on_chords()
         solve_time = time.perf_counter() - started
         return self._result(best, upper, stopped, infeasible, termination, nodes, history,
                             rejected, gap_tolerance, random_seed, solve_time)
+
+    def _place_on_chords(self) -> None:
+        """Complete the loaded solution for a rebuilt ``exp_pw``: each t_j in its segment, g_j
+        under the new chord (breakpoints were added at these t_j, so the chord is exact)."""
+        model, block = self.model, self.model.exp_pw
+        for j, pts in self.breakpoints.items():
+            t = min(max(float(pyo.value(model.t[j])), pts[0]), pts[-1])
+            s = max(0, min(int(np.searchsorted(pts, t, side="right")) - 1, len(pts) - 2))
+            for seg in range(max(len(pts) - 1, 1)):
+                block.choose[j, seg].set_value(int(seg == s))
+                block.offset[j, seg].set_value(t - pts[s] if seg == s else 0.0)
+            chord = math.exp(-self.problem.beta * pts[s])
+            if len(pts) > 1:
+                chord += (t - pts[s]) * (math.exp(-self.problem.beta * pts[s + 1]) - chord) / (
+                    pts[s + 1] - pts[s])
+            model.g[j].set_value(min(float(pyo.value(model.g[j])), chord))
+
+    def _set_start(self) -> bool:
+        """Hand the model's current values to HiGHS as a MIP start (the previous iteration's
+        solution, feasible for the refined chords: a cutoff from the first node on). Goes
+        through the Pyomo HiGHS interface's column map; without it, no start is given."""
+        solver = self._solver
+        try:
+            solver.update()
+            columns = solver._pyomo_var_to_solver_var_map
+            pairs = [(columns[key], var.value) for key, (var, *_) in solver._vars.items()
+                     if key in columns and var.value is not None]
+            highs = solver._solver_model
+        except AttributeError:
+            return False
+        if not pairs:
+            return False
+        index, values = zip(*pairs, strict=True)
+        status = highs.setSolution(len(index), np.asarray(index, dtype=np.int32),
+                                   np.asarray(values, dtype=float))
+        return status != highspy.HighsStatus.kError
 
     def _result(self, best: tuple[float, Allocation, float] | None, upper: float,
                 stopped: bool, infeasible: bool, termination: str, nodes: int,
@@ -554,14 +633,14 @@ class AllocationMILP:
 @register_allocator("milp")
 def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
                    time_limit: float | None = None, feedback: Any = None,
-                   initial_segments: int = 2, symmetry_breaking: bool = True,
-                   gap_tolerance: float = GAP_TOLERANCE, max_iterations: int = 30
-                   ) -> AllocatorResult:
+                   initial_segments: int = 2, chord_tolerance: float = CHORD_TOLERANCE,
+                   symmetry_breaking: bool = True, gap_tolerance: float = GAP_TOLERANCE,
+                   max_iterations: int = 30) -> AllocatorResult:
     """Build and solve :class:`AllocationMILP`; ``time_limit`` covers build and solve.
     ``feedback`` is accepted for the common signature and unused (legs are fixed)."""
     del feedback
     milp = AllocationMILP(problem, initial_segments=initial_segments,
-                          symmetry_breaking=symmetry_breaking)
+                          chord_tolerance=chord_tolerance, symmetry_breaking=symmetry_breaking)
     remaining = None if time_limit is None else max(0.0, time_limit - milp.build_time)
     return milp.solve(remaining, seed=seed, gap_tolerance=gap_tolerance,
                       max_iterations=max_iterations)
@@ -571,6 +650,19 @@ def _gap(upper: float, best: tuple[float, Allocation, float] | None) -> float:
     if best is None or not math.isfinite(upper):
         return math.inf
     return max(0.0, upper - best[0]) / max(1.0, abs(best[0]))
+
+
+def _bounded_error_points(beta: float, lo: float, hi: float, tolerance: float) -> list[float]:
+    """Breakpoints from lo over [lo, hi] whose chords of exp(-beta t) overshoot by at most
+    ``tolerance * exp(-beta lo)``: a chord of width h from a overshoots by at most
+    (beta h)^2 / 8 exp(-beta a), so h = sqrt(8 tolerance exp(beta (a - lo))) / beta."""
+    if beta <= 0 or tolerance <= 0 or hi <= lo:
+        return []
+    points = [lo]
+    while points[-1] < hi:
+        points.append(points[-1] + math.sqrt(8 * tolerance * math.exp(beta * (
+            points[-1] - lo))) / beta)
+    return [t for t in points if t < hi]
 
 
 def _dedupe(points: list[float], hi: float) -> list[float]:
