@@ -264,12 +264,6 @@ def test_same_seed_same_json_with_ph_pso_legs(tmp_path: Path) -> None:
 
 
 def test_same_seed_same_json_default_pipeline(tmp_path: Path) -> None:
-    from missionopt.paths import get_planner
-
-    try:
-        get_planner("cpso")
-    except ValueError:
-        pytest.skip("the cpso coalition planner is not there yet")
     argv = ["solve", str(MODELS / "paper_5_1.toml"), "--seed", "5"]
     first = _solve_json(tmp_path, "a.json", argv)
     assert first == _solve_json(tmp_path, "b.json", argv)
