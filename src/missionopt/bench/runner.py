@@ -30,7 +30,6 @@ from ..scenario import write_atomic
 from .suites import Suite, discover
 
 PLANNERS = ("none", "cpso", "ipopt")
-KEY_FIELDS = ("suite", "instance", "solver", "seed", "estimator", "planner")
 RESULTS_LOG = "results.jsonl"
 _POOL_RETRIES = 2  # a run whose worker died is retried this often, then recorded as an error
 _SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")

@@ -636,11 +636,6 @@ class PHBatch:
     def end_heading(self) -> FloatArray:
         return np.angle(self.w[:, 2] ** 2)
 
-    @cached_property
-    def end_points(self) -> FloatArray:
-        """(B, 2)."""
-        return self.control_points[:, 5, :]
-
     def _grid(self, t: ArrayLike) -> FloatArray:
         tt = np.atleast_1d(np.asarray(t, dtype=float)).ravel()
         return np.broadcast_to(tt, (len(self), tt.size))

@@ -68,10 +68,6 @@ class MemberState:
     speed: float
     min_turn_radius: float
 
-    @property
-    def ready_time(self) -> float:
-        return self.length_before / self.speed
-
 
 @dataclass
 class CoalitionPlan:

@@ -327,7 +327,6 @@ class PathBlock:
         for j in range(st.walls):
             wall = self.p_walls[:, j]
             opti.subject_to(wall[0] * x + wall[1] * y - wall[2] >= self.p_region_margin)
-        self.sample_x, self.sample_y = x, y
 
     def _add_bounds(self) -> None:
         opti, n = self.opti, self.structure.segments

@@ -5,8 +5,7 @@ Units are SI throughout: metres, seconds, radians (x axis = 0, counter-clockwise
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -98,12 +97,6 @@ class Scenario:
     description: str = ""
     meta: tuple[tuple[str, str], ...] = field(default=())
 
-    @property
-    def n_resources(self) -> int:
-        if self.uavs:
-            return len(self.uavs[0].resources)
-        return len(self.targets[0].requirement) if self.targets else 0
-
     def uav(self, uav_id: str) -> UAV:
         for uav in self.uavs:
             if uav.id == uav_id:
@@ -121,10 +114,3 @@ class Scenario:
 
     def total_requirement(self) -> np.ndarray:
         return np.sum([t.requirement for t in self.targets], axis=0, dtype=np.int64)
-
-    def with_params(self, **changes: object) -> Scenario:
-        return replace(self, params=replace(self.params, **changes))  # type: ignore[arg-type]
-
-
-def heading_vector(heading: float) -> Point:
-    return (math.cos(heading), math.sin(heading))
