@@ -196,3 +196,14 @@ def test_unknown_option_and_duplicate_members_are_rejected(scenario, world):
     m = members_from_start(scenario, ["U2"])[0]
     with pytest.raises(ValueError, match="distinct"):
         get_planner("cpso").plan(0, (1500.0, 1600.0), [m, m], world)
+
+
+@pytest.mark.parametrize("name", ["cpso", "ipopt"])
+def test_planners_refuse_an_empty_or_repeated_coalition(name, world):
+    planner = get_planner(name)
+    member = MemberState(uav=0, position=(0.0, 0.0), heading=0.0, length_before=0.0,
+                         speed=50.0, min_turn_radius=50.0)
+    with pytest.raises(ValueError, match="at least one member"):
+        planner.plan(0, (1500.0, 1600.0), [], world)
+    with pytest.raises(ValueError, match="distinct uav ids"):
+        planner.plan(0, (1500.0, 1600.0), [member, member], world)

@@ -45,7 +45,14 @@ from typing import Any
 import numpy as np
 
 from ..geometry import NoPathError, PHPath, World
-from .base import CoalitionPlan, LegQuery, MemberState, register_planner, spawn_seeds
+from .base import (
+    CoalitionPlan,
+    LegQuery,
+    MemberState,
+    check_members,
+    register_planner,
+    spawn_seeds,
+)
 from .estimators import solve_specs
 from .loiter import curvature_jump, lengthen, smooth_joins
 from .pso import PSOOptions, minimize
@@ -101,10 +108,7 @@ class CPSOPlanner:
              world: World, *, goal_sector: tuple[float, float] | None = None,
              smooth_weight: float = 0.8, seed: int | None = None,
              time_limit: float | None = None) -> CoalitionPlan:
-        if not members:
-            raise ValueError("a coalition needs at least one member")
-        if len({m.uav for m in members}) != len(members):
-            raise ValueError("coalition members must have distinct uav ids")
+        check_members(members)
         t0 = time.perf_counter()
         seeds = spawn_seeds(seed, (1 + len(_REACH_FACTORS)) * len(members))
         try:

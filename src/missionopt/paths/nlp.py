@@ -27,6 +27,7 @@ from .base import (
     LegEstimate,
     LegQuery,
     MemberState,
+    check_members,
     register_estimator,
     register_planner,
     spawn_seeds,
@@ -626,8 +627,7 @@ class IpoptCoalitionPlanner:
              world: World, *, goal_sector: tuple[float, float] | None = None,
              smooth_weight: float = 0.8, seed: int | None = None,
              time_limit: float | None = None) -> CoalitionPlan:
-        if not members:
-            raise ValueError("a coalition needs at least one member")
+        check_members(members)
         deadline = math.inf if time_limit is None else time.perf_counter() + time_limit
         crew: list[_Member] = []
         streams = spawn_seeds(seed, len(members))
