@@ -275,6 +275,15 @@ def _leftovers(folder: Path, keep: set[str]) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name not in keep)
 
 
+def test_written_files_follow_the_umask(tmp_path: Path) -> None:
+    old = os.umask(0o022)
+    try:
+        write_atomic(tmp_path / "result.json", "{}\n")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "result.json").stat().st_mode & 0o777 == 0o644
+
+
 def test_failed_rename_keeps_the_previous_file(tmp_path: Path,
                                                monkeypatch: pytest.MonkeyPatch) -> None:
     target = tmp_path / "result.json"
@@ -349,8 +358,11 @@ def test_failed_figure_keeps_the_previous_figure(tmp_path: Path, paper: Scenario
     before = path.read_bytes()
     fig = scenario_figure(paper)
 
-    def broken_savefig(*args: Any, **kwargs: Any) -> None:
-        Path(args[0]).write_bytes(b"\x89PNG partial")
+    def broken_savefig(target: Any, *args: Any, **kwargs: Any) -> None:
+        if hasattr(target, "write"):
+            target.write(b"\x89PNG partial")
+        else:
+            Path(target).write_bytes(b"\x89PNG partial")
         raise RuntimeError("renderer failed")
 
     fig.savefig = broken_savefig  # type: ignore[method-assign]

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from ..scenario import Scenario
+from ..scenario import Scenario, write_atomic
 
 
 def draw_obstacles(ax: Axes, scenario: Scenario, margin: float | None = None) -> None:
@@ -65,16 +65,10 @@ def scenario_figure(scenario: Scenario, **kwargs: Any) -> Figure:
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 130) -> None:
     """Save atomically (temporary file, then rename), in the format the suffix names."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fmt = path.suffix.lstrip(".").lower() or "png"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
+    fmt = Path(path).suffix.lstrip(".").lower() or "png"
+    buffer = io.BytesIO()
     try:
-        fig.savefig(tmp, dpi=dpi, format=fmt)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        fig.savefig(buffer, dpi=dpi, format=fmt)
     finally:
         plt.close(fig)
+    write_atomic(path, buffer.getvalue())
