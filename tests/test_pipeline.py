@@ -64,3 +64,22 @@ def test_flight_order_respects_sequences() -> None:
     position = {j: n for n, j in enumerate(order)}
     for seq in mission.allocation.sequences:
         assert [position[j] for j in seq] == sorted(position[j] for j in seq)
+
+
+def test_a_planner_that_finds_no_path_is_backed_up_by_cpso() -> None:
+    from missionopt.paths import CoalitionPlan, register_planner
+
+    class NoPaths:
+        name = "no-paths"
+
+        def plan(self, target, goal, members, world, **_options):
+            return CoalitionPlan(target, {}, {}, {}, {}, float("inf"), False, False,
+                                 "no-path", "nothing flyable")
+
+    register_planner("no-paths")(NoPaths)
+    mission = plan(load_scenario(MODELS / "paper_5_2.toml"),
+                   SolveOptions(estimator="straight", planner="no-paths"))
+    assert set(mission.coalition_plans) == {0, 1}
+    assert all(p.synchronised for p in mission.coalition_plans.values())
+    assert any("planned by cpso instead" in w for w in mission.warnings)
+    assert mission.planned is not None and mission.planned.feasible

@@ -65,7 +65,7 @@ def _cmd_versions(args: argparse.Namespace) -> int:
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
-    from .pipeline import SolveInputError, SolveOptions, plan, summary_text
+    from .pipeline import PlanningError, SolveInputError, SolveOptions, plan, summary_text
 
     scenario = load_scenario(args.scenario)
     options = SolveOptions(estimator=args.estimator, allocator=args.allocator,
@@ -75,6 +75,9 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         mission = plan(scenario, options)
     except SolveInputError as exc:
         raise UsageError(str(exc)) from None
+    except PlanningError as exc:
+        print(f"missionopt: infeasible: {args.scenario}: {exc}", file=sys.stderr)
+        return EXIT_INFEASIBLE
     print(summary_text(mission, trace=args.trace))
     if args.json:
         mission.write_json(args.json)

@@ -2,6 +2,7 @@
 
 from .core import (
     MissionPlan,
+    PlanningError,
     SolveInputError,
     SolveOptions,
     check_options,
@@ -12,5 +13,5 @@ from .core import (
 )
 from .report import summary_text
 
-__all__ = ["MissionPlan", "SolveInputError", "SolveOptions", "check_options", "estimate_legs",
-           "flight_order", "plan", "planned_problem", "summary_text"]
+__all__ = ["MissionPlan", "PlanningError", "SolveInputError", "SolveOptions", "check_options",
+           "estimate_legs", "flight_order", "plan", "planned_problem", "summary_text"]

@@ -26,6 +26,10 @@ from ..limits import check_size
 from ..scenario import Scenario, scenario_to_dict, write_atomic
 
 
+class PlanningError(RuntimeError):
+    """No planner found a flyable path for some coalition member."""
+
+
 class SolveInputError(ValueError):
     """The solve cannot start: an unknown method name or an instance beyond a solver's
     documented size limit. Raised before any work is done."""
@@ -250,9 +254,10 @@ class _CoalitionPlanning:
         self.plans: dict[int, Any] = {}
         self.elapsed = 0.0
         self.out_of_time = False
+        self.notes: list[str] = []
 
     def plan_target(self, j: int, coalition: tuple[int, ...], budget: float | None) -> Any:
-        from ..paths import MemberState, spawn_seeds
+        from ..paths import MemberState, get_planner, spawn_seeds
 
         target = self.scenario.targets[j]
         members = [MemberState(uav=i, position=self.pose[i][0], heading=self.pose[i][1],
@@ -262,10 +267,24 @@ class _CoalitionPlanning:
                    for i in coalition]
         seed = None if self.seed is None else spawn_seeds(self.seed + 7919 * j, 1)[0]
         tic = time.perf_counter()
-        plan = self.planner.plan(j, target.position, members, self.world,
-                                 goal_sector=target.entry_sector,
-                                 smooth_weight=self.scenario.params.smooth_weight,
-                                 seed=seed, time_limit=budget)
+        planners = [self.planner]
+        if self.planner.name != "cpso":  # the paper's planner backs up any other
+            planners.append(get_planner("cpso"))
+        for planner in planners:
+            plan = planner.plan(j, target.position, members, self.world,
+                                goal_sector=target.entry_sector,
+                                smooth_weight=self.scenario.params.smooth_weight,
+                                seed=seed, time_limit=budget)
+            missing = [i for i in coalition if i not in plan.paths]
+            if not missing:
+                break
+            self.notes.append(f"{target.id}: {planner.name} found no flyable path for "
+                              + ", ".join(self.scenario.uavs[i].id for i in missing)
+                              + (f" ({plan.message})" if plan.message else ""))
+        else:
+            raise PlanningError("; ".join(self.notes[-len(planners):]))
+        if planner is not self.planner:
+            self.notes.append(f"{target.id}: planned by {planner.name} instead")
         self.elapsed += time.perf_counter() - tic
         self.plans[j] = plan
         for i in coalition:
@@ -394,6 +413,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
             mission.warnings.append(
                 "time limit: coalitions not planned (scored on estimated legs): "
                 + ", ".join(problem.target_ids[j] for j in mission.unplanned))
+        mission.warnings.extend(planning.notes)
         timings["plan"] = planning.elapsed
         mission.coalition_plans = dict(planning.plans)
         mission.member_arrivals = {j: dict(p.arrival_times) for j, p in planning.plans.items()}
