@@ -1,7 +1,7 @@
 """Command-line interface: argument parsing and printing only; the work is in the Python API.
 
-Exit status: 0 success, 1 internal error, 2 bad input, 3 infeasible mission (or, for bench,
-a run that errored).
+Exit status: 0 success, 1 internal error (for bench: a run that errored), 2 bad input,
+3 infeasible mission.
 """
 
 from __future__ import annotations
@@ -152,7 +152,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     print(report.summary_text())
     print(report.footer())
-    return EXIT_INFEASIBLE if report.errors else EXIT_OK
+    return EXIT_INTERNAL if report.errors else EXIT_OK
 
 
 def _bounded(kind: type, minimum: float, strict: bool) -> Callable[[str], Any]:
