@@ -18,16 +18,6 @@ from missionopt.scenario.model import Obstacle
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario(MODELS / "paper_5_1.toml")
-
-
-@pytest.fixture(scope="module")
-def world(scenario):
-    return World.from_scenario(scenario)
-
-
 def members_from_start(scenario, ids):
     out = []
     for k, uid in enumerate(ids):

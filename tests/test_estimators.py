@@ -8,23 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from missionopt.geometry import World
 from missionopt.paths import LegQuery, get_estimator
 from missionopt.paths.shape import check_path
 from missionopt.paths.tables import estimate_legs, leg_table
-from missionopt.scenario import load_scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario(MODELS / "paper_5_1.toml")
-
-
-@pytest.fixture(scope="module")
-def world(scenario):
-    return World.from_scenario(scenario)
 
 
 @pytest.fixture(scope="module")

@@ -107,34 +107,25 @@ ESTIMATORS: dict[str, Callable[..., Estimator]] = {}
 PLANNERS: dict[str, Callable[..., CoalitionPlanner]] = {}
 
 
-def register_estimator(name: str) -> Callable[[Callable[..., Estimator]],
-                                              Callable[..., Estimator]]:
-    """Register a factory ``(**options) -> Estimator`` under ``name``."""
-
-    def decorate(factory: Callable[..., Estimator]) -> Callable[..., Estimator]:
-        ESTIMATORS[name] = factory
+def _registrar(registry: dict[str, Callable[..., Any]], name: str
+               ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    def decorate(factory: Callable[..., Any]) -> Callable[..., Any]:
+        registry[name] = factory
         return factory
 
     return decorate
+
+
+def register_estimator(name: str) -> Callable[[Callable[..., Estimator]],
+                                              Callable[..., Estimator]]:
+    """Register a factory ``(**options) -> Estimator`` under ``name``."""
+    return _registrar(ESTIMATORS, name)
 
 
 def register_planner(name: str) -> Callable[[Callable[..., CoalitionPlanner]],
                                             Callable[..., CoalitionPlanner]]:
     """Register a factory ``(**options) -> CoalitionPlanner`` under ``name``."""
-
-    def decorate(factory: Callable[..., CoalitionPlanner]) -> Callable[..., CoalitionPlanner]:
-        PLANNERS[name] = factory
-        return factory
-
-    return decorate
-
-
-def check_members(members: Sequence[MemberState]) -> None:
-    """The planners' common precondition: at least one member, each UAV once."""
-    if not members:
-        raise ValueError("a coalition needs at least one member")
-    if len({m.uav for m in members}) != len(members):
-        raise ValueError("coalition members must have distinct uav ids")
+    return _registrar(PLANNERS, name)
 
 
 def spawn_seeds(seed: int | None, count: int) -> list[int]:
