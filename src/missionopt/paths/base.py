@@ -128,6 +128,14 @@ def register_planner(name: str) -> Callable[[Callable[..., CoalitionPlanner]],
     return _registrar(PLANNERS, name)
 
 
+def check_members(members: Sequence[MemberState]) -> None:
+    """The planners' common precondition: at least one member, each UAV once."""
+    if not members:
+        raise ValueError("a coalition needs at least one member")
+    if len({m.uav for m in members}) != len(members):
+        raise ValueError("coalition members must have distinct uav ids")
+
+
 def spawn_seeds(seed: int | None, count: int) -> list[int]:
     """Independent, reproducible integer seeds for ``count`` sub-problems."""
     sequence = np.random.SeedSequence(seed)
