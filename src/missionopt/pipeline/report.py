@@ -51,8 +51,9 @@ def summary_text(mission: MissionPlan, trace: bool = False) -> str:
         lines.append(f"bound {_fmt(mission.result.bound)}, gap {_fmt(mission.gap, 6)}")
     lines.append("runtime: " + ", ".join(f"{k} {v:.2f} s" for k, v in mission.timings.items()))
     if mission.following:
-        lines.append("following: " + ", ".join(f"{k} {v}" for k, v in
-                                               mission.following.get("mission", {}).items()))
+        lines.append("following: " + ", ".join(
+            f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+            for k, v in mission.following.get("mission", {}).items()))
     for violation in est.violations:
         lines.append(f"violation: {violation}")
     for warning in mission.warnings:
