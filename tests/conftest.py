@@ -1,13 +1,19 @@
-"""Fixtures shared by the path-layer tests: the paper's Section 5.1 scenario and its world."""
+"""Test-wide settings, and fixtures shared by the path-layer tests: the paper's Section 5.1
+scenario and its world."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from missionopt.geometry import World
 from missionopt.scenario import load_scenario
+
+# Property tests draw the same examples on every run, so CI results do not depend on chance.
+settings.register_profile("missionopt", derandomize=True, print_blob=True)
+settings.load_profile("missionopt")
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 from scipy.optimize import minimize_scalar
@@ -131,6 +131,7 @@ def test_closed_form_length_matches_quadrature(data):
 
 @settings(max_examples=30, deadline=None)
 @given(hermite_data)
+@example(((0.0, 3.7e-206, 0.0), (11.0, 0.0, 0.0), 1.0, 2.0))  # straight: kappa ~ 1e-224
 def test_curvature_matches_finite_differences(data):
     c = hermite(*build(data))
     h = 1e-4
@@ -148,7 +149,7 @@ def test_curvature_matches_finite_differences(data):
     dd = c.second_derivative(t)
     dr = c.derivative(t)
     direct = (dr[:, 0] * dd[:, 1] - dr[:, 1] * dd[:, 0]) / np.hypot(dr[:, 0], dr[:, 1]) ** 3
-    np.testing.assert_allclose(kappa, direct, rtol=1e-9, atol=1e-12 * np.max(np.abs(kappa)))
+    np.testing.assert_allclose(kappa, direct, rtol=1e-9, atol=1e-12 * scale)
     k0, k1 = c.curvature_at_ends()
     assert k0 == pytest.approx(c.curvature(0.0), rel=1e-9, abs=1e-15)
     assert k1 == pytest.approx(c.curvature(1.0), rel=1e-9, abs=1e-15)
