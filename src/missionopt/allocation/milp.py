@@ -459,8 +459,9 @@ class AllocationMILP:
                 time_limit=None if budget is None else max(budget, _MIN_HIGHS_TIME),
                 load_solutions=False, raise_exception_on_nonoptimal_result=False,
                 auto_updates=_NO_UPDATES if started_warm else {},
+                # output_flag: HiGHS's own warnings (tiny coefficients) bypass tee=False.
                 solver_options={"random_seed": random_seed, "mip_rel_gap": _MIP_REL_GAP,
-                                "mip_abs_gap": _MIP_ABS_GAP,
+                                "output_flag": bool(tee), "mip_abs_gap": _MIP_ABS_GAP,
                                 "mip_feasibility_tolerance": _FEASIBILITY_TOLERANCE,
                                 "primal_feasibility_tolerance": _FEASIBILITY_TOLERANCE})
             condition = results.termination_condition
