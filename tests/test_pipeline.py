@@ -83,3 +83,17 @@ def test_a_planner_that_finds_no_path_is_backed_up_by_cpso() -> None:
     assert all(p.synchronised for p in mission.coalition_plans.values())
     assert any("planned by cpso instead" in w for w in mission.warnings)
     assert mission.planned is not None and mission.planned.feasible
+
+
+def test_a_spent_time_limit_leaves_coalitions_unplanned_not_targets_unserved() -> None:
+    mission = plan(load_scenario(MODELS / "forest_fire.toml"),
+                   SolveOptions(estimator="ph-pso", planner="cpso", time_limit=0.2))
+    assert mission.feasible
+    assert not mission.allocation.unserved
+    assert mission.unplanned, "a 0.2 s budget cannot plan nine UAVs' paths"
+    assert set(mission.unplanned) | set(mission.coalition_plans) == set(
+        mission.allocation.coalitions)
+    doc = mission.to_json()
+    assert doc["planned"]["unplanned"] == [mission.problem.target_ids[j]
+                                           for j in mission.unplanned]
+    assert any("not planned" in w for w in doc["warnings"])
