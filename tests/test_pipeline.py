@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from missionopt.allocation import evaluate
@@ -97,3 +98,27 @@ def test_a_spent_time_limit_leaves_coalitions_unplanned_not_targets_unserved() -
     assert doc["planned"]["unplanned"] == [mission.problem.target_ids[j]
                                            for j in mission.unplanned]
     assert any("not planned" in w for w in doc["warnings"])
+
+
+def test_round_plan_next_legs_replace_later_estimates() -> None:
+    from missionopt.allocation import AllocationProblem, RoundPlan, allocate
+
+    problem = AllocationProblem.from_scenario(load_scenario(MODELS / "paper_5_1.toml"))
+    u4, t1, t2 = 3, 0, 1
+
+    def hook(target, coalition, previous):
+        lengths = {i: problem.travel_time(i, previous[i], target) * problem.speed[i]
+                   for i in coalition}
+        arrival = max(lengths[i] / problem.speed[i] for i in coalition)
+        grown = {i: float(problem.speed[i] * arrival) for i in coalition}
+        far = {i: np.full(problem.n_targets, 1e5) for i in coalition if i == u4}
+        return RoundPlan(grown, far)
+
+    plain = allocate(problem, "negotiation")
+    steered = allocate(problem, "negotiation", feedback=hook)
+    assert u4 in plain.allocation.coalitions[t1] and u4 in steered.allocation.coalitions[t1]
+    assert steered.rounds[0]["reestimated"] == ["U4"]
+    # Round 2 prices U4's next leg with the hook's 100 km instead of the table's 781 m.
+    assert plain.rounds[1]["pre_allocations"]["U4"] == ["T2", pytest.approx(8.32, abs=0.01)]
+    assert steered.rounds[1]["pre_allocations"]["U4"][1] < 1e-20
+    assert steered.allocation.coalitions[t2] == plain.allocation.coalitions[t2]

@@ -55,3 +55,11 @@ def test_section_5_2_estimators_decide_the_coalitions(estimator, expected) -> No
     mission = plan(load_scenario(MODELS / "paper_5_2.toml"),
                    SolveOptions(estimator=estimator, planner="none", seed=0))
     assert coalitions(mission) == expected
+
+
+def test_section_5_1_later_rounds_use_real_arrival_headings(paper_5_1) -> None:
+    assert "reestimated" in paper_5_1.result.rounds[0]
+    # The estimates the second round used start from the planned arrival poses at T1, so the
+    # estimated and planned mission times agree closely.
+    assert paper_5_1.estimated.mission_time == pytest.approx(
+        paper_5_1.planned.mission_time, rel=0.01)

@@ -238,13 +238,25 @@ def assign_consumption(problem: AllocationProblem, coalitions: Mapping[int, Sequ
     return {j: {i: tuple(c) for i, c in row.items()} for j, row in result.items()}
 
 
+@dataclass(frozen=True)
+class RoundPlan:
+    """A round's planning result: each member's planned leg length into the target, and,
+    optionally, its legs from the target re-estimated from its real arrival pose
+    (``next_legs[i][k]``: metres from this target to target k for UAV i)."""
+
+    leg_lengths: Mapping[int, float]
+    next_legs: Mapping[int, np.ndarray] = field(default_factory=dict)
+
+
 class RoundFeedback(Protocol):
     """Algorithm 1, line 12: after a round allocates ``target`` to ``coalition``, a path planner
     returns each member's planned length of the leg into the target (synchronised, so
-    lengthened where needed). The allocator uses these as the real L_before of later rounds."""
+    lengthened where needed), or a :class:`RoundPlan` that also re-estimates the members' next
+    legs from their real arrival headings. The allocator uses these as the real L_before and
+    the leg estimates of later rounds."""
 
     def __call__(self, target: int, coalition: tuple[int, ...],
-                 previous: Mapping[int, int | None]) -> Mapping[int, float]: ...
+                 previous: Mapping[int, int | None]) -> Mapping[int, float] | RoundPlan: ...
 
 
 @dataclass

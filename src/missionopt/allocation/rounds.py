@@ -41,7 +41,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .problem import Allocation, AllocationProblem, AllocatorResult, RoundFeedback
+from .problem import Allocation, AllocationProblem, AllocatorResult, RoundFeedback, RoundPlan
 
 NO_COALITION = "no coalition of the remaining resources covers its requirement"
 
@@ -93,6 +93,7 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
     visible = remaining.view()
     visible.flags.writeable = False  # strategies see the resources but cannot spend them
     position: list[int | None] = [None] * n
+    leg_from: dict[int, np.ndarray] = {}  # legs re-estimated from a UAV's real arrival pose
     flown = np.zeros(n)
     available = np.zeros(n)
     sequences: list[list[int]] = [[] for _ in range(n)]
@@ -113,7 +114,7 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
                 dropped[tid[j]] = "no UAV has resources left"
             break
         legs = np.array([problem.start_leg[i] if position[i] is None
-                         else problem.leg[i, position[i]] for i in range(n)])
+                         else leg_from.get(i, problem.leg[i, position[i]]) for i in range(n)])
         eta = (flown[:, None] + legs) / speed[:, None]  # Eq. 15, (N, M)
         reward = problem.value[None, :] * np.exp(-problem.beta * eta)  # Eq. 14
         excluded: list[str] = []
@@ -162,8 +163,16 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         }
         if excluded:
             record["dropped"] = excluded
+        for i in members:
+            leg_from.pop(i, None)
         if feedback is not None:
             planned = feedback(target, members, previous)
+            if isinstance(planned, RoundPlan):
+                for i, row in planned.next_legs.items():
+                    leg_from[i] = np.asarray(row, dtype=float)
+                if planned.next_legs:
+                    record["reestimated"] = sorted(uid[i] for i in planned.next_legs)
+                planned = planned.leg_lengths
             for i in members:
                 length = planned.get(i) if isinstance(planned, Mapping) else None
                 if length is None or not math.isfinite(length) or length < 0:

@@ -18,6 +18,7 @@ from ..allocation import (
     AllocatorResult,
     Evaluation,
     LegTable,
+    RoundPlan,
     allocate,
     evaluate,
     straight_legs,
@@ -236,6 +237,29 @@ def estimate_legs(scenario: Scenario, estimator: str, seed: int | None,
     return table if isinstance(table, LegTable) else table.table
 
 
+def _reestimator(scenario: Scenario, estimator: str, seed: int | None, world: Any):
+    """Legs from target j to ``targets`` for UAV i leaving j with heading ``heading``; a leg
+    the estimator cannot fly keeps its table value (``fallback``)."""
+    from ..paths import LegQuery, get_estimator
+    from ..paths.tables import estimate_legs as estimate_queries
+
+    est = get_estimator(estimator)
+    cache: dict[Any, Any] = {}
+
+    def reestimate(i: int, j: int, heading: float, targets: list[int],
+                   fallback: np.ndarray) -> np.ndarray:
+        uav, here = scenario.uavs[i], scenario.targets[j]
+        queries = [LegQuery(tuple(here.position), float(heading),
+                            tuple(scenario.targets[k].position), uav.min_turn_radius,
+                            scenario.targets[k].entry_sector, scenario.params.smooth_weight)
+                   for k in targets]
+        answers = estimate_queries(queries, est, world, seed, cache)
+        return np.array([a.length if a.feasible and math.isfinite(a.length) else f
+                         for a, f in zip(answers, fallback, strict=True)])
+
+    return reestimate
+
+
 class _CoalitionPlanning:
     """Plans coalitions in flight order, keeping each UAV's pose and planned length."""
 
@@ -255,6 +279,10 @@ class _CoalitionPlanning:
         self.elapsed = 0.0
         self.out_of_time = False
         self.notes: list[str] = []
+        # Legs from a target re-estimated from the UAV's real arrival heading (Algorithm 1
+        # line 12 feeding later rounds); None for estimators blind to headings.
+        self.reestimator: Any = None
+        self.next_rows: dict[tuple[int, int | None], np.ndarray] = {}
 
     def plan_target(self, j: int, coalition: tuple[int, ...], budget: float | None) -> Any:
         from ..paths import MemberState, get_planner, spawn_seeds
@@ -296,14 +324,19 @@ class _CoalitionPlanning:
         """Algorithm 1 line 12. Once the budget is spent, rounds get synchronised estimates
         instead of planned paths, and the pipeline reports those coalitions as unplanned."""
 
+        def estimated_leg(i: int, previous: int | None, target: int) -> float:
+            row = self.next_rows.get((i, previous))
+            if row is not None:
+                return float(row[target])
+            return problem.travel_time(i, previous, target) * float(problem.speed[i])
+
         def hook(target: int, coalition: tuple[int, ...],
-                 previous: Mapping[int, int | None]) -> dict[int, float]:
+                 previous: Mapping[int, int | None]) -> dict[int, float] | RoundPlan:
             left = max(problem.n_targets - len(self.plans), 1)
             budget = self.clock.remaining(0.5 / left)
             if self.out_of_time or (budget is not None and budget <= 0.05):
                 self.out_of_time = True
-                legs = {i: problem.travel_time(i, previous[i], target) * problem.speed[i]
-                        for i in coalition}
+                legs = {i: estimated_leg(i, previous[i], target) for i in coalition}
                 arrival = max((self.length_before[i] + legs[i]) / problem.speed[i]
                               for i in coalition)
                 grown = {i: float(problem.speed[i] * arrival - self.length_before[i])
@@ -312,7 +345,18 @@ class _CoalitionPlanning:
                     self.length_before[i] += grown[i]
                 return grown
             plan = self.plan_target(target, tuple(coalition), budget)
-            return {i: float(plan.leg_lengths[i]) for i in coalition}
+            lengths = {i: float(plan.leg_lengths[i]) for i in coalition}
+            if self.reestimator is None:
+                return lengths
+            still_open = [k for k in range(problem.n_targets)
+                          if k not in self.plans and k != target]
+            next_legs = {}
+            for i in coalition:
+                row = problem.leg[i, target].copy()
+                row[still_open] = self.reestimator(i, target, plan.arrival_headings[i],
+                                                   still_open, row[still_open])
+                next_legs[i] = self.next_rows[(i, target)] = row
+            return RoundPlan(lengths, next_legs)
 
         return hook
 
@@ -377,6 +421,9 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
     feedback = None
     if planning is not None and options.allocator in ROUND_PLANNING_ALLOCATORS:
         feedback = planning.feedback(problem)
+        if options.estimator != "straight":
+            planning.reestimator = _reestimator(scenario, options.estimator, seeds[0],
+                                                planning.world)
 
     tic = time.perf_counter()
     # A round-planning allocator is fast; its budget is enforced through the planning hook.
@@ -386,6 +433,13 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
                       **dict(options.allocator_options))
     timings["allocate"] = time.perf_counter() - tic - (planning.elapsed if planning else 0.0)
     allocation = result.allocation
+    if planning is not None and planning.next_rows:
+        # Score on the legs the rounds used: re-estimated from real arrival headings.
+        leg = problem.leg.copy()
+        for (i, j), row in planning.next_rows.items():
+            if j is not None:
+                leg[i, j] = row
+        problem = problem.with_legs(problem.start_leg, leg)
 
     tic = time.perf_counter()
     estimated = evaluate(problem, allocation)
