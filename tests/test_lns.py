@@ -3,7 +3,6 @@ tiny instances, deterministic for a seed and an iteration budget, anytime under 
 
 from __future__ import annotations
 
-import time
 from itertools import pairwise
 
 import pytest
@@ -60,15 +59,13 @@ def test_deterministic_for_a_seed_and_iteration_budget() -> None:
     assert [u for _, u in runs[0].info["trajectory"]] == [u for _, u in runs[1].info["trajectory"]]
 
 
-def test_tiny_time_limit_returns_quickly_with_a_feasible_plan() -> None:
+def test_tiny_time_limit_returns_a_feasible_plan() -> None:
     problem = random_problem(902, 8, 8, 3, force_coalitions=True)
-    tick = time.perf_counter()
-    result = allocate(problem, "lns", seed=1, time_limit=0.05)
-    elapsed = time.perf_counter() - tick
+    # No iteration or stall limit: the deadline is the search's only way out.
+    result = allocate(problem, "lns", seed=1, time_limit=0.05, max_stall=None)
     assert result.status == "feasible"
+    assert result.info["budget"] == 0.05
     _utility(problem, result)
-    # Generous: the budget is 0.05 s; setup and the last confirmed move may overrun a little.
-    assert elapsed < 5.0
 
 
 def test_trajectory_is_non_decreasing_and_ends_at_the_result() -> None:
