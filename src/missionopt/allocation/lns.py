@@ -540,20 +540,15 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     search: _Search | None = None
     if n and m:
         tick = time.perf_counter()
+        settings = {"destroy_min": destroy_min, "destroy_max": destroy_max,
+                    "neighbourhood_uavs": neighbourhood_uavs,
+                    "swap_candidates": swap_candidates, "repair_time_limit": repair_time_limit,
+                    "milp_share": milp_share, "seed": seed}
         try:
-            search = _Search(problem, rng, deadline, destroy_min=destroy_min,
-                             destroy_max=destroy_max, neighbourhood_uavs=neighbourhood_uavs,
-                             swap_candidates=swap_candidates,
-                             repair_time_limit=repair_time_limit, milp_share=milp_share,
-                             seed=seed,
-                             use_milp=use_milp)
+            search = _Search(problem, rng, deadline, use_milp=use_milp, **settings)
         except ValueError as exc:  # the exact model refuses (e.g. negative weights)
             info["milp_error"] = str(exc)
-            search = _Search(problem, rng, deadline, destroy_min=destroy_min,
-                             destroy_max=destroy_max, neighbourhood_uavs=neighbourhood_uavs,
-                             swap_candidates=swap_candidates,
-                             repair_time_limit=repair_time_limit, milp_share=milp_share,
-                             seed=seed, use_milp=False)
+            search = _Search(problem, rng, deadline, use_milp=False, **settings)
         timings["setup"] = time.perf_counter() - tick
 
     if current is None and search is not None and search.milp is not None and not search.late():
