@@ -227,14 +227,13 @@ def estimate_legs(scenario: Scenario, estimator: str, seed: int | None,
     from ..paths import get_estimator
     from ..paths.tables import leg_table
 
-    options: dict[str, Any] = {}
+    est = get_estimator(estimator)
     if budget is not None and estimator == "ph-pso":
         n, m = len(scenario.uavs), len(scenario.targets)
         radii = len({u.min_turn_radius for u in scenario.uavs})
-        batches = max(math.ceil((n * m + radii * m * (m - 1)) / 128), 1)
-        options["time_limit"] = max(budget / batches, 0.05)
-    table = leg_table(scenario, get_estimator(estimator, **options), seed=seed)
-    return table if isinstance(table, LegTable) else table.table
+        batches = max(math.ceil((n * m + radii * m * (m - 1)) / est.batch_size), 1)
+        est = get_estimator(estimator, time_limit=max(budget / batches, 0.05))
+    return leg_table(scenario, est, seed=seed).table
 
 
 def _reestimator(scenario: Scenario, estimator: str, seed: int | None, world: Any):
