@@ -98,6 +98,14 @@ def _sector_heading(bearing: float, sector: tuple[float, float] | None) -> float
     return hi if to_hi < to_lo else lo
 
 
+def target_leg_query(scenario: Scenario, a: int, b: int, heading: float,
+                     radius: float) -> LegQuery:
+    """The leg from target ``a``, leaving with ``heading``, to target ``b``."""
+    ta, tb = scenario.targets[a], scenario.targets[b]
+    return LegQuery(tuple(ta.position), heading, tuple(tb.position), radius, tb.entry_sector,
+                    scenario.params.smooth_weight)
+
+
 def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None = None,
               world: World | None = None, cache: LegCache | None = None) -> LegTableResult:
     """The N x M start legs and M x M target legs of a scenario (see the module notes)."""
@@ -126,8 +134,7 @@ def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None =
                     raise NoPathError(f"targets {ta.id} and {tb.id}: {error}") from None
                 d = line[1] - line[0]
                 heading = _sector_heading(math.atan2(d[1], d[0]), ta.entry_sector)
-                queries.append(LegQuery(tuple(ta.position), heading, tuple(tb.position),
-                                        radius, tb.entry_sector, w))
+                queries.append(target_leg_query(scenario, a, b, heading, radius))
                 keys.append([("leg", i, a, b) for i in owners])
     answers = estimate_legs(queries, est, world, seed, cache)
     start_leg = np.zeros((n, m))

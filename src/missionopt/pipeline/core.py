@@ -239,19 +239,17 @@ def estimate_legs(scenario: Scenario, estimator: str, seed: int | None,
 def _reestimator(scenario: Scenario, estimator: str, seed: int | None, world: Any):
     """Legs from target j to ``targets`` for UAV i leaving j with heading ``heading``; a leg
     the estimator cannot fly keeps its table value (``fallback``)."""
-    from ..paths import LegQuery, get_estimator
+    from ..paths import get_estimator
     from ..paths.tables import estimate_legs as estimate_queries
+    from ..paths.tables import target_leg_query
 
     est = get_estimator(estimator)
     cache: dict[Any, Any] = {}
 
     def reestimate(i: int, j: int, heading: float, targets: list[int],
                    fallback: np.ndarray) -> np.ndarray:
-        uav, here = scenario.uavs[i], scenario.targets[j]
-        queries = [LegQuery(tuple(here.position), float(heading),
-                            tuple(scenario.targets[k].position), uav.min_turn_radius,
-                            scenario.targets[k].entry_sector, scenario.params.smooth_weight)
-                   for k in targets]
+        radius = scenario.uavs[i].min_turn_radius
+        queries = [target_leg_query(scenario, j, k, float(heading), radius) for k in targets]
         answers = estimate_queries(queries, est, world, seed, cache)
         return np.array([a.length if a.feasible and math.isfinite(a.length) else f
                          for a, f in zip(answers, fallback, strict=True)])
