@@ -213,6 +213,21 @@ def _samples_for(seed: PathSeed) -> int:
     return LONG_SAMPLES if longest > LONG_SEGMENT else SAMPLES
 
 
+Wall = tuple[float, float, float]
+
+
+def _layout(seed: PathSeed, world: World,
+            min_turn_radius: float) -> tuple[Structure, list[KeepOut], list[Wall]]:
+    """The NLP structure for ``seed`` and the keep-outs and walls that get constraints."""
+    samples = _samples_for(seed)
+    points = np.vstack([s.point(np.linspace(0, 1, samples)) for s in seed.path().segments])
+    keep = _relevant_keep_outs(world, points, _reach(seed, min_turn_radius))
+    walls = _relevant_walls(world, points, WALL_REACH * min_turn_radius)
+    circles = sum(isinstance(k, CircleKeepOut) for k in keep)
+    return (Structure(seed.segments, samples, circles, len(keep) - circles, len(walls),
+                      CURVATURE_SAMPLES, _corner_count(keep)), keep, walls)
+
+
 # ----------------------------------------------------------------------------------------------
 # Problems (built once per structure)
 # ----------------------------------------------------------------------------------------------
@@ -289,19 +304,11 @@ class _LegSolver:
         """Solve from ``seed``; with ``target_length`` the path length is fixed to it."""
         frame = Frame(np.asarray(query.start, float), ref_length)
         cost = cost_multipliers(query, ref_length, ref_length)
-        samples = _samples_for(seed)
-        reach = _reach(seed, query.min_turn_radius)
         inflation, kfac = BASE_INFLATION, 1.0
         status, iters, last = "not-solved", 0, None
         retries: list[str] = []
         for rounds in range(1, self.max_rounds + 1):
-            seed_pts = np.vstack([s.point(np.linspace(0, 1, samples)) for s in
-                                  seed.path().segments])
-            keep = _relevant_keep_outs(world, seed_pts, reach)
-            walls = _relevant_walls(world, seed_pts, WALL_REACH * query.min_turn_radius)
-            circles = sum(isinstance(k, CircleKeepOut) for k in keep)
-            structure = Structure(seed.segments, samples, circles, len(keep) - circles,
-                                  len(walls), CURVATURE_SAMPLES, _corner_count(keep))
+            structure, keep, walls = _layout(seed, world, query.min_turn_radius)
             prob = self.problem(structure, target_length is not None)
             prob.block.set_values(
                 seed, frame, min_turn_radius=query.min_turn_radius, keep_outs=keep,
@@ -723,15 +730,8 @@ class IpoptCoalitionPlanner:
             assert c.result is not None and c.result.path is not None
             seed = PathSeed.from_path(c.result.path)
             frame = Frame(np.asarray(c.state.position, float), c.spec.ref_length)
-            samples = _samples_for(seed)
-            pts = np.vstack([s.point(np.linspace(0, 1, samples)) for s in seed.path().segments])
-            reach = _reach(seed, c.state.min_turn_radius)
-            keep = _relevant_keep_outs(world, pts, reach)
-            walls = _relevant_walls(world, pts, WALL_REACH * c.state.min_turn_radius)
-            circles = sum(isinstance(k, CircleKeepOut) for k in keep)
-            block = PathBlock(opti, Structure(seed.segments, samples, circles,
-                                              len(keep) - circles, len(walls),
-                                              CURVATURE_SAMPLES, _corner_count(keep)))
+            structure, keep, walls = _layout(seed, world, c.state.min_turn_radius)
+            block = PathBlock(opti, structure)
             info = c.result.info
             inflation = float(info.get("inflation", BASE_INFLATION))
             block.set_values(seed, frame, min_turn_radius=c.state.min_turn_radius,
