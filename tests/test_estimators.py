@@ -96,3 +96,19 @@ def test_leg_table_shapes_cache_and_order_independence(scenario, world):
     np.testing.assert_array_equal(
         [e.length for e in fresh],
         [result.table.start_leg[i, j] for i in reversed(range(n)) for j in range(m)])
+
+
+def test_parallel_legs_equal_serial_legs(scenario, world):
+    """Worker processes give exactly the serial answers (each leg depends only on its query and
+    seed), also for an estimator whose NLP cache was filled before it was sent to them."""
+    queries = [LegQuery(u.position, u.heading + turn, t.position, u.min_turn_radius)
+               for u in scenario.uavs for t in scenario.targets for turn in (0.0, 1.5)]
+    assert len(queries) >= 16
+    est = get_estimator("ph-ipopt")
+    serial = estimate_legs(queries, est, world, seed=5)
+    parallel = estimate_legs(queries, est, world, seed=5, jobs=2)
+    assert [e.status for e in parallel] == [e.status for e in serial]
+    np.testing.assert_array_equal([e.length for e in parallel], [e.length for e in serial])
+    np.testing.assert_array_equal([e.cost for e in parallel], [e.cost for e in serial])
+    with pytest.raises(ValueError, match="jobs"):
+        estimate_legs(queries, est, world, seed=5, jobs=0)

@@ -45,16 +45,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--estimator", default="ph-pso")
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes for the table")
     args = parser.parse_args()
     scen = scenario(args.seed)
     world = World.from_scenario(scen)
     world.shortest_path((1.0, 1.0), (3199.0, 3199.0))  # build the visibility graph first
     t0 = time.perf_counter()
-    result = leg_table(scen, args.estimator, seed=args.seed, world=world)
+    result = leg_table(scen, args.estimator, seed=args.seed, world=world, jobs=args.jobs)
     elapsed = time.perf_counter() - t0
     n_legs = len(scen.uavs) * len(scen.targets) + len(scen.targets) * (len(scen.targets) - 1)
     bad = result.infeasible()
-    print(f"{args.estimator}: {n_legs} legs in {elapsed:.1f} s "
+    print(f"{args.estimator}, jobs={args.jobs}: {n_legs} legs in {elapsed:.1f} s "
           f"({1000 * elapsed / n_legs:.1f} ms/leg), {len(bad)} infeasible estimates")
 
 

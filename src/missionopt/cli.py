@@ -70,7 +70,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     options = SolveOptions(estimator=args.estimator, allocator=args.allocator,
                            planner=args.planner, seed=args.seed, time_limit=args.time_limit,
-                           follow=args.follow)
+                           follow=args.follow, jobs=args.jobs)
     try:
         mission = plan(scenario, options)
     except SolveInputError as exc:
@@ -261,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trace", action="store_true", help="print every negotiation round")
     p.add_argument("--follow", action="store_true",
                    help="simulate NMPC path following and add the tracks")
+    p.add_argument("--jobs", type=_positive_int, default=1,
+                   help="worker processes for the leg table (same result for any number)")
 
     p = command("plot", _cmd_plot, "redraw a saved result")
     p.add_argument("result")

@@ -9,7 +9,6 @@ seed). Nothing depends on the worker, the order of completion or the number of j
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import importlib
 import json
@@ -18,7 +17,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,13 +25,13 @@ from typing import Any
 
 import numpy as np
 
+from ..parallel import spawn_pool
 from ..scenario import write_atomic
 from .suites import Suite, discover
 
 PLANNERS = ("none", "cpso", "ipopt")
 RESULTS_LOG = "results.jsonl"
 _POOL_RETRIES = 2  # a run whose worker died is retried this often, then recorded as an error
-_SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 RowKey = tuple[str, str, str, int, str, str]
 
@@ -296,22 +295,6 @@ def _finite(value: Any) -> Any:
 # ---------------------------------------------------------------------------- executors
 
 
-@contextlib.contextmanager
-def _single_threaded_children() -> Iterator[None]:
-    """Spawned workers inherit these, so BLAS and OpenMP stay on one thread per worker."""
-    saved = {name: os.environ.get(name) for name in _SINGLE_THREAD_ENV}
-    for name in _SINGLE_THREAD_ENV:
-        os.environ.setdefault(name, "1")
-    try:
-        yield
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
-
-
 def _serial(specs: Sequence[RunSpec]) -> Iterator[dict[str, Any]]:
     for spec in specs:
         yield execute(spec)
@@ -320,15 +303,11 @@ def _serial(specs: Sequence[RunSpec]) -> Iterator[dict[str, Any]]:
 def _process_pool(specs: Sequence[RunSpec], jobs: int) -> Iterator[dict[str, Any]]:
     """A spawn-context pool; if a worker dies, the pool is rebuilt and the unfinished runs are
     resubmitted, each at most ``_POOL_RETRIES`` times before it is recorded as an error."""
-    import multiprocessing
-
-    context = multiprocessing.get_context("spawn")
     pending = list(specs)
     attempts = dict.fromkeys((s.key for s in specs), 0)
     while pending:
         lost: list[RunSpec] = []
-        with _single_threaded_children(), ProcessPoolExecutor(
-                max_workers=min(jobs, len(pending)), mp_context=context) as pool:
+        with spawn_pool(min(jobs, len(pending))) as pool:
             futures = {pool.submit(execute, spec): spec for spec in pending}
             try:
                 while futures:

@@ -285,6 +285,10 @@ class _LegSolver:
         self.max_rounds = max_rounds
         self._cache: dict[tuple[Structure, bool], _Problem] = {}
 
+    def __getstate__(self) -> dict[str, Any]:
+        # The built NLPs cannot be pickled; a copy (e.g. in a worker process) rebuilds them.
+        return {**self.__dict__, "_cache": {}}
+
     def problem(self, structure: Structure, fixed_length: bool) -> _Problem:
         key = (structure, fixed_length)
         if key not in self._cache:

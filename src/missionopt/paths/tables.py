@@ -17,6 +17,12 @@ radius, sector, weight), not from its position in a list, so the same leg gets t
 in any table or order, and a cache hit returns exactly what a recomputation would.
 Estimators that expose ``estimate_seeded(queries, world, seeds)`` (``ph-pso`` does) get all
 uncached legs in one call; others are called one leg at a time.
+
+Parallel tables. With ``jobs > 1`` the uncached legs are cut into chunks that spawned worker
+processes estimate (each worker gets the estimator and the world once). Because every answer
+depends only on its query and its seed, the table is the same for any ``jobs``. A worker costs
+a second or two to start and builds its own NLPs (ph-ipopt), so parallel tables pay off for
+the PH estimators on tables of a few hundred legs and more.
 """
 
 from __future__ import annotations
@@ -64,24 +70,64 @@ def query_seed(seed: int | None, query: LegQuery) -> int:
 
 
 def estimate_legs(queries: Sequence[LegQuery], estimator: str | Estimator, world: World,
-                  seed: int | None = None, cache: LegCache | None = None) -> list[LegEstimate]:
-    """Estimates for arbitrary queries, in order, using and filling ``cache``.
+                  seed: int | None = None, cache: LegCache | None = None,
+                  jobs: int = 1) -> list[LegEstimate]:
+    """Estimates for arbitrary queries, in order, using and filling ``cache``; ``jobs``
+    worker processes share the uncached legs (module notes).
 
     With ``seed=None`` the legs get fresh entropy (different answers each call)."""
+    if jobs < 1:
+        raise ValueError(f"jobs must be at least 1, got {jobs}")
     est = get_estimator(estimator) if isinstance(estimator, str) else estimator
     base = int(np.random.SeedSequence().generate_state(1)[0]) if seed is None else seed
     cache = {} if cache is None else cache
     keys = [(est.name, q, query_seed(base, q)) for q in queries]
     todo = list(dict.fromkeys(k for k in keys if k not in cache))
     if todo:
-        seeded = getattr(est, "estimate_seeded", None)
-        if seeded is not None:
-            answers = seeded([k[1] for k in todo], world, [k[2] for k in todo])
+        todo_queries, todo_seeds = [k[1] for k in todo], [k[2] for k in todo]
+        if jobs > 1 and len(todo) >= 2 * MIN_CHUNK:
+            answers = _estimate_parallel(est, world, todo_queries, todo_seeds, jobs)
         else:
-            answers = [est.estimate_many([k[1]], world, seed=k[2])[0] for k in todo]
+            answers = _estimate_seeded(est, world, todo_queries, todo_seeds)
         for key, answer in zip(todo, answers, strict=True):
             cache[key] = answer
     return [cache[k] for k in keys]
+
+
+# Legs per parallel chunk: at least MIN_CHUNK (and the estimator's batch size, so ph-pso keeps
+# its vectorised batches), about CHUNKS_PER_JOB chunks per worker to even out the load.
+MIN_CHUNK = 8
+CHUNKS_PER_JOB = 8
+_WORKER: tuple[Estimator, World] | None = None
+
+
+def _estimate_seeded(est: Estimator, world: World, queries: Sequence[LegQuery],
+                     seeds: Sequence[int]) -> list[LegEstimate]:
+    seeded = getattr(est, "estimate_seeded", None)
+    if seeded is not None:
+        return list(seeded(queries, world, seeds))
+    return [est.estimate_many([q], world, seed=s)[0] for q, s in zip(queries, seeds, strict=True)]
+
+
+def _init_worker(est: Estimator, world: World) -> None:
+    global _WORKER
+    _WORKER = (est, world)
+
+
+def _worker_chunk(chunk: tuple[list[LegQuery], list[int]]) -> list[LegEstimate]:
+    assert _WORKER is not None
+    return _estimate_seeded(*_WORKER, *chunk)
+
+
+def _estimate_parallel(est: Estimator, world: World, queries: list[LegQuery],
+                       seeds: list[int], jobs: int) -> list[LegEstimate]:
+    from ..parallel import spawn_pool
+
+    size = max(MIN_CHUNK, int(getattr(est, "batch_size", 0)),
+               math.ceil(len(queries) / (CHUNKS_PER_JOB * jobs)))
+    chunks = [(queries[a:a + size], seeds[a:a + size]) for a in range(0, len(queries), size)]
+    with spawn_pool(min(jobs, len(chunks)), _init_worker, (est, world)) as pool:
+        return [answer for part in pool.map(_worker_chunk, chunks) for answer in part]
 
 
 def _sector_heading(bearing: float, sector: tuple[float, float] | None) -> float:
@@ -107,8 +153,10 @@ def target_leg_query(scenario: Scenario, a: int, b: int, heading: float,
 
 
 def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None = None,
-              world: World | None = None, cache: LegCache | None = None) -> LegTableResult:
-    """The N x M start legs and M x M target legs of a scenario (see the module notes)."""
+              world: World | None = None, cache: LegCache | None = None,
+              jobs: int = 1) -> LegTableResult:
+    """The N x M start legs and M x M target legs of a scenario (see the module notes),
+    estimated by ``jobs`` processes."""
     world = World.from_scenario(scenario) if world is None else world
     est = get_estimator(estimator) if isinstance(estimator, str) else estimator
     w = scenario.params.smooth_weight
@@ -136,7 +184,7 @@ def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None =
                 heading = _sector_heading(math.atan2(d[1], d[0]), ta.entry_sector)
                 queries.append(target_leg_query(scenario, a, b, heading, radius))
                 keys.append([("leg", i, a, b) for i in owners])
-    answers = estimate_legs(queries, est, world, seed, cache)
+    answers = estimate_legs(queries, est, world, seed, cache, jobs)
     start_leg = np.zeros((n, m))
     leg = np.zeros((n, m, m))
     estimates: dict[tuple[Any, ...], LegEstimate] = {}

@@ -51,6 +51,8 @@ def check_options(scenario: Scenario, options: SolveOptions) -> None:
 
             get_planner(options.planner)
         check_size(scenario, options.allocator, options.estimator, options.planner)
+        if options.jobs < 1:
+            raise ValueError(f"jobs must be at least 1, got {options.jobs}")
     except ValueError as exc:
         raise SolveInputError(str(exc)) from None
 
@@ -71,6 +73,7 @@ class SolveOptions:
     time_limit: float | None = None
     follow: bool = False
     allocator_options: Mapping[str, Any] = field(default_factory=dict)
+    jobs: int = 1  # worker processes for the leg table (the same table for any number)
 
 
 @dataclass
@@ -218,10 +221,10 @@ class _Clock:
 
 
 def estimate_legs(scenario: Scenario, estimator: str, seed: int | None,
-                  budget: float | None = None) -> LegTable:
-    """The leg table for ``estimator``; ``straight`` needs no geometry. With a ``budget``
-    (seconds) the PSO-based estimator gets a matching per-batch time limit, so results then
-    depend on machine speed."""
+                  budget: float | None = None, jobs: int = 1) -> LegTable:
+    """The leg table for ``estimator``, by ``jobs`` processes; ``straight`` needs no
+    geometry. With a ``budget`` (seconds) the PSO-based estimator gets a matching per-batch
+    time limit, so results then depend on machine speed."""
     if estimator == "straight":
         return straight_legs(scenario)
     from ..paths import get_estimator
@@ -233,7 +236,7 @@ def estimate_legs(scenario: Scenario, estimator: str, seed: int | None,
         radii = len({u.min_turn_radius for u in scenario.uavs})
         batches = max(math.ceil((n * m + radii * m * (m - 1)) / est.batch_size), 1)
         est = get_estimator(estimator, time_limit=max(budget / batches, 0.05))
-    return leg_table(scenario, est, seed=seed).table
+    return leg_table(scenario, est, seed=seed, jobs=jobs).table
 
 
 def _reestimator(scenario: Scenario, estimator: str, seed: int | None, world: Any):
@@ -409,7 +412,8 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
 
     tic = time.perf_counter()
     problem = AllocationProblem.from_scenario(
-        scenario, estimate_legs(scenario, options.estimator, seeds[0], clock.remaining(0.4)))
+        scenario, estimate_legs(scenario, options.estimator, seeds[0], clock.remaining(0.4),
+                                options.jobs))
     timings["estimate"] = time.perf_counter() - tic
 
     planning = None
