@@ -83,12 +83,16 @@ def run(problems: int, seed: int) -> list[dict[str, float | str | bool]]:
         for query in random_queries(world, rng, min(PER_WORLD, problems - len(rows))):
             ref = leg_spec(query, world).ref_length
             row: dict[str, float | str | bool] = {"problem": len(rows), "ref_length": ref}
-            for name, est in (("pso", pso), ("ipopt", ipopt)):
+            # ph-ipopt again on the same leg with its NLPs already built ("warm"): what each
+            # leg of a long table costs once the few NLP structures exist.
+            for name, est in (("pso", pso), ("ipopt", ipopt), ("ipopt_warm", ipopt)):
                 t0, c0 = time.perf_counter(), time.process_time()
                 answer = est.estimate_many([query], world, seed=seed + len(rows))[0]
                 row[f"{name}_time"] = time.perf_counter() - t0
                 row[f"{name}_cpu"] = time.process_time() - c0
                 row[f"{name}_status"] = answer.status
+                if name == "ipopt_warm":
+                    continue
                 if answer.path is None:
                     row[f"{name}_ok"] = row[f"{name}_strict"] = False
                     continue
@@ -128,9 +132,13 @@ def table(rows: list[dict[str, float | str | bool]]) -> str:
             f"| {_stats([float(r[f'{name}_jump']) for r in ok])} "
             f"| {_stats([float(r[f'{name}_time']) for r in rows])} "
             f"| {_stats([float(r[f'{name}_cpu']) for r in rows])} |")
+    warm_wall = _stats([float(r["ipopt_warm_time"]) for r in rows])
+    warm_cpu = _stats([float(r["ipopt_warm_cpu"]) for r in rows])
+    lines.append(f"| ph-ipopt, warm | | | | | | | {warm_wall} | {warm_cpu} |")
     both = [r for r in rows if r.get("pso_ok") and r.get("ipopt_ok")]
     speed = [float(r["pso_time"]) / float(r["ipopt_time"]) for r in rows]
     speed_cpu = [float(r["pso_cpu"]) / max(float(r["ipopt_cpu"]), 1e-9) for r in rows]
+    speed_warm = [float(r["pso_cpu"]) / max(float(r["ipopt_warm_cpu"]), 1e-9) for r in rows]
 
     def no_worse(r: dict[str, float | str | bool], rtol: float) -> bool:
         return not r.get("pso_ok") or float(r["ipopt_cost"]) <= float(r["pso_cost"]) * (
@@ -140,6 +148,8 @@ def table(rows: list[dict[str, float | str | bool]]) -> str:
     within = [r for r in both if no_worse(r, EQUAL_COST_RTOL)]
     aim = [r for r in rows if r.get("ipopt_ok") and float(r["pso_cpu"]) >= 5 * float(
         r["ipopt_cpu"]) and no_worse(r, EQUAL_COST_RTOL)]
+    aim_warm = [r for r in rows if r.get("ipopt_ok") and float(r["pso_cpu"]) >= 5 * float(
+        r["ipopt_warm_cpu"]) and no_worse(r, EQUAL_COST_RTOL)]
     statuses: dict[str, int] = {}
     for r in rows:
         statuses[str(r["ipopt_status"])] = statuses.get(str(r["ipopt_status"]), 0) + 1
@@ -148,10 +158,13 @@ def table(rows: list[dict[str, float | str | bool]]) -> str:
               f"{len(both)}; within {100 * EQUAL_COST_RTOL:g}% or lower: {len(within)}/{len(both)}",
               f"- speed-up ph-pso / ph-ipopt, wall: median {np.median(speed):.1f}x, 10th "
               f"percentile {np.percentile(speed, 10):.1f}x; CPU: median "
-              f"{np.median(speed_cpu):.1f}x, 10th percentile {np.percentile(speed_cpu, 10):.1f}x",
+              f"{np.median(speed_cpu):.1f}x, 10th percentile {np.percentile(speed_cpu, 10):.1f}x; "
+              f"CPU, warm: median {np.median(speed_warm):.1f}x, 10th percentile "
+              f"{np.percentile(speed_warm, 10):.1f}x",
               f"- issue aim (ph-ipopt verified, >= 5x less CPU time, cost within "
               f"{100 * EQUAL_COST_RTOL:g}% of ph-pso's or lower, or ph-pso unverified): "
-              f"{len(aim)}/{n} = {100 * len(aim) / n:.0f}%",
+              f"{len(aim)}/{n} = {100 * len(aim) / n:.0f}% (warm: {len(aim_warm)}/{n} = "
+              f"{100 * len(aim_warm) / n:.0f}%)",
               f"- ph-ipopt statuses: {statuses}"]
     return "\n".join(lines) + "\n"
 

@@ -1,7 +1,7 @@
-"""Time the ph-pso leg table for 6 UAVs x 30 targets with four obstacles (1,050 legs).
+"""Time the leg table (ph-pso by default) for 6 UAVs x 30 targets with four obstacles (1,050 legs).
 
-Target (issue 4): under 60 s on the project's 2-core machine. Run:
-    /work/venv/bin/python benchmarks/paths/table_speed.py [--seed 0] [--estimator ph-pso]
+Targets (issue 4): ph-pso under 60 s and ph-ipopt under 30 s on the project's 2-core machine. Run:
+    /work/venv/bin/python benchmarks/paths/table_speed.py [--seed 0] [--estimator ph-pso] [--jobs 1]
 """
 
 from __future__ import annotations
@@ -50,13 +50,14 @@ def main() -> None:
     scen = scenario(args.seed)
     world = World.from_scenario(scen)
     world.shortest_path((1.0, 1.0), (3199.0, 3199.0))  # build the visibility graph first
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = leg_table(scen, args.estimator, seed=args.seed, world=world, jobs=args.jobs)
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     n_legs = len(scen.uavs) * len(scen.targets) + len(scen.targets) * (len(scen.targets) - 1)
     bad = result.infeasible()
     print(f"{args.estimator}, jobs={args.jobs}: {n_legs} legs in {elapsed:.1f} s "
-          f"({1000 * elapsed / n_legs:.1f} ms/leg), {len(bad)} infeasible estimates")
+          f"({1000 * elapsed / n_legs:.1f} ms/leg; this process's CPU {cpu:.1f} s), "
+          f"{len(bad)} infeasible estimates")
 
 
 if __name__ == "__main__":
