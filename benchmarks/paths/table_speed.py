@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import resource
 import time
 
 import numpy as np
@@ -53,10 +54,12 @@ def main() -> None:
     t0, c0 = time.perf_counter(), time.process_time()
     result = leg_table(scen, args.estimator, seed=args.seed, world=world, jobs=args.jobs)
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
+    workers = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu += workers.ru_utime + workers.ru_stime  # worker processes (jobs > 1), once they ended
     n_legs = len(scen.uavs) * len(scen.targets) + len(scen.targets) * (len(scen.targets) - 1)
     bad = result.infeasible()
     print(f"{args.estimator}, jobs={args.jobs}: {n_legs} legs in {elapsed:.1f} s "
-          f"({1000 * elapsed / n_legs:.1f} ms/leg; this process's CPU {cpu:.1f} s), "
+          f"({1000 * elapsed / n_legs:.1f} ms/leg; CPU {cpu:.1f} s in all processes), "
           f"{len(bad)} infeasible estimates")
 
 
