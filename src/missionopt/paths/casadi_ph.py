@@ -482,13 +482,14 @@ class PathBlock:
         return np.vstack([seg.point(self.t_samples) for seg in path.segments])
 
     def extract(self, frame: Frame, values: ca.OptiSol | ca.OptiAdvanced) -> PHPath:
-        """The solved path in world units (w scales by sqrt(scale))."""
+        """The solved path in world units (w scales by sqrt(scale)); one value query for all
+        coefficients (each query has a fixed cost)."""
         root = math.sqrt(frame.scale)
+        parts = [c for seg in self.segments for z in (seg.w0, seg.w1, seg.w2, seg.p0) for c in z]
+        rows = np.asarray(values.value(ca.vertcat(*parts)), float).reshape(-1, 8)
         segs = []
-        for seg in self.segments:
-            w = [complex(float(values.value(c[0])), float(values.value(c[1])))
-                 for c in (seg.w0, seg.w1, seg.w2)]
-            p0 = frame.origin + frame.scale * np.array([float(values.value(seg.p0[0])),
-                                                        float(values.value(seg.p0[1]))])
-            segs.append(PHQuintic(w[0] * root, w[1] * root, w[2] * root, complex(*p0)))
+        for r in rows:
+            p0 = frame.origin + frame.scale * r[6:8]
+            segs.append(PHQuintic(complex(r[0], r[1]) * root, complex(r[2], r[3]) * root,
+                                  complex(r[4], r[5]) * root, complex(*p0)))
         return PHPath(tuple(segs))
