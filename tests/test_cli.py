@@ -213,3 +213,59 @@ def test_size_limit_refusal_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixt
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1
     assert "too large for allocator 'brute'" in err and "9 UAVs" in err
+
+
+# One UAV and one target beside a 10 m-inflated block; ``{target}`` and ``{walls}`` vary.
+GEOMETRY = """name = "geometry"
+[region]
+bounds = [0.0, 0.0, 1000.0, 1000.0]
+[[uavs]]
+id = "U1"
+position = [100.0, 100.0]
+heading = 0.0
+resources = [1]
+[[uavs]]
+id = "U2"
+position = [600.0, 600.0]
+heading = 0.0
+resources = [1]
+[[targets]]
+id = "T1"
+position = {target}
+requirement = [1]
+value = 10.0
+[[obstacles]]
+polygon = [[503.0, 400.0], [700.0, 400.0], [700.0, 500.0], [503.0, 500.0]]
+{walls}"""
+
+# Walls U1 into the region's corner; U2 still reaches the target, so the file is valid.
+CORNER = """[[obstacles]]
+polygon = [[0.0, 200.0], [300.0, 200.0], [300.0, 250.0], [0.0, 250.0]]
+[[obstacles]]
+polygon = [[250.0, 0.0], [300.0, 0.0], [300.0, 200.0], [250.0, 200.0]]
+"""
+
+
+@pytest.mark.parametrize(("target", "walls", "flags", "expected"), [
+    ("[500.0, 450.0]", "", ["--estimator", "visgraph", "--planner", "none"],
+     "targets[0].position: (500.0, 450.0) lies within the safety margin"),
+    ("[500.0, 450.0]", "", ["--estimator", "straight", "--planner", "cpso"],
+     "targets[0].position: (500.0, 450.0) lies within the safety margin"),
+    ("[800.0, 800.0]", CORNER, ["--estimator", "visgraph", "--planner", "none"],
+     "no path from UAV U1 to target T1"),
+])
+def test_geometry_the_paths_layer_cannot_fly_is_an_input_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], target: str, walls: str,
+        flags: list[str], expected: str) -> None:
+    # Was an internal error (exit 1, NoPathError) or exit 3 without the JSON.
+    path = tmp_path / "geometry.toml"
+    path.write_text(GEOMETRY.format(target=target, walls=walls))
+    assert main(["validate", str(path)]) == EXIT_OK
+    capsys.readouterr()
+    out = tmp_path / "r.json"
+    assert main(["solve", str(path), *flags, "--json", str(out)]) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{path}: " in err and expected in err
+    assert "Traceback" not in err and not out.exists()
+    # Straight-line estimates without planning need no clearance and still solve.
+    assert main(["solve", str(path), *FLAGS]) == EXIT_OK

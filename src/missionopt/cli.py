@@ -65,7 +65,14 @@ def _cmd_versions(args: argparse.Namespace) -> int:
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
-    from .pipeline import PlanningError, SolveInputError, SolveOptions, plan, summary_text
+    from .pipeline import (
+        PlanningError,
+        ScenarioGeometryError,
+        SolveInputError,
+        SolveOptions,
+        plan,
+        summary_text,
+    )
 
     scenario = load_scenario(args.scenario)
     options = SolveOptions(estimator=args.estimator, allocator=args.allocator,
@@ -73,6 +80,8 @@ def _cmd_solve(args: argparse.Namespace) -> int:
                            follow=args.follow, jobs=args.jobs)
     try:
         mission = plan(scenario, options)
+    except ScenarioGeometryError as exc:
+        raise ScenarioError(args.scenario, exc.field, exc.problem) from None
     except SolveInputError as exc:
         raise UsageError(str(exc)) from None
     except PlanningError as exc:

@@ -3,8 +3,10 @@
 from .core import (
     MissionPlan,
     PlanningError,
+    ScenarioGeometryError,
     SolveInputError,
     SolveOptions,
+    check_clearance,
     check_options,
     estimate_legs,
     flight_order,
@@ -13,5 +15,6 @@ from .core import (
 )
 from .report import summary_text
 
-__all__ = ["MissionPlan", "PlanningError", "SolveInputError", "SolveOptions", "check_options",
-           "estimate_legs", "flight_order", "plan", "planned_problem", "summary_text"]
+__all__ = ["MissionPlan", "PlanningError", "ScenarioGeometryError", "SolveInputError",
+           "SolveOptions", "check_clearance", "check_options", "estimate_legs", "flight_order",
+           "plan", "planned_problem", "summary_text"]

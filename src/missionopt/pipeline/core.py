@@ -36,6 +36,42 @@ class SolveInputError(ValueError):
     documented size limit. Raised before any work is done."""
 
 
+class ScenarioGeometryError(SolveInputError):
+    """The scenario is valid, but its geometry rules out the path-based methods asked for
+    (a UAV or target within an obstacle's safety margin, a UAV walled off from a target).
+    ``field`` names the scenario field (``""`` when the problem names its own records)."""
+
+    def __init__(self, field: str, problem: str) -> None:
+        self.field = field
+        self.problem = problem
+        super().__init__(f"{field}: {problem}" if field else problem)
+
+
+def check_clearance(scenario: Scenario) -> None:
+    """Every UAV and target outside the obstacles inflated by the safety margin: the paths
+    layer can neither start nor end a path inside one."""
+    if not scenario.obstacles:
+        return
+    import shapely
+
+    from ..geometry import World
+
+    world = World.from_scenario(scenario)
+    margin = scenario.params.safety_margin
+    shapes = [o.shape() for o in scenario.obstacles]
+    for key, records in (("uavs", scenario.uavs), ("targets", scenario.targets)):
+        xy = np.array([r.position for r in records], dtype=float)
+        inside = world.collides(xy, respect_region=False)
+        if inside.any():
+            n = int(np.argmax(inside))
+            k = int(np.argmin(shapely.distance(shapes, shapely.Point(xy[n]))))
+            raise ScenarioGeometryError(
+                f"{key}[{n}].position",
+                f"{tuple(xy[n].tolist())} lies within the safety margin ({margin:g} m, "
+                f"params.safety_margin) of obstacles[{k}]: no flyable path can start or end "
+                "there (move it or use --estimator straight --planner none)")
+
+
 def check_options(scenario: Scenario, options: SolveOptions) -> None:
     """Refuse unknown method names and oversized instances up front."""
     from ..allocation import get_allocator
@@ -55,6 +91,8 @@ def check_options(scenario: Scenario, options: SolveOptions) -> None:
             raise ValueError(f"jobs must be at least 1, got {options.jobs}")
     except ValueError as exc:
         raise SolveInputError(str(exc)) from None
+    if options.estimator != "straight" or options.planner != "none":
+        check_clearance(scenario)
 
 
 # Allocators that call the coalition planner after each round (Algorithm 1, line 12).
@@ -410,10 +448,15 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
     seeds = spawn_seeds(options.seed, 3) if options.seed is not None else [None] * 3
     timings: dict[str, float] = {}
 
+    from ..geometry import NoPathError
+
     tic = time.perf_counter()
-    problem = AllocationProblem.from_scenario(
-        scenario, estimate_legs(scenario, options.estimator, seeds[0], clock.remaining(0.4),
-                                options.jobs))
+    try:
+        legs = estimate_legs(scenario, options.estimator, seeds[0], clock.remaining(0.4),
+                             options.jobs)
+    except NoPathError as exc:  # e.g. a UAV walled off from a target by obstacles
+        raise ScenarioGeometryError("", f"estimator {options.estimator}: {exc}") from None
+    problem = AllocationProblem.from_scenario(scenario, legs)
     timings["estimate"] = time.perf_counter() - tic
 
     planning = None
