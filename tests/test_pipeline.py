@@ -122,3 +122,51 @@ def test_round_plan_next_legs_replace_later_estimates() -> None:
     assert plain.rounds[1]["pre_allocations"]["U4"] == ["T2", pytest.approx(8.32, abs=0.01)]
     assert steered.rounds[1]["pre_allocations"]["U4"][1] < 1e-20
     assert steered.allocation.coalitions[t2] == plain.allocation.coalitions[t2]
+
+
+# U1 sits in a corner pocket whose 15 m exit closes once obstacles grow by the 10 m safety
+# margin: the file is valid (raw free space is connected) and the straight estimate sends U1.
+POCKET = """name = "pocket"
+[region]
+bounds = [0.0, 0.0, 1000.0, 1000.0]
+[[uavs]]
+id = "U1"
+position = [100.0, 100.0]
+heading = 0.0
+resources = [1]
+[[uavs]]
+id = "U2"
+position = [900.0, 100.0]
+heading = 0.0
+resources = [1]
+[[targets]]
+id = "T1"
+position = [500.0, 500.0]
+requirement = [1]
+value = 10.0
+[[obstacles]]
+polygon = [[0.0, 200.0], [300.0, 200.0], [300.0, 250.0], [0.0, 250.0]]
+[[obstacles]]
+polygon = [[250.0, 0.0], [300.0, 0.0], [300.0, 185.0], [250.0, 185.0]]
+"""
+
+
+@pytest.mark.parametrize("allocator", ["negotiation", "milp"])
+@pytest.mark.parametrize("planner", ["cpso", "ipopt"])
+def test_a_coalition_no_planner_can_fly_is_an_infeasible_mission_with_its_json(
+        tmp_path: Path, allocator: str, planner: str) -> None:
+    # Was exit 3 with no JSON written (or, with ipopt, an internal error: NoPathError).
+    path = tmp_path / "pocket.toml"
+    path.write_text(POCKET)
+    out = tmp_path / "r.json"
+    code = main(["solve", str(path), "--estimator", "straight", "--planner", planner,
+                 "--allocator", allocator, "--json", str(out)])
+    assert code == 3
+    doc = json.loads(out.read_text())
+    assert doc["feasible"] is False and doc["status"] == "infeasible"
+    assert doc["utility"] is None and doc["planned_utility"] is None
+    assert doc["coalitions"] == {"T1": ["U1"]}
+    assert "no flyable path for U1" in doc["reason"]
+    assert any("T1:" in v and "U1" in v for v in doc["violations"])
+    assert doc["planned"]["feasible"] is False and doc["planned"]["unplanned"] == ["T1"]
+    assert not any("time limit" in w for w in doc["warnings"])

@@ -66,7 +66,6 @@ def _cmd_versions(args: argparse.Namespace) -> int:
 
 def _cmd_solve(args: argparse.Namespace) -> int:
     from .pipeline import (
-        PlanningError,
         ScenarioGeometryError,
         SolveInputError,
         SolveOptions,
@@ -84,9 +83,6 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         raise ScenarioError(args.scenario, exc.field, exc.problem) from None
     except SolveInputError as exc:
         raise UsageError(str(exc)) from None
-    except PlanningError as exc:
-        print(f"missionopt: infeasible: {args.scenario}: {exc}", file=sys.stderr)
-        return EXIT_INFEASIBLE
     print(summary_text(mission, trace=args.trace))
     if args.json:
         mission.write_json(args.json)

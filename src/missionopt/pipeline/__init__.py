@@ -2,7 +2,6 @@
 
 from .core import (
     MissionPlan,
-    PlanningError,
     ScenarioGeometryError,
     SolveInputError,
     SolveOptions,
@@ -15,6 +14,6 @@ from .core import (
 )
 from .report import summary_text
 
-__all__ = ["MissionPlan", "PlanningError", "ScenarioGeometryError", "SolveInputError",
+__all__ = ["MissionPlan", "ScenarioGeometryError", "SolveInputError",
            "SolveOptions", "check_clearance", "check_options", "estimate_legs", "flight_order",
            "plan", "planned_problem", "summary_text"]

@@ -27,10 +27,6 @@ from ..limits import check_size
 from ..scenario import Scenario, scenario_to_dict, write_atomic
 
 
-class PlanningError(RuntimeError):
-    """No planner found a flyable path for some coalition member."""
-
-
 class SolveInputError(ValueError):
     """The solve cannot start: an unknown method name or an instance beyond a solver's
     documented size limit. Raised before any work is done."""
@@ -131,6 +127,8 @@ class MissionPlan:
     tracks: dict[str, Any] | None = None
     following: dict[str, Any] | None = None
     unplanned: list[int] = field(default_factory=list)
+    # Targets whose coalition no planner could fly, with why: the mission is then infeasible.
+    failed: dict[int, str] = field(default_factory=dict)
 
     @property
     def allocation(self) -> Allocation:
@@ -138,15 +136,25 @@ class MissionPlan:
 
     @property
     def feasible(self) -> bool:
-        return self.estimated.feasible
+        return self.estimated.feasible and not self.failed
 
     @property
     def status(self) -> str:
-        return "infeasible" if not self.estimated.feasible else self.result.status
+        return "infeasible" if not self.feasible else self.result.status
+
+    @property
+    def violations(self) -> list[str]:
+        """The evaluator's violations and the coalitions no planner could fly."""
+        return [*self.estimated.violations, *self.failed.values()]
+
+    @property
+    def utility(self) -> float | None:
+        """Eq. 6 on estimated legs; None for an infeasible mission (never a silent number)."""
+        return self.estimated.utility if self.feasible else None
 
     @property
     def gap(self) -> float | None:
-        bound, utility = self.result.bound, self.estimated.utility
+        bound, utility = self.result.bound, self.utility
         if bound is None or utility is None:
             return None
         return float((bound - utility) / max(abs(bound), 1e-9))
@@ -171,12 +179,13 @@ class MissionPlan:
     def to_json(self) -> dict[str, Any]:
         problem, est = self.problem, self.estimated
         doc: dict[str, Any] = dict(self.allocation.to_ids(problem))
+        failures = list(self.failed.values())
         doc.update({
-            "utility": est.utility,
+            "utility": self.utility,
             "mission_time": est.mission_time,
             "arrival_times": est.arrival_times_by_id(problem),
-            "feasible": est.feasible,
-            "violations": list(est.violations),
+            "feasible": self.feasible,
+            "violations": self.violations,
             "status": self.status,
             "bound": self.result.bound,
             "gap": self.gap,
@@ -185,7 +194,7 @@ class MissionPlan:
             "timings": dict(self.timings),
             "estimated": _score_json(problem, est),
             "planned": None if self.planned is None else {
-                **_score_json(problem, self.planned),
+                **_score_json(problem, self.planned, failures),
                 "member_arrival_times": {
                     problem.target_ids[j]: {problem.uav_ids[i]: t for i, t in row.items()}
                     for j, row in sorted(self.member_arrivals.items())},
@@ -194,7 +203,8 @@ class MissionPlan:
                 "synchronised": all(p.synchronised for p in self.coalition_plans.values()),
                 "unplanned": [problem.target_ids[j] for j in self.unplanned],
             },
-            "planned_utility": None if self.planned is None else self.planned.utility,
+            "planned_utility": (None if self.planned is None or failures
+                                else self.planned.utility),
             "paths": self.paths_json() if self.coalition_plans else {},
             "tracks": self.tracks,
             "warnings": list(self.warnings),
@@ -203,8 +213,8 @@ class MissionPlan:
                        "time_limit": self.options.time_limit, "message": self.result.message},
             "scenario": scenario_to_dict(self.scenario),
         })
-        if not est.feasible:
-            doc["reason"] = _infeasibility_reason(problem, est)
+        if not self.feasible:
+            doc["reason"] = _infeasibility_reason(problem, est, failures)
         if self.following is not None:
             doc["following"] = self.following
         return doc
@@ -213,14 +223,18 @@ class MissionPlan:
         write_atomic(path, json.dumps(_finite(self.to_json()), indent=1) + "\n")
 
 
-def _score_json(problem: AllocationProblem, evaluation: Evaluation) -> dict[str, Any]:
-    return {"utility": evaluation.utility, "objective": evaluation.objective,
-            "mission_time": evaluation.mission_time,
-            "arrival_times": evaluation.arrival_times_by_id(problem),
-            "feasible": evaluation.feasible, "violations": list(evaluation.violations)}
+def _score_json(problem: AllocationProblem, evaluation: Evaluation,
+                failures: list[str] | None = None) -> dict[str, Any]:
+    """The evaluator's score; ``failures`` (coalitions not flown) make it infeasible."""
+    feasible = evaluation.feasible and not failures
+    return {"utility": evaluation.utility if feasible else None,
+            "objective": evaluation.objective, "mission_time": evaluation.mission_time,
+            "arrival_times": evaluation.arrival_times_by_id(problem), "feasible": feasible,
+            "violations": [*evaluation.violations, *(failures or [])]}
 
 
-def _infeasibility_reason(problem: AllocationProblem, evaluation: Evaluation) -> str:
+def _infeasibility_reason(problem: AllocationProblem, evaluation: Evaluation,
+                          failures: list[str] | None = None) -> str:
     short = problem.shortfall()
     parts = []
     if short["short_types"]:
@@ -230,6 +244,7 @@ def _infeasibility_reason(problem: AllocationProblem, evaluation: Evaluation) ->
         parts.append("targets needing more than all UAVs hold: "
                      + ", ".join(short["unservable_targets"]))
     parts.extend(evaluation.violations)
+    parts.extend(failures or [])
     return "; ".join(parts)
 
 
@@ -317,12 +332,16 @@ class _CoalitionPlanning:
         self.elapsed = 0.0
         self.out_of_time = False
         self.notes: list[str] = []
+        self.failed: dict[int, str] = {}
         # Legs from a target re-estimated from the UAV's real arrival heading (Algorithm 1
         # line 12 feeding later rounds); None for estimators blind to headings.
         self.reestimator: Any = None
         self.next_rows: dict[tuple[int, int | None], np.ndarray] = {}
 
     def plan_target(self, j: int, coalition: tuple[int, ...], budget: float | None) -> Any:
+        """The coalition's plan, or None (recorded in ``failed``) when no planner flies it;
+        the members then stand at the target, heading along their approach."""
+        from ..geometry import NoPathError
         from ..paths import MemberState, get_planner, spawn_seeds
 
         target = self.scenario.targets[j]
@@ -337,18 +356,27 @@ class _CoalitionPlanning:
         if self.planner.name != "cpso":  # the paper's planner backs up any other
             planners.append(get_planner("cpso"))
         for planner in planners:
-            plan = planner.plan(j, target.position, members, self.world,
-                                goal_sector=target.entry_sector,
-                                smooth_weight=self.scenario.params.smooth_weight,
-                                seed=seed, time_limit=budget)
-            missing = [i for i in coalition if i not in plan.paths]
+            try:
+                plan = planner.plan(j, target.position, members, self.world,
+                                    goal_sector=target.entry_sector,
+                                    smooth_weight=self.scenario.params.smooth_weight,
+                                    seed=seed, time_limit=budget)
+                missing, message = [i for i in coalition if i not in plan.paths], plan.message
+            except NoPathError as exc:  # a planner that raises instead of reporting
+                missing, message = list(coalition), str(exc)
             if not missing:
                 break
             self.notes.append(f"{target.id}: {planner.name} found no flyable path for "
                               + ", ".join(self.scenario.uavs[i].id for i in missing)
-                              + (f" ({plan.message})" if plan.message else ""))
+                              + (f" ({message})" if message else ""))
         else:
-            raise PlanningError("; ".join(self.notes[-len(planners):]))
+            self.elapsed += time.perf_counter() - tic
+            self.failed[j] = "; ".join(self.notes[-len(planners):])
+            for i in coalition:
+                (x, y), heading = self.pose[i]
+                dx, dy = target.position[0] - x, target.position[1] - y
+                self.pose[i] = (target.position, math.atan2(dy, dx) if dx or dy else heading)
+            return None
         if planner is not self.planner:
             self.notes.append(f"{target.id}: planned by {planner.name} instead")
         self.elapsed += time.perf_counter() - tic
@@ -357,6 +385,16 @@ class _CoalitionPlanning:
             self.length_before[i] += float(plan.leg_lengths[i])
             self.pose[i] = (target.position, float(plan.arrival_headings[i]))
         return plan
+
+    def advance_unplanned(self, coalition: tuple[int, ...], legs: Mapping[int, float]
+                          ) -> dict[int, float]:
+        """Members fly estimated ``legs`` to a synchronised arrival: the lengths flown."""
+        speed = {i: self.scenario.uavs[i].speed for i in coalition}
+        arrival = max((self.length_before[i] + legs[i]) / speed[i] for i in coalition)
+        grown = {i: float(speed[i] * arrival - self.length_before[i]) for i in coalition}
+        for i in coalition:
+            self.length_before[i] += grown[i]
+        return grown
 
     def feedback(self, problem: AllocationProblem):
         """Algorithm 1 line 12. Once the budget is spent, rounds get synchronised estimates
@@ -372,17 +410,14 @@ class _CoalitionPlanning:
                  previous: Mapping[int, int | None]) -> dict[int, float] | RoundPlan:
             left = max(problem.n_targets - len(self.plans), 1)
             budget = self.clock.remaining(0.5 / left)
+            plan = None
             if self.out_of_time or (budget is not None and budget <= 0.05):
                 self.out_of_time = True
-                legs = {i: estimated_leg(i, previous[i], target) for i in coalition}
-                arrival = max((self.length_before[i] + legs[i]) / problem.speed[i]
-                              for i in coalition)
-                grown = {i: float(problem.speed[i] * arrival - self.length_before[i])
-                         for i in coalition}
-                for i in coalition:
-                    self.length_before[i] += grown[i]
-                return grown
-            plan = self.plan_target(target, tuple(coalition), budget)
+            else:
+                plan = self.plan_target(target, tuple(coalition), budget)
+            if plan is None:
+                return self.advance_unplanned(tuple(coalition), {
+                    i: estimated_leg(i, previous[i], target) for i in coalition})
             lengths = {i: float(plan.leg_lengths[i]) for i in coalition}
             if self.reestimator is None:
                 return lengths
@@ -397,6 +432,11 @@ class _CoalitionPlanning:
             return RoundPlan(lengths, next_legs)
 
         return hook
+
+
+def _previous(sequence: tuple[int, ...], j: int) -> int | None:
+    k = sequence.index(j)
+    return sequence[k - 1] if k else None
 
 
 def flight_order(allocation: Allocation, times: Mapping[int, float]) -> list[int]:
@@ -499,18 +539,24 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
             planning = _CoalitionPlanning(scenario, options.planner, seeds[2], clock)
             planned_inside = set()
         for n, j in enumerate(order):
-            if j in planned_inside or planning.out_of_time:
+            if j in planned_inside or j in planning.failed or planning.out_of_time:
                 continue
             budget = clock.remaining(0.9 / max(len(order) - n, 1))
             if budget is not None and budget <= 0.05:
                 planning.out_of_time = True  # later legs start from this one's pose
                 continue
-            planning.plan_target(j, allocation.coalitions[j], budget)
+            coalition = allocation.coalitions[j]
+            if planning.plan_target(j, coalition, budget) is None:
+                planning.advance_unplanned(coalition, {
+                    i: problem.travel_time(i, _previous(allocation.sequences[i], j), j)
+                    * float(problem.speed[i]) for i in coalition})
         mission.unplanned = [j for j in order if j not in planning.plans]
-        if mission.unplanned:
+        mission.failed = dict(planning.failed)
+        timed_out = [j for j in mission.unplanned if j not in planning.failed]
+        if timed_out:
             mission.warnings.append(
                 "time limit: coalitions not planned (scored on estimated legs): "
-                + ", ".join(problem.target_ids[j] for j in mission.unplanned))
+                + ", ".join(problem.target_ids[j] for j in timed_out))
         mission.warnings.extend(planning.notes)
         timings["plan"] = planning.elapsed
         mission.coalition_plans = dict(planning.plans)
@@ -523,8 +569,9 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
                     f"{problem.target_ids[j]}: coalition paths "
                     f"{'not synchronised' if not p.synchronised else 'infeasible'} "
                     f"(spread {p.spread * 1000:.1f} ms) {p.message}".strip())
-    if not estimated.feasible:
-        mission.warnings.append("infeasible: " + _infeasibility_reason(problem, estimated))
+    if not mission.feasible:
+        mission.warnings.append("infeasible: " + _infeasibility_reason(
+            problem, estimated, list(mission.failed.values())))
     if result.status == "time_limit":
         mission.warnings.append("allocator stopped at its time limit: plan not proven optimal")
 

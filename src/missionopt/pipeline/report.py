@@ -43,8 +43,9 @@ def summary_text(mission: MissionPlan, trace: bool = False) -> str:
     for i, seq in enumerate(allocation.sequences):
         route = " -> ".join(problem.target_ids[j] for j in seq) if seq else "(stays at base)"
         lines.append(f"  {problem.uav_ids[i]}: {route}")
-    lines += ["", f"utility (Eq. 6): estimated {_fmt(est.utility)}"
-              + ("" if planned is None else f", planned {_fmt(planned.utility)}"),
+    planned_utility = None if planned is None or mission.failed else planned.utility
+    lines += ["", f"utility (Eq. 6): estimated {_fmt(mission.utility)}"
+              + ("" if planned is None else f", planned {_fmt(planned_utility)}"),
               f"mission time: estimated {_fmt(est.mission_time, 2)} s"
               + ("" if planned is None else f", planned {_fmt(planned.mission_time, 2)} s")]
     if mission.result.bound is not None:
@@ -54,7 +55,7 @@ def summary_text(mission: MissionPlan, trace: bool = False) -> str:
         lines.append("following: " + ", ".join(
             f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
             for k, v in mission.following.get("mission", {}).items()))
-    for violation in est.violations:
+    for violation in mission.violations:
         lines.append(f"violation: {violation}")
     for warning in mission.warnings:
         lines.append(f"warning: {warning}")
