@@ -158,6 +158,11 @@ def test_bad_result_file_for_plot_is_an_input_error(tmp_path: Path,
      "paths.U1.legs[0].segments"),
     ({"tracks": {"U1": 5}}, "tracks.U1"),
     ({"scenario": {"name": "no region"}}, "scenario: region"),
+    # These were internal errors (exit 1) deep in the drawing code.
+    ({"arrival_times": {"T1": "soon"}}, "arrival_times.T1"),
+    ({"planned": {"arrival_times": {"T1": [1]}}}, "planned.arrival_times.T1"),
+    ({"paths": {"U1": {"length": 1.0}}}, "paths.U1"),
+    ({"tracks": {"U1": [["t", "x", "y", "phi", "omega"]]}}, "tracks.U1"),
 ])
 def test_malformed_result_names_file_and_field(tmp_path: Path, change: dict, field: str,
                                                capsys: pytest.CaptureFixture[str]) -> None:
@@ -269,3 +274,20 @@ def test_geometry_the_paths_layer_cannot_fly_is_an_input_error(
     assert "Traceback" not in err and not out.exists()
     # Straight-line estimates without planning need no clearance and still solve.
     assert main(["solve", str(path), *FLAGS]) == EXIT_OK
+
+
+def test_plot_refuses_a_leg_to_a_target_the_scenario_lacks(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scenario = tmp_path / "one.toml"
+    scenario.write_text(GEOMETRY.format(target="[800.0, 800.0]", walls=""))
+    result = tmp_path / "r.json"
+    assert main(["solve", str(scenario), "--estimator", "straight", "--planner", "cpso",
+                 "--json", str(result)]) == EXIT_OK
+    doc = json.loads(result.read_text())
+    uav = doc["coalitions"]["T1"][0]
+    doc["paths"][uav]["legs"][0]["target"] = "T9"
+    result.write_text(json.dumps(doc))
+    capsys.readouterr()
+    assert main(["plot", str(result), "--out", str(tmp_path / "f.png")]) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "targets not in the scenario 'geometry': T9" in err

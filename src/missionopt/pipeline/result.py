@@ -8,6 +8,7 @@ or simulation code.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -51,8 +52,14 @@ def check_result(doc: Mapping[str, Any], source: str) -> None:
     planned_times = (doc.get("planned") or {}).get("arrival_times")
     if planned_times is not None and not isinstance(planned_times, Mapping):
         raise fail("planned.arrival_times", "must be a table or null")
+    for key, times in (("arrival_times", doc.get("arrival_times")),
+                       ("planned.arrival_times", planned_times)):
+        for target, value in (times or {}).items():
+            if value is not None and not _finite_number(value):
+                raise fail(f"{key}.{target}", f"must be a number of seconds or null, got "
+                           f"{json.dumps(value)[:40]}")
     for uav_id, entry in (doc.get("paths") or {}).items():
-        legs = entry.get("legs", []) if isinstance(entry, Mapping) else None
+        legs = entry.get("legs") if isinstance(entry, Mapping) else None
         if not isinstance(legs, list):
             raise fail(f"paths.{uav_id}", "must be a table with an array 'legs'")
         for k, leg in enumerate(legs):
@@ -63,9 +70,19 @@ def check_result(doc: Mapping[str, Any], source: str) -> None:
                 PHPath.from_list(leg["segments"])
             except (KeyError, TypeError, ValueError) as exc:
                 raise fail(f"{where}.segments", f"not PH control points ({exc})") from None
+            if not _finite_number(leg.get("arrival_time")):
+                raise fail(f"{where}.arrival_time", "must be a number of seconds")
     for uav_id, rows in (doc.get("tracks") or {}).items():
-        if not isinstance(rows, list):
-            raise fail(f"tracks.{uav_id}", "must be an array of [t, x, y, phi, omega] rows")
+        if not (isinstance(rows, list) and all(
+                isinstance(row, list) and len(row) == 5 and all(map(_finite_number, row))
+                for row in rows)):
+            raise fail(f"tracks.{uav_id}", "must be an array of [t, x, y, phi, omega] rows "
+                       "of numbers")
+
+
+def _finite_number(value: Any) -> bool:
+    return (isinstance(value, int | float) and not isinstance(value, bool)
+            and math.isfinite(value))
 
 
 def _id_lists(value: Any) -> bool:
@@ -81,6 +98,8 @@ def check_matches(doc: Mapping[str, Any], scenario: Scenario, source: str) -> No
     named_uavs = set(doc["sequences"]) | set(doc.get("paths") or {})
     named_uavs |= {i for ids in doc["coalitions"].values() for i in ids}
     named_targets = set(doc["coalitions"]) | {j for ids in doc["sequences"].values() for j in ids}
+    named_targets |= {leg["target"] for entry in (doc.get("paths") or {}).values()
+                      for leg in entry["legs"]}
     for kind, named, known in (("UAVs", named_uavs, uavs), ("targets", named_targets, targets)):
         missing = sorted(named - known)
         if missing:
