@@ -291,3 +291,29 @@ def test_plot_refuses_a_leg_to_a_target_the_scenario_lacks(
     assert main(["plot", str(result), "--out", str(tmp_path / "f.png")]) == EXIT_INPUT
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "targets not in the scenario 'geometry': T9" in err
+
+
+def test_an_output_that_cannot_be_written_is_an_input_error(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    # Was an internal error (exit 1) once the solve had finished.
+    import errno
+
+    import missionopt.pipeline.core as core
+    import missionopt.scenario.io as scenario_io
+
+    def full_disk(path: object, text: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(core, "write_atomic", full_disk)
+    monkeypatch.setattr(scenario_io, "write_atomic", full_disk)
+    out = tmp_path / "r.json"
+    assert main(["solve", str(MODELS / "paper_5_1.toml"), *FLAGS, "--json", str(out)]) \
+        == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert err == f"missionopt: error: {out}: cannot write (No space left on device)\n"
+    folder = tmp_path / "gen"
+    assert main(["generate", "--uavs", "2", "--targets", "2", "--out", str(folder)]) \
+        == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "cannot write (No space left on device)" in err

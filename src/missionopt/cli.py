@@ -10,7 +10,8 @@ import argparse
 import json
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -22,6 +23,15 @@ EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
 
 class UsageError(Exception):
     """Bad input that is not a scenario file (a flag value, a result file, a size limit)."""
+
+
+@contextmanager
+def _writing(path: str | os.PathLike[str]) -> Iterator[None]:
+    """An output that cannot be written (no space, read-only file system) is bad input."""
+    try:
+        yield
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
@@ -44,7 +54,8 @@ def _cmd_show(args: argparse.Namespace) -> int:
     from .plot import save_figure, scenario_figure
 
     scenario = load_scenario(args.scenario)
-    save_figure(scenario_figure(scenario), args.out)
+    with _writing(args.out):
+        save_figure(scenario_figure(scenario), args.out)
     print(f"wrote {args.out}")
     return EXIT_OK
 
@@ -85,12 +96,14 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     print(summary_text(mission, trace=args.trace))
     if args.json:
-        mission.write_json(args.json)
+        with _writing(args.json):
+            mission.write_json(args.json)
         print(f"wrote {args.json}")
     if args.plot:
         from .plot import mission_figure, save_figure
 
-        save_figure(mission_figure(mission.to_json(), scenario), args.plot)
+        with _writing(args.plot):
+            save_figure(mission_figure(mission.to_json(), scenario), args.plot)
         print(f"wrote {args.plot}")
     return EXIT_OK if mission.feasible else EXIT_INFEASIBLE
 
@@ -103,7 +116,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario) if args.scenario else embedded
     if scenario is not None:
         check_matches(result, scenario, args.result)
-    save_figure(mission_figure(result, scenario), args.out)
+    with _writing(args.out):
+        save_figure(mission_figure(result, scenario), args.out)
     print(f"wrote {args.out}")
     return EXIT_OK
 
@@ -123,7 +137,8 @@ def _cmd_follow(args: argparse.Namespace) -> int:
         from .scenario import write_atomic
 
         result = {**result, "tracks": report.tracks_json(), "following": report.summary_json()}
-        write_atomic(args.json, json.dumps(result, indent=1) + "\n")
+        with _writing(args.json):
+            write_atomic(args.json, json.dumps(result, indent=1) + "\n")
         print(f"wrote {args.json}")
     return EXIT_OK
 
@@ -132,9 +147,10 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from .bench import generate_suite
 
     try:
-        written = generate_suite(args.out, uavs=args.uavs, targets=args.targets,
-                                 count=args.count, seed=args.seed, obstacles=args.obstacles,
-                                 coalitions=args.coalitions)
+        with _writing(args.out):
+            written = generate_suite(args.out, uavs=args.uavs, targets=args.targets,
+                                     count=args.count, seed=args.seed,
+                                     obstacles=args.obstacles, coalitions=args.coalitions)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     print(f"wrote {len(written)} scenarios to {args.out}")
