@@ -170,3 +170,32 @@ def test_a_coalition_no_planner_can_fly_is_an_infeasible_mission_with_its_json(
     assert any("T1:" in v and "U1" in v for v in doc["violations"])
     assert doc["planned"]["feasible"] is False and doc["planned"]["unplanned"] == ["T1"]
     assert not any("time limit" in w for w in doc["warnings"])
+
+
+def test_a_solver_stopped_before_any_plan_reports_time_limit_not_infeasible(
+        tmp_path: Path) -> None:
+    # Was status "infeasible" with only "not served" reasons, as if the mission could not be
+    # served; the MILP does this on forest_fire.toml with --time-limit 3.
+    from missionopt.allocation import Allocation, AllocatorResult, register_allocator
+
+    @register_allocator("test-no-incumbent")
+    def no_incumbent(problem, **_options):  # type: ignore[no-untyped-def]
+        return AllocatorResult(Allocation.empty(problem), "time_limit", "test-no-incumbent",
+                               bound=100.0, message="time limit reached without an incumbent")
+
+    scenario = load_scenario(MODELS / "paper_5_1.toml")
+    mission = plan(scenario, SolveOptions(estimator="straight", planner="none",
+                                          allocator="test-no-incumbent"))
+    assert not mission.feasible and mission.status == "time_limit"
+    doc = mission.to_json()
+    assert doc["status"] == "time_limit" and doc["feasible"] is False
+    assert doc["utility"] is None and doc["gap"] is None
+    assert doc["reason"].startswith("allocator test-no-incumbent stopped at its time limit "
+                                    "without a feasible plan (time limit reached without")
+    # A mission short of resources stays infeasible whatever the solver's status.
+    short = tmp_path / "short.toml"
+    short.write_text(POCKET.replace("requirement = [1]", "requirement = [3]"))
+    mission = plan(load_scenario(short), SolveOptions(estimator="straight", planner="none",
+                                                      allocator="test-no-incumbent"))
+    assert mission.status == "infeasible"
+    assert "total resources short" in mission.to_json()["reason"]

@@ -140,7 +140,18 @@ class MissionPlan:
 
     @property
     def status(self) -> str:
-        return "infeasible" if not self.feasible else self.result.status
+        """The allocator's status; ``infeasible`` when the plan is not, except that a solver
+        stopped by its time limit before it held a feasible plan reports ``time_limit``
+        (the mission itself may well be feasible)."""
+        if self.feasible:
+            return self.result.status
+        return "time_limit" if self.timed_out_without_plan else "infeasible"
+
+    @property
+    def timed_out_without_plan(self) -> bool:
+        short = self.problem.shortfall()
+        return (self.result.status == "time_limit" and not self.failed
+                and not short["short_types"] and not short["unservable_targets"])
 
     @property
     def violations(self) -> list[str]:
@@ -214,10 +225,21 @@ class MissionPlan:
             "scenario": scenario_to_dict(self.scenario),
         })
         if not self.feasible:
-            doc["reason"] = _infeasibility_reason(problem, est, failures)
+            doc["reason"] = self.reason
         if self.following is not None:
             doc["following"] = self.following
         return doc
+
+    @property
+    def reason(self) -> str:
+        """Why the mission is not feasible ("" when it is)."""
+        if self.feasible:
+            return ""
+        why = _infeasibility_reason(self.problem, self.estimated, list(self.failed.values()))
+        if self.timed_out_without_plan:
+            return (f"allocator {self.result.solver} stopped at its time limit without a "
+                    f"feasible plan ({self.result.message or 'no incumbent'}): {why}")
+        return why
 
     def write_json(self, path: str | os.PathLike[str]) -> None:
         write_atomic(path, json.dumps(_finite(self.to_json()), indent=1) + "\n")
@@ -570,8 +592,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
                     f"{'not synchronised' if not p.synchronised else 'infeasible'} "
                     f"(spread {p.spread * 1000:.1f} ms) {p.message}".strip())
     if not mission.feasible:
-        mission.warnings.append("infeasible: " + _infeasibility_reason(
-            problem, estimated, list(mission.failed.values())))
+        mission.warnings.append(f"{mission.status}: {mission.reason}")
     if result.status == "time_limit":
         mission.warnings.append("allocator stopped at its time limit: plan not proven optimal")
 
