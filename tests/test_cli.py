@@ -106,7 +106,13 @@ def test_validate_ok_and_shortage_warning(tmp_path: Path,
     path = _write(tmp_path, True, "BIG", "[0, 4]")
     assert main(["validate", str(path)]) == EXIT_OK  # valid file, infeasible mission
     out = capsys.readouterr().out
-    assert "SHORT" in out and "warning" in out
+    assert "SHORT" in out and "the mission is infeasible (serve_all = true)" in out
+    # Without serve_all the shortage only leaves targets unserved (it said "infeasible").
+    path = _write(tmp_path, False, "BIG", "[0, 4]")
+    assert main(["validate", str(path)]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert "SHORT" in out and "some targets will stay unserved" in out
+    assert "infeasible" not in out
 
 
 def test_version_and_versions(capsys: pytest.CaptureFixture[str]) -> None:

@@ -45,8 +45,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         flag = "  SHORT" if h < n else ""
         print(f"  {k:>13}   {h:>7}   {n:>8}{flag}")
     if (have < need).any():
-        print("  warning: total resources fall short of the total requirement; with serve_all "
-              "= true the mission is infeasible")
+        consequence = ("the mission is infeasible (serve_all = true)"
+                       if scenario.params.serve_all else
+                       "some targets will stay unserved (serve_all = false)")
+        print(f"  warning: total resources fall short of the total requirement: {consequence}")
     return EXIT_OK
 
 
