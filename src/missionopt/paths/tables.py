@@ -35,8 +35,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..allocation.problem import LegTable
 from ..geometry import NoPathError, World
+from ..legs import LegTable
 from . import get_estimator
 from .base import Estimator, LegEstimate, LegQuery
 
