@@ -157,6 +157,18 @@ def test_clear_corridor_pointing_at_the_goal_is_the_straight_segment(world):
     _assert_flyable_and_clear(est.path, world, start, math.pi / 2, goal)
 
 
+
+def test_goal_at_the_start_is_a_flyable_loop(world):
+    """A zero-length chord has no bearing: the answer is a loop back to the start pose's
+    position that respects the turning radius (as ph-pso answers), not a crash."""
+    start = (1500.0, 100.0)
+    est = get_estimator("ph-ipopt").estimate_many(
+        [LegQuery(start, math.pi / 2, start, R_MIN)], world, seed=0)[0]
+    assert est.status == "optimal" and est.feasible
+    assert est.length > 2.0 * math.pi * R_MIN
+    _assert_flyable_and_clear(est.path, world, start, math.pi / 2, start)
+
+
 PAPER_5_2 = Path(__file__).resolve().parents[1] / "models" / "paper_5_2.toml"
 
 

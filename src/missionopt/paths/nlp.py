@@ -434,9 +434,10 @@ def _straight_leg(query: LegQuery, spec: LegSpec, world: World) -> _LegResult | 
     """The straight segment when the corridor is clear and the start heading points at the
     goal (free arrival or the chord inside the sector): L = L_vis and E = 0, the least cost
     Eq. 25 admits, so no NLP is needed. None otherwise."""
-    if len(spec.waypoints):
-        return None
     chord = np.subtract(query.goal, query.start)
+    # A goal at the start has no bearing: like ph-pso, the NLP then flies the shortest loop.
+    if len(spec.waypoints) or not np.any(chord):
+        return None
     bearing = math.atan2(chord[1], chord[0])
     if abs(float(_wrap(query.start_heading - bearing))) > 1e-12:
         return None
