@@ -172,6 +172,42 @@ def test_a_coalition_no_planner_can_fly_is_an_infeasible_mission_with_its_json(
     assert not any("time limit" in w for w in doc["warnings"])
 
 
+WALL_START = """
+name = "wall-start"
+[params]
+serve_all = true
+[region]
+bounds = [0.0, 0.0, 1000.0, 1000.0]
+[[uavs]]
+id = "U1"
+position = [0.0, 500.0]
+heading = 3.14159
+resources = [1]
+[[targets]]
+id = "T1"
+position = [1000.0, 500.0]
+requirement = [1]
+value = 10.0
+"""
+
+
+def test_paths_that_break_the_region_or_curvature_make_the_mission_infeasible(
+        tmp_path: Path) -> None:
+    # A UAV on the west wall heading west cannot turn inside the region. Was exit 0 with
+    # planned.feasible true and only a warning; the unflyable paths stay in the file.
+    path = tmp_path / "wall.toml"
+    path.write_text(WALL_START)
+    out = tmp_path / "r.json"
+    code = main(["solve", str(path), "--estimator", "straight", "--planner", "cpso",
+                 "--json", str(out)])
+    assert code == 3
+    doc = json.loads(out.read_text())
+    assert doc["feasible"] is False and doc["status"] == "infeasible"
+    assert doc["planned"]["feasible"] is False and doc["planned"]["unplanned"] == []
+    assert "not flyable" in doc["reason"]
+    assert list(doc["paths"]) == ["U1"]
+
+
 def test_a_solver_stopped_before_any_plan_reports_time_limit_not_infeasible(
         tmp_path: Path) -> None:
     # Was status "infeasible" with only "not served" reasons, as if the mission could not be

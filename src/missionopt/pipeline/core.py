@@ -361,8 +361,10 @@ class _CoalitionPlanning:
         self.next_rows: dict[tuple[int, int | None], np.ndarray] = {}
 
     def plan_target(self, j: int, coalition: tuple[int, ...], budget: float | None) -> Any:
-        """The coalition's plan, or None (recorded in ``failed``) when no planner flies it;
-        the members then stand at the target, heading along their approach."""
+        """The coalition's plan, or None (recorded in ``failed``) when no planner finds paths
+        for all members; the members then stand at the target, heading along their approach.
+        Paths that break the curvature bound or the clearance are kept (for inspection) but
+        recorded in ``failed`` too: such a mission cannot be flown."""
         from ..geometry import NoPathError
         from ..paths import MemberState, get_planner, spawn_seeds
 
@@ -377,6 +379,7 @@ class _CoalitionPlanning:
         planners = [self.planner]
         if self.planner.name != "cpso":  # the paper's planner backs up any other
             planners.append(get_planner("cpso"))
+        unflyable = None  # the first plan whose paths exist but break curvature or clearance
         for planner in planners:
             try:
                 plan = planner.plan(j, target.position, members, self.world,
@@ -386,20 +389,28 @@ class _CoalitionPlanning:
                 missing, message = [i for i in coalition if i not in plan.paths], plan.message
             except NoPathError as exc:  # a planner that raises instead of reporting
                 missing, message = list(coalition), str(exc)
-            if not missing:
+            if not missing and plan.feasible:
                 break
-            self.notes.append(f"{target.id}: {planner.name} found no flyable path for "
-                              + ", ".join(self.scenario.uavs[i].id for i in missing)
-                              + (f" ({message})" if message else ""))
+            if missing:
+                self.notes.append(f"{target.id}: {planner.name} found no flyable path for "
+                                  + ", ".join(self.scenario.uavs[i].id for i in missing)
+                                  + (f" ({message})" if message else ""))
+            else:
+                unflyable = unflyable or plan
+                self.notes.append(f"{target.id}: {planner.name}'s paths are not flyable"
+                                  + (f" ({message})" if message else ""))
         else:
-            self.elapsed += time.perf_counter() - tic
             self.failed[j] = "; ".join(self.notes[-len(planners):])
-            for i in coalition:
-                (x, y), heading = self.pose[i]
-                dx, dy = target.position[0] - x, target.position[1] - y
-                self.pose[i] = (target.position, math.atan2(dy, dx) if dx or dy else heading)
-            return None
-        if planner is not self.planner:
+            if unflyable is None:
+                self.elapsed += time.perf_counter() - tic
+                for i in coalition:
+                    (x, y), heading = self.pose[i]
+                    dx, dy = target.position[0] - x, target.position[1] - y
+                    self.pose[i] = (target.position, math.atan2(dy, dx) if dx or dy else heading)
+                return None
+            # Keep the unflyable paths in the result (to be inspected); the mission fails.
+            plan = unflyable
+        if j not in self.failed and planner is not self.planner:
             self.notes.append(f"{target.id}: planned by {planner.name} instead")
         self.elapsed += time.perf_counter() - tic
         self.plans[j] = plan
@@ -586,7 +597,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
         mission.planned = evaluate(planned_problem(problem, allocation, planning.plans),
                                    allocation)
         for j, p in sorted(planning.plans.items()):
-            if not p.synchronised or not p.feasible:
+            if j not in mission.failed and (not p.synchronised or not p.feasible):
                 mission.warnings.append(
                     f"{problem.target_ids[j]}: coalition paths "
                     f"{'not synchronised' if not p.synchronised else 'infeasible'} "
