@@ -214,6 +214,24 @@ def test_range_size_and_empty_requirement() -> None:
     assert capped.status == "infeasible" and 0 in capped.allocation.unserved
 
 
+
+@pytest.mark.parametrize("solver", ["negotiation", "welfare"])
+def test_a_target_needing_nothing_is_served_after_resources_run_out(solver: str) -> None:
+    # U1 spends its one unit on T2 first (nearer); T1 needs nothing and must still be served.
+    # Was left unserved ("no UAV has resources left"), an infeasible mission with serve_all.
+    problem = planar_problem([[0, 0]], [[500, 500], [600, 300]], [[1]], [[0], [1]], [10, 10])
+    result = allocate(problem, solver, seed=0)
+    assert result.allocation.unserved == ()
+    assert set(result.allocation.coalitions) == {0, 1}
+    assert evaluate(problem, result.allocation).feasible
+    # Nobody left with resources and a target that needs some: dropped, with the reason.
+    short = planar_problem([[0, 0]], [[500, 500], [600, 300], [900, 900]], [[1]],
+                           [[0], [1], [1]], [10, 10, 10])
+    dropped = allocate(short, solver, seed=0)
+    assert len(dropped.allocation.unserved) == 1 and dropped.allocation.unserved[0] in (1, 2)
+    assert 0 in dropped.allocation.coalitions and dropped.status == "infeasible"
+
+
 def test_large_instance_completes() -> None:
     problem = random_problem(np.random.default_rng(7), 30, 100, 3, scale=12)
     result = allocate(problem, "negotiation")

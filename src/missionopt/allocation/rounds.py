@@ -108,7 +108,10 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         if time_limit is not None and time.perf_counter() - started > time_limit:
             stopped = True
             break
-        active = [i for i in range(n) if remaining[i].any()]
+        # A UAV with nothing left can still serve targets that require nothing.
+        free = [j for j in open_targets if not problem.requirement[j].any()]
+        choices = {i: open_targets if remaining[i].any() else free for i in range(n)}
+        active = [i for i in range(n) if choices[i]]
         if not active:
             for j in open_targets:
                 dropped[tid[j]] = "no UAV has resources left"
@@ -120,7 +123,16 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         excluded: list[str] = []
         formed: FormedCoalition | None = None
         while open_targets:
-            pre = {i: open_targets[int(np.argmax(reward[i, open_targets]))] for i in active}
+            active = [i for i in active if any(j in open_targets for j in choices[i])]
+            if not active:  # only targets that need resources are left, and nobody has any
+                for j in open_targets:
+                    dropped[tid[j]] = "no UAV has resources left"
+                open_targets.clear()
+                break
+            pre = {}
+            for i in active:
+                options = [j for j in choices[i] if j in open_targets]
+                pre[i] = options[int(np.argmax(reward[i, options]))]
             manager = max(active, key=lambda i: (reward[i, pre[i]], -i))  # Eq. 17
             target = pre[manager]
             need = problem.requirement[target] > 0
