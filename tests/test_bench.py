@@ -228,3 +228,22 @@ def test_dask_local_cluster_gives_the_same_rows(tiny, tmp_path):
     assert _timeless(result.rows) == _timeless(report.rows)
     assert len((tmp_path / "dask" / "results.jsonl").read_text().splitlines()) == len(
         report.rows)
+
+
+def test_an_unreachable_scheduler_leaves_the_results_log_alone(tiny, tmp_path, monkeypatch):
+    # The log was emptied before the scheduler was tried: a typo in --scheduler lost it.
+    from missionopt.bench import runner
+
+    folder, _, _ = tiny
+    out = tmp_path / "kept"
+    run_bench(_options(folder, out))
+    before = (out / "results.jsonl").read_text()
+    assert before
+
+    def unreachable(address):
+        raise ValueError(f"cannot reach the Dask scheduler at {address}")
+
+    monkeypatch.setattr(runner, "dask_client", unreachable)
+    with pytest.raises(ValueError, match="cannot reach"):
+        run_bench(_options(folder, out, scheduler="tcp://127.0.0.1:9"))
+    assert (out / "results.jsonl").read_text() == before

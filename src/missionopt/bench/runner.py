@@ -332,19 +332,25 @@ def _process_pool(specs: Sequence[RunSpec], jobs: int) -> Iterator[dict[str, Any
                 pending.append(spec)
 
 
-def _dask(specs: Sequence[RunSpec], address: str) -> Iterator[dict[str, Any]]:
-    """The same runs on a Dask distributed cluster. The scheduler reruns a task whose worker
-    was lost; a task that keeps killing workers comes back as an error row."""
+def dask_client(address: str) -> Any:
+    """A client of the Dask scheduler at ``address``; ValueError when it cannot be reached."""
     try:
-        from distributed import Client, as_completed
+        from distributed import Client
     except ImportError:
         raise ValueError("--scheduler needs dask distributed (pip install 'missionopt[dist]')"
                          ) from None
     try:
-        client = Client(address, timeout=30)
+        return Client(address, timeout=30)
     except (OSError, TimeoutError) as exc:
         raise ValueError(f"cannot reach the Dask scheduler at {address}: {_one_line(exc)}"
                          ) from None
+
+
+def _dask(specs: Sequence[RunSpec], client: Any) -> Iterator[dict[str, Any]]:
+    """The same runs on a Dask distributed cluster. The scheduler reruns a task whose worker
+    was lost; a task that keeps killing workers comes back as an error row."""
+    from distributed import as_completed
+
     with client:
         keys = [f"missionopt-bench-{_word(json.dumps(s.key))}-{i}" for i, s in enumerate(specs)]
         futures = client.map(execute, list(specs), key=keys, retries=_POOL_RETRIES)
@@ -360,8 +366,10 @@ def _dask(specs: Sequence[RunSpec], address: str) -> Iterator[dict[str, Any]]:
             client.cancel(futures)
 
 
-def execute_all(specs: Sequence[RunSpec], options: BenchOptions) -> Iterator[dict[str, Any]]:
-    """Rows of ``specs`` in completion order, on the executor the options ask for."""
+def execute_all(specs: Sequence[RunSpec], options: BenchOptions,
+                client: Any = None) -> Iterator[dict[str, Any]]:
+    """Rows of ``specs`` in completion order, on the executor the options ask for (with a
+    ``--scheduler``, through ``client`` when given, else a new one)."""
     skipped = [s for s in specs if s.skip is not None]
     runs = [s for s in specs if s.skip is None]
     for spec in skipped:
@@ -369,7 +377,7 @@ def execute_all(specs: Sequence[RunSpec], options: BenchOptions) -> Iterator[dic
     if not runs:
         return
     if options.scheduler is not None:
-        yield from _dask(runs, options.scheduler)
+        yield from _dask(runs, client if client is not None else dask_client(options.scheduler))
     elif options.jobs > 1:
         yield from _process_pool(runs, options.jobs)
     else:
@@ -416,13 +424,20 @@ def run_bench(options: BenchOptions,
     except OSError as exc:
         raise ValueError(f"{out}: cannot create the output folder ({exc.strerror}) "
                          "(--out)") from None
-    log = ResultLog(out / RESULTS_LOG, options.resume)
+    # Reach the cluster before the log is touched: a bad address must not empty it.
+    client = dask_client(options.scheduler) if options.scheduler is not None else None
+    try:
+        log = ResultLog(out / RESULTS_LOG, options.resume)
+    except BaseException:
+        if client is not None:
+            client.close()
+        raise
     todo = [s for s in specs if s.key not in log]
     started = time.perf_counter()
     errors = 0
     bar = _progress(len(specs), len(specs) - len(todo), options.progress)
     try:
-        for row in execute_all(todo, options):
+        for row in execute_all(todo, options, client):
             if log.append(row):
                 errors += row["status"] == "error"
                 bar.set_postfix(errors=errors, refresh=False)
@@ -432,6 +447,8 @@ def run_bench(options: BenchOptions,
     finally:
         bar.close()
         log.close()
+        if client is not None:
+            client.close()
     # Everything in the log: a resumed sweep with another estimator or solver list adds to it.
     return finalize(list(log.rows.values()), suites, options, out, ran=len(todo),
                     elapsed=time.perf_counter() - started)
