@@ -235,3 +235,27 @@ def test_a_solver_stopped_before_any_plan_reports_time_limit_not_infeasible(
                                                       allocator="test-no-incumbent"))
     assert mission.status == "infeasible"
     assert "total resources short" in mission.to_json()["reason"]
+
+
+def test_round_plans_are_reused_and_match_planning_afresh(monkeypatch) -> None:
+    """The negotiation's rounds plan every coalition; the pipeline takes those plans instead of
+    planning again, and they equal what planning the same allocation afresh gives."""
+    from missionopt.allocation import AllocatorResult
+    from missionopt.allocation.problem import ALLOCATORS
+
+    def replay(problem, *, seed=None, time_limit=None, feedback=None, allocation=None):
+        return AllocatorResult(allocation, "feasible", "test-replay", seed=seed)
+
+    monkeypatch.setitem(ALLOCATORS, "test-replay", replay)
+
+    scenario = load_scenario(MODELS / "paper_5_2.toml")
+    rounds = plan(scenario, SolveOptions(estimator="straight", planner="cpso", seed=3))
+    assert rounds.coalition_plans
+    assert sorted(rounds.reused) == sorted(rounds.allocation.coalitions)
+    afresh = plan(scenario, SolveOptions(estimator="straight", planner="cpso", seed=3,
+                                         allocator="test-replay",
+                                         allocator_options={"allocation": rounds.allocation}))
+    assert afresh.reused == [] and afresh.allocation == rounds.allocation
+    assert set(afresh.coalition_plans) == set(rounds.coalition_plans)
+    for j, p in rounds.coalition_plans.items():
+        assert p.leg_lengths == afresh.coalition_plans[j].leg_lengths

@@ -127,6 +127,7 @@ class MissionPlan:
     tracks: dict[str, Any] | None = None
     following: dict[str, Any] | None = None
     unplanned: list[int] = field(default_factory=list)
+    reused: list[int] = field(default_factory=list)  # coalitions planned during the rounds
     # Targets whose coalition no planner could fly, with why: the mission is then infeasible.
     failed: dict[int, str] = field(default_factory=dict)
 
@@ -213,6 +214,7 @@ class MissionPlan:
                            for j, p in sorted(self.coalition_plans.items())},
                 "synchronised": all(p.synchronised for p in self.coalition_plans.values()),
                 "unplanned": [problem.target_ids[j] for j in self.unplanned],
+                "reused": [problem.target_ids[j] for j in self.reused],
             },
             "planned_utility": (None if self.planned is None or failures
                                 else self.planned.utility),
@@ -339,18 +341,21 @@ class _CoalitionPlanning:
     """Plans coalitions in flight order, keeping each UAV's pose and planned length."""
 
     def __init__(self, scenario: Scenario, planner_name: str, seed: int | None,
-                 clock: _Clock) -> None:
+                 clock: _Clock, world: Any = None) -> None:
         from ..geometry import World
         from ..paths import get_planner
 
         self.scenario = scenario
-        self.world = World.from_scenario(scenario)
+        self.world = World.from_scenario(scenario) if world is None else world
         self.planner = get_planner(planner_name)
         self.seed = seed
         self.clock = clock
         self.pose = {i: (u.position, u.heading) for i, u in enumerate(scenario.uavs)}
         self.length_before = dict.fromkeys(range(len(scenario.uavs)), 0.0)
         self.plans: dict[int, Any] = {}
+        # Each planned target's members' (pose, length flown) when it was planned.
+        self.inputs: dict[int, dict[int, Any]] = {}
+        self.reused: list[int] = []
         self.elapsed = 0.0
         self.out_of_time = False
         self.notes: list[str] = []
@@ -375,6 +380,7 @@ class _CoalitionPlanning:
                                min_turn_radius=self.scenario.uavs[i].min_turn_radius)
                    for i in coalition]
         seed = None if self.seed is None else spawn_seeds(self.seed + 7919 * j, 1)[0]
+        self.inputs[j] = self._state(coalition)
         tic = time.perf_counter()
         planners = [self.planner]
         if self.planner.name != "cpso":  # the paper's planner backs up any other
@@ -403,21 +409,54 @@ class _CoalitionPlanning:
             self.failed[j] = "; ".join(self.notes[-len(planners):])
             if unflyable is None:
                 self.elapsed += time.perf_counter() - tic
-                for i in coalition:
-                    (x, y), heading = self.pose[i]
-                    dx, dy = target.position[0] - x, target.position[1] - y
-                    self.pose[i] = (target.position, math.atan2(dy, dx) if dx or dy else heading)
+                self._stand_at(j, coalition)
                 return None
             # Keep the unflyable paths in the result (to be inspected); the mission fails.
             plan = unflyable
         if j not in self.failed and planner is not self.planner:
             self.notes.append(f"{target.id}: planned by {planner.name} instead")
         self.elapsed += time.perf_counter() - tic
+        self._adopt(j, coalition, plan)
+        return plan
+
+    def _state(self, coalition: tuple[int, ...]) -> dict[int, Any]:
+        return {i: (self.pose[i], self.length_before[i]) for i in coalition}
+
+    def _stand_at(self, j: int, coalition: tuple[int, ...]) -> None:
+        """Members of a coalition nobody could fly stand at the target, heading along their
+        approach."""
+        target = self.scenario.targets[j].position
+        for i in coalition:
+            (x, y), heading = self.pose[i]
+            dx, dy = target[0] - x, target[1] - y
+            self.pose[i] = (target, math.atan2(dy, dx) if dx or dy else heading)
+
+    def _adopt(self, j: int, coalition: tuple[int, ...], plan: Any) -> None:
         self.plans[j] = plan
         for i in coalition:
             self.length_before[i] += float(plan.leg_lengths[i])
-            self.pose[i] = (target.position, float(plan.arrival_headings[i]))
-        return plan
+            self.pose[i] = (self.scenario.targets[j].position, float(plan.arrival_headings[i]))
+
+    def reuse(self, earlier: _CoalitionPlanning, j: int, coalition: tuple[int, ...]) -> bool:
+        """Take ``earlier``'s plan (or failure) of target ``j`` when it was made for the same
+        members starting from the same poses and lengths flown as now: it is then exactly what
+        planning again would give. False otherwise."""
+        plan = earlier.plans.get(j)
+        state = self._state(coalition)
+        if earlier.inputs.get(j) != state or (plan is not None
+                                              and set(plan.paths) != set(coalition)):
+            return False
+        if plan is None and j not in earlier.failed:
+            return False
+        self.inputs[j] = state
+        if j in earlier.failed:
+            self.failed[j] = earlier.failed[j]
+        if plan is None:
+            self._stand_at(j, coalition)
+        else:
+            self._adopt(j, coalition, plan)
+        self.reused.append(j)
+        return True
 
     def advance_unplanned(self, coalition: tuple[int, ...], legs: Mapping[int, float]
                           ) -> dict[int, float]:
@@ -565,25 +604,25 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
 
     if planning is not None:
         order = flight_order(allocation, estimated.arrival_times)
-        # Round planning happened inside the allocator; plan whatever it did not.
-        planned_inside = {j for j, p in planning.plans.items()
-                          if set(p.paths) == set(allocation.coalitions.get(j, ()))}
-        if planned_inside != set(planning.plans):
-            planning = _CoalitionPlanning(scenario, options.planner, seeds[2], clock)
-            planned_inside = set()
+        # Plan in flight order; a coalition the allocator's rounds already planned from the
+        # same member states is taken as it is, so only coalitions that changed are replanned.
+        rounds = planning
+        planning = _CoalitionPlanning(scenario, options.planner, seeds[2], clock, rounds.world)
+        planning.notes, planning.elapsed = list(rounds.notes), rounds.elapsed
         for n, j in enumerate(order):
-            if j in planned_inside or j in planning.failed or planning.out_of_time:
+            coalition = allocation.coalitions[j]
+            if planning.out_of_time or planning.reuse(rounds, j, coalition):
                 continue
             budget = clock.remaining(0.9 / max(len(order) - n, 1))
             if budget is not None and budget <= 0.05:
                 planning.out_of_time = True  # later legs start from this one's pose
                 continue
-            coalition = allocation.coalitions[j]
             if planning.plan_target(j, coalition, budget) is None:
                 planning.advance_unplanned(coalition, {
                     i: problem.travel_time(i, _previous(allocation.sequences[i], j), j)
                     * float(problem.speed[i]) for i in coalition})
         mission.unplanned = [j for j in order if j not in planning.plans]
+        mission.reused = list(planning.reused)
         mission.failed = dict(planning.failed)
         timed_out = [j for j in mission.unplanned if j not in planning.failed]
         if timed_out:
