@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shlex
 import tomllib
 from pathlib import Path
@@ -138,3 +139,22 @@ def test_small_suite_shape():
     sizes = {i.n_targets for i in suites["paper-mc"].instances}
     assert sizes == {10, 15, 20, 25, 30}
     assert all(i.n_uavs == 6 for i in suites["paper-mc"].instances)
+
+
+def test_uavs_near_a_wall_do_not_head_out_of_the_region():
+    # A UAV 35 m from the south wall heading south cannot turn back inside at R_min = 50 m:
+    # every planner then (rightly) reports the mission infeasible.
+    near = 60.0
+    seen = 0
+    for k in range(60):
+        rng = np.random.default_rng(np.random.SeedSequence(5, spawn_key=(k,)))
+        scenario = generate_scenario(rng, uavs=6, targets=2, obstacles=0)
+        (xmin, ymin, xmax, ymax) = scenario.region
+        for u in scenario.uavs:
+            (x, y), dx, dy = u.position, math.cos(u.heading), math.sin(u.heading)
+            walls = [(x - xmin, -dx), (xmax - x, dx), (y - ymin, -dy), (ymax - y, dy)]
+            for distance, towards in walls:
+                if distance < near:
+                    seen += 1
+                    assert towards <= 1e-3, (u.id, u.position, u.heading)
+    assert seen >= 5

@@ -8,7 +8,9 @@ Shared layout (both distributions): a square region of ``REGION_SIDE`` metres; `
 random circles and rotated rectangles, kept ``OBSTACLE_GAP`` apart from each other and from the
 region's border (so the free space is connected and every target is reachable); UAV and target
 positions uniform in the region, at least ``POINT_CLEARANCE`` from every obstacle and
-``POINT_SEPARATION`` from each other (rejection sampling); headings uniform; target values
+``POINT_SEPARATION`` from each other (rejection sampling); headings uniform, except that a UAV
+closer than ``POINT_CLEARANCE`` to a region wall and heading towards it is turned away from it
+(reflected: it could not turn back inside); target values
 uniform in [50, 100]; parameters as in the paper's Table 3.
 """
 
@@ -107,6 +109,20 @@ def _points(rng: np.random.Generator, count: int, region: tuple[float, float, fl
     return points
 
 
+def _away_from_walls(xy: np.ndarray, headings: np.ndarray,
+                     region: tuple[float, float, float, float]) -> np.ndarray:
+    """Headings of UAVs closer than ``POINT_CLEARANCE`` to a region wall, reflected off that
+    wall when they point towards it: a UAV heading out of the region that close cannot turn
+    back inside at its minimum turning radius."""
+    dx, dy = np.cos(headings), np.sin(headings)
+    near = POINT_CLEARANCE
+    dx = np.where(((xy[:, 0] - region[0] < near) & (dx < 0))
+                  | ((region[2] - xy[:, 0] < near) & (dx > 0)), -dx, dx)
+    dy = np.where(((xy[:, 1] - region[1] < near) & (dy < 0))
+                  | ((region[3] - xy[:, 1] < near) & (dy > 0)), -dy, dy)
+    return np.arctan2(dy, dx)
+
+
 def paper_mc_resources(rng: np.random.Generator, uavs: int, targets: int
                        ) -> tuple[np.ndarray, np.ndarray]:
     """The paper's Section 5.2 draw, conditioned on total resources covering the total
@@ -156,7 +172,8 @@ def generate_scenario(rng: np.random.Generator, *, uavs: int, targets: int, obst
     carry, need = (coalition_resources if coalitions else paper_mc_resources)(rng, uavs, targets)
     placed = _obstacles(rng, obstacles, region)
     xy = _points(rng, uavs + targets, region, placed)
-    headings = np.round(rng.uniform(-math.pi, math.pi, uavs), 4)
+    headings = np.round(_away_from_walls(xy[:uavs], rng.uniform(-math.pi, math.pi, uavs),
+                                         region), 4)
     values = np.round(rng.uniform(*VALUE_RANGE, targets), 1)
     distribution = DISTRIBUTIONS[1] if coalitions else DISTRIBUTIONS[0]
     return Scenario(
