@@ -259,3 +259,21 @@ def test_round_plans_are_reused_and_match_planning_afresh(monkeypatch) -> None:
     assert set(afresh.coalition_plans) == set(rounds.coalition_plans)
     for j, p in rounds.coalition_plans.items():
         assert p.leg_lengths == afresh.coalition_plans[j].leg_lengths
+
+
+def test_a_target_near_a_wall_is_reached_with_a_heading_that_can_turn_inside() -> None:
+    """T4 of this generated instance lies 24.6 m from the south wall. The planner used to
+    arrive there heading south-east, from where no flyable leg to T2 exists inside the region
+    (T2 came out 43 s unsynchronised); arrivals near a wall now keep to its escape sector."""
+    import math
+
+    from missionopt.bench import generate_scenario
+
+    rng = np.random.default_rng(np.random.SeedSequence(21, spawn_key=(2,)))
+    scenario = generate_scenario(rng, uavs=5, targets=4, obstacles=4, coalitions=True)
+    assert scenario.targets[3].position[1] < 25.0
+    mission = plan(scenario, SolveOptions(estimator="straight", planner="cpso", seed=0))
+    assert mission.feasible
+    assert all(p.synchronised and p.feasible for p in mission.coalition_plans.values())
+    for heading in mission.coalition_plans[3].arrival_headings.values():
+        assert math.sin(heading) >= -1e-9

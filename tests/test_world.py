@@ -296,3 +296,15 @@ def test_keep_outs_for_circles_are_exact():
     np.testing.assert_allclose(circle.center, [0.0, 0.0])
     assert circle.radius == 2.5
     np.testing.assert_allclose(circle.separation(np.array([[5.0, 0.0]])), [2.5])
+
+
+def test_escape_sector_points_along_or_away_from_near_walls():
+    world = World([], region=(0.0, 0.0, 1000.0, 1000.0))
+    assert world.escape_sector((500.0, 500.0), 50.0) is None
+    lo, hi = world.escape_sector((500.0, 20.0), 50.0)  # south wall: east, north or west
+    assert (lo, hi) == pytest.approx((0.0, math.pi))
+    lo, hi = world.escape_sector((980.0, 990.0), 50.0)  # north-east corner: south-west quarter
+    assert (lo, hi) == pytest.approx((-math.pi, -math.pi / 2))
+    narrow = World([], region=(0.0, 0.0, 60.0, 1000.0))
+    assert narrow.escape_sector((30.0, 500.0), 50.0) is None  # facing walls: nothing helps
+    assert World([]).escape_sector((0.0, 0.0), 50.0) is None

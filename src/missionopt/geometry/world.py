@@ -218,6 +218,28 @@ class World:
         p, q = _as_points(a), _as_points(b)
         return not bool(self._segments_blocked(p, q)[0])
 
+    def escape_sector(self, point: Sequence[float],
+                      min_turn_radius: float) -> tuple[float, float] | None:
+        """Arrival headings at ``point`` from which a UAV can still turn inside the region,
+        as a sector (lo, hi): where a region wall is closer than 2 R_min, the headings along or
+        away from it (half the circle; a quarter in a corner). None when no wall is that close,
+        or when two facing walls are (no heading helps there)."""
+        if self.region is None:
+            return None
+        x, y = float(point[0]), float(point[1])
+        xmin, ymin, xmax, ymax = self.region
+        reach = 2.0 * min_turn_radius
+        normals = [n for d, n in ((x - xmin, (1.0, 0.0)), (xmax - x, (-1.0, 0.0)),
+                                  (y - ymin, (0.0, 1.0)), (ymax - y, (0.0, -1.0))) if d < reach]
+        if not normals or len(normals) > 2:
+            return None
+        total = np.sum(normals, axis=0)
+        if not total.any():
+            return None
+        mid = math.atan2(total[1], total[0])
+        half = math.pi / 2.0 if len(normals) == 1 else math.pi / 4.0
+        return (mid - half, mid + half)
+
     def visible(self, a: Sequence[float], b: Sequence[float]) -> bool:
         """Both ends free (inside the region, if any) and the segment between them clear."""
         ends = np.vstack([_as_points(a), _as_points(b)])

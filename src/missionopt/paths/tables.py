@@ -41,7 +41,7 @@ from . import get_estimator
 from .base import Estimator, LegEstimate, LegQuery
 
 if TYPE_CHECKING:
-    from ..scenario import Scenario
+    from ..scenario import Scenario, Target
 
 CacheKey = tuple[str, LegQuery, int]
 LegCache = MutableMapping[CacheKey, LegEstimate]
@@ -144,12 +144,21 @@ def _sector_heading(bearing: float, sector: tuple[float, float] | None) -> float
     return hi if to_hi < to_lo else lo
 
 
+def arrival_sector(target: Target, world: World, radius: float) -> tuple[float, float] | None:
+    """The headings a UAV may arrive at ``target`` with: its entry sector, or else, near a
+    region wall, the headings from which it can still turn inside the region
+    (``World.escape_sector``); None when any heading will do."""
+    if target.entry_sector is not None:
+        return target.entry_sector
+    return world.escape_sector(target.position, radius)
+
+
 def target_leg_query(scenario: Scenario, a: int, b: int, heading: float,
-                     radius: float) -> LegQuery:
+                     radius: float, world: World) -> LegQuery:
     """The leg from target ``a``, leaving with ``heading``, to target ``b``."""
     ta, tb = scenario.targets[a], scenario.targets[b]
-    return LegQuery(tuple(ta.position), heading, tuple(tb.position), radius, tb.entry_sector,
-                    scenario.params.smooth_weight)
+    return LegQuery(tuple(ta.position), heading, tuple(tb.position), radius,
+                    arrival_sector(tb, world, radius), scenario.params.smooth_weight)
 
 
 def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None = None,
@@ -167,7 +176,8 @@ def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None =
     for i, u in enumerate(uavs):
         for j, t in enumerate(targets):
             queries.append(LegQuery(tuple(u.position), u.heading, tuple(t.position),
-                                    u.min_turn_radius, t.entry_sector, w))
+                                    u.min_turn_radius,
+                                    arrival_sector(t, world, u.min_turn_radius), w))
             keys.append([("start", i, j)])
     radii = sorted({u.min_turn_radius for u in uavs})
     for radius in radii:
@@ -181,8 +191,9 @@ def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None =
                 except NoPathError as error:
                     raise NoPathError(f"targets {ta.id} and {tb.id}: {error}") from None
                 d = line[1] - line[0]
-                heading = _sector_heading(math.atan2(d[1], d[0]), ta.entry_sector)
-                queries.append(target_leg_query(scenario, a, b, heading, radius))
+                heading = _sector_heading(math.atan2(d[1], d[0]),
+                                          arrival_sector(ta, world, radius))
+                queries.append(target_leg_query(scenario, a, b, heading, radius, world))
                 keys.append([("leg", i, a, b) for i in owners])
     answers = estimate_legs(queries, est, world, seed, cache, jobs)
     start_leg = np.zeros((n, m))

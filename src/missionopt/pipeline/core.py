@@ -329,7 +329,8 @@ def _reestimator(scenario: Scenario, estimator: str, seed: int | None, world: An
     def reestimate(i: int, j: int, heading: float, targets: list[int],
                    fallback: np.ndarray) -> np.ndarray:
         radius = scenario.uavs[i].min_turn_radius
-        queries = [target_leg_query(scenario, j, k, float(heading), radius) for k in targets]
+        queries = [target_leg_query(scenario, j, k, float(heading), radius, world)
+                   for k in targets]
         answers = estimate_queries(queries, est, world, seed, cache)
         return np.array([a.length if a.feasible and math.isfinite(a.length) else f
                          for a, f in zip(answers, fallback, strict=True)])
@@ -372,8 +373,10 @@ class _CoalitionPlanning:
         recorded in ``failed`` too: such a mission cannot be flown."""
         from ..geometry import NoPathError
         from ..paths import MemberState, get_planner, spawn_seeds
+        from ..paths.tables import arrival_sector
 
         target = self.scenario.targets[j]
+        radius = max(self.scenario.uavs[i].min_turn_radius for i in coalition)
         members = [MemberState(uav=i, position=self.pose[i][0], heading=self.pose[i][1],
                                length_before=self.length_before[i],
                                speed=self.scenario.uavs[i].speed,
@@ -389,7 +392,7 @@ class _CoalitionPlanning:
         for planner in planners:
             try:
                 plan = planner.plan(j, target.position, members, self.world,
-                                    goal_sector=target.entry_sector,
+                                    goal_sector=arrival_sector(target, self.world, radius),
                                     smooth_weight=self.scenario.params.smooth_weight,
                                     seed=seed, time_limit=budget)
                 missing, message = [i for i in coalition if i not in plan.paths], plan.message
