@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import pyomo.environ as pyo
 import pytest
@@ -19,8 +20,11 @@ KINDS = {
     "scarce-all": {"scarce": True},
     "range-detours": {"tight_range": True, "detours": True, "serve_all": False},
     "coincident": {"coincident": True, "force_coalitions": True},
+    # Three types: several knapsack covers and entry levels per target.
+    "coalitions-3types": {"n_types": 3, "force_coalitions": True},
 }
-SEEDS_PER_KIND = 30  # 7 kinds x 30 = 210 instances
+SEEDS_PER_KIND = 30  # 7 kinds x 30 + 15 = 225 instances
+SEEDS = {"coalitions-3types": 15}  # brute force is slower with three types
 SHAPES = [(2, 1), (2, 2), (3, 2), (3, 3), (4, 2), (2, 3), (4, 3), (3, 1)]
 
 
@@ -30,7 +34,7 @@ def _close(a: float, b: float) -> bool:
 
 @pytest.mark.parametrize("kind", sorted(KINDS))
 def test_milp_optimum_equals_brute_force(kind: str) -> None:
-    for seed in range(SEEDS_PER_KIND):
+    for seed in range(SEEDS.get(kind, SEEDS_PER_KIND)):
         n, m = SHAPES[seed % len(SHAPES)]
         problem = random_problem(1000 * len(kind) + seed, n, m, **KINDS[kind])
         oracle = allocate(problem, "brute")
@@ -45,6 +49,47 @@ def test_milp_optimum_equals_brute_force(kind: str) -> None:
         assert result.info["utility"] == pytest.approx(evaluation.utility, rel=1e-12, abs=1e-12)
         assert result.bound >= evaluation.utility, name
         assert result.info["gap"] <= 1e-6, name
+
+
+def _fix_plan(milp: AllocationMILP, sequences: tuple[tuple[int, ...], ...]) -> None:
+    """Fix memberships, service and every UAV's route to these sequences."""
+    model = milp.model
+    member = {(i, j) for i, seq in enumerate(sequences) for j in seq}
+    for (i, j), var in model.x.items():
+        if not var.fixed:
+            var.fix(int((i, j) in member))
+    for j, var in model.y.items():
+        if not var.fixed:
+            var.fix(int(any(j in seq for seq in sequences)))
+    for i, j in model.P:
+        seq = sequences[i]
+        model.start[i, j].fix(int(bool(seq) and seq[0] == j))
+        model.end[i, j].fix(int(bool(seq) and seq[-1] == j))
+    arcs = {(i, a, b) for i, seq in enumerate(sequences) for a, b in pairwise(seq)}
+    for key in model.A:
+        model.arc[key].fix(int(key in arcs))
+
+
+@pytest.mark.parametrize("kind", ["coalitions", "coalitions-3types", "coalitions-optional",
+                                  "range-detours"])
+def test_the_optimal_plan_satisfies_every_cut(kind: str) -> None:
+    """The brute-force optimum, fixed in the model, stays feasible under all valid
+    inequalities (entry levels, knapsack covers, reward cuts) and scores exactly."""
+    checked = 0
+    for seed in range(12):
+        n, m = [(3, 2), (3, 3), (4, 2), (4, 3)][seed % 4]
+        problem = random_problem(500 + seed, n, m, **KINDS[kind])
+        oracle = allocate(problem, "brute")
+        if oracle.status != "optimal":
+            continue
+        milp = AllocationMILP(problem, symmetry_breaking=False)
+        _fix_plan(milp, tuple(tuple(s) for s in oracle.allocation.sequences))
+        result = milp.solve(seed=0)
+        assert result.status == "optimal", (kind, seed, result.status, result.message)
+        assert _close(result.info["utility"], oracle.bound), (kind, seed)
+        assert result.bound >= oracle.bound - 1e-6 * max(1.0, abs(oracle.bound))
+        checked += 1
+    assert checked >= 6
 
 
 def test_result_reports_gap_status_nodes_and_timings() -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from itertools import pairwise
 from typing import Any
 
 import highspy
@@ -52,6 +53,8 @@ _FEASIBILITY_TOLERANCE = 1e-9
 _SHORT_LEG_TIME = 1e-3
 _MAX_SYMMETRY_TARGETS = 20
 _MIN_HIGHS_TIME = 1e-3
+# Entry-time levels per target (valid for any choice; more cut deeper but cost rows).
+_MAX_LEVELS = 40
 # Solve without Pyomo re-syncing the model (after an explicit update and a MIP start).
 _NO_UPDATES = {key: False for key in (
     "check_for_new_or_removed_constraints", "check_for_new_or_removed_vars",
@@ -165,32 +168,55 @@ class AllocationMILP:
         model.one_start = pyo.Constraint(flying, rule=lambda md, i: sum(
             md.start[i, j] for j in range(m) if cand[i, j]) <= 1)
 
-        # t_j >= the latest member's earliest possible arrival, as a staircase over the
-        # candidates' earliest times: late[j, s] = 1 when a member is at least level s late;
-        # while no member is that late, the faster candidates alone must cover j.
-        levels = self._lateness_levels()
+        # t_j >= the latest member's arrival, as a staircase over the times at which members
+        # can enter j (from the start, or along an arc from a predecessor a at t_a >= lo_a):
+        # late[j, s] = 1 when t_j has reached level s; a member entering by a move that
+        # arrives at or after that level forces it; while t_j is below the level, the members
+        # that entered by earlier moves alone must cover j (so a UAV split fractionally over
+        # several first targets covers early only as much as one first visit can).
+        entries = self._entries(into)
+        levels = self._lateness_levels(entries)
+        self._level_times = {j: [tau for _, tau in steps] for j, steps in levels.items()}
         model.L = pyo.Set(initialize=[(j, s) for j, steps in levels.items()
                                       for s in range(len(steps))], dimen=2, ordered=True)
         model.late = pyo.Var(model.L, bounds=(0.0, 1.0))
-        model.late_if_member = pyo.Constraint(
-            [(j, s, i) for j, s in model.L for i in levels[j][s][2]],
-            rule=lambda md, j, s, i: md.late[j, s] >= md.x[i, j])
+
+        def entered(md: pyo.ConcreteModel, i: int, j: int, late: bool, level: float) -> Any:
+            return sum(md.start[i, j] if a is None else md.arc[i, a, j]
+                       for a, tau in entries[i, j] if (tau >= level) == late)
+
+        late_members = [(j, s, i) for j, s in model.L for i in range(n) if cand[i, j] and any(
+            tau >= levels[j][s][1] for _, tau in entries[i, j])]
+        model.late_if_member = pyo.Constraint(late_members, rule=lambda md, j, s, i: md.late[
+            j, s] >= entered(md, i, j, True, levels[j][s][1]))
         model.arrive_latest_member = pyo.Constraint(list(levels), rule=lambda md, j: md.t[
             j] >= float(lo[j]) + sum(float(rise) * md.late[j, s]
-                                     for s, (rise, _, _) in enumerate(levels[j])))
+                                     for s, (rise, _) in enumerate(levels[j])))
         model.cover_while_early = pyo.Constraint(
             [(j, s, k) for j, s in model.L for k in range(kk) if p.requirement[j, k] > 0],
             rule=lambda md, j, s, k: sum(
-                int(min(p.resources[i, k], p.requirement[j, k])) * md.x[i, j]
-                for i in levels[j][s][1]) + int(p.requirement[j, k]) * md.late[j, s]
-            >= int(p.requirement[j, k]) * md.y[j])
+                int(min(p.resources[i, k], p.requirement[j, k]))
+                * entered(md, i, j, False, levels[j][s][1])
+                for i in range(n) if cand[i, j] and p.resources[i, k] > 0)
+            + int(p.requirement[j, k]) * md.late[j, s] >= int(p.requirement[j, k]) * md.y[j])
+        # Knapsack covers: when the candidates holding less than alpha of type k cannot cover
+        # j on their own, at least r of those holding alpha or more are members, and while t_j
+        # is below a level, at least r of them entered by earlier moves.
+        covers = self._covers()
+        model.cover_count = pyo.Constraint(list(covers), rule=lambda md, j, k, alpha: sum(
+            md.x[i, j] for i in covers[j, k, alpha][0]) >= covers[j, k, alpha][1] * md.y[j])
+        model.cover_count_early = pyo.Constraint(
+            [(j, s, k, alpha) for j, s in model.L for (jj, k, alpha) in covers if jj == j],
+            rule=lambda md, j, s, k, alpha: sum(
+                entered(md, i, j, False, levels[j][s][1]) for i in covers[j, k, alpha][0])
+            >= covers[j, k, alpha][1] * (md.y[j] - md.late[j, s]))
 
         # Time flow along each UAV's path: flow[i, a, b] = t_a when i flies a -> b, else 0;
         # a member's time q_ij = t_j leaves j along its out-arc and arrives after the leg.
         model.flow = pyo.Var(model.A, bounds=lambda _, i, a, b: (0.0, hi[a]))
         model.flow_end = pyo.Var(model.P, bounds=lambda _, i, j: (0.0, hi[j]))
         model.flow_low = pyo.Constraint(model.A, rule=lambda md, i, a, b: md.flow[
-            i, a, b] >= lo[a] * md.arc[i, a, b])
+            i, a, b] >= max(float(lo[a]), float(self.earliest[i, a])) * md.arc[i, a, b])
         model.flow_high = pyo.Constraint(model.A, rule=lambda md, i, a, b: md.flow[
             i, a, b] <= hi[a] * md.arc[i, a, b])
         model.flow_end_high = pyo.Constraint(model.P, rule=lambda md, i, j: md.flow_end[
@@ -269,7 +295,7 @@ class AllocationMILP:
 
         # A member at least level s late puts t_j at or after that level's time e_s, so the
         # reward falls by exp(-beta e_{s-1}) - exp(-beta e_s) for each level reached.
-        level_times = {j: [float(lo[j]), *(float(lo[j]) + np.cumsum([r for r, _, _ in steps]))]
+        level_times = {j: [float(lo[j]), *(tau for _, tau in steps)]
                        for j, steps in levels.items() if steps}
         model.reward_by_lateness = pyo.Constraint(list(level_times), rule=lambda md, j: md.g[
             j] <= reward_at(j, 0.0) * md.y[j] - sum(
@@ -280,8 +306,8 @@ class AllocationMILP:
         model.reward_by_predecessor = pyo.Constraint(model.P, rule=lambda md, i, j: md.g[
             j] <= reward_at(j, 0.0) * (md.y[j] - md.x[i, j]) + reward_at(
             j, float(self.start_time[i, j])) * md.start[i, j] + sum(
-            reward_at(j, float(lo[a] + self.leg_time[i, a, j])) * md.arc[i, a, j]
-            for a in into[i, j]))
+            reward_at(j, float(tau)) * md.arc[i, a, j]
+            for a, tau in entries[i, j] if a is not None))
         model.utility = pyo.Expression(expr=sum(
             p.w1 * float(p.value[j]) * model.g[j] for j in range(m)) - sum(
             p.w2 * float(p.speed[i]) / p.length_unit * model.q[i, j] for i, j in pairs))
@@ -321,21 +347,60 @@ class AllocationMILP:
             earliest[j] = self.earliest[members[order[first[0]]], j] if len(first) else 0.0
         return earliest
 
-    def _lateness_levels(self) -> dict[int, list[tuple[float, list[int], list[int]]]]:
-        """Per servable target, the distinct candidate earliest times above lo_j as steps
-        (rise over the previous level, the faster candidates, the candidates this late)."""
-        levels: dict[int, list[tuple[float, list[int], list[int]]]] = {}
-        for j in self.breakpoints:
-            members = np.flatnonzero(self.cand[:, j])
-            times = self.earliest[members, j]
+    def _entries(self, into: dict[tuple[int, int], list[int]]
+                 ) -> dict[tuple[int, int], list[tuple[int | None, float]]]:
+        """Per candidate pair (i, j), the moves by which i can enter j (None for its start, or
+        the predecessor a) with the earliest arrival each allows: the direct flight time, or
+        the leg after t_a >= max(lo_a, i's own earliest time at a)."""
+        return {(i, j): [(None, float(self.start_time[i, j]))] + [
+            (a, float(max(self.lo[a], self.earliest[i, a]) + self.leg_time[i, a, j]))
+            for a in predecessors] for (i, j), predecessors in into.items()}
+
+    def _lateness_levels(self, entries: dict[tuple[int, int], list[tuple[int | None, float]]]
+                         ) -> dict[int, list[tuple[float, float]]]:
+        """Per servable target, the distinct entry times above lo_j as steps (rise over the
+        previous level, the level's time)."""
+        times: dict[int, list[float]] = {j: [] for j in self.breakpoints}
+        for (_, j), moves in entries.items():
+            if j in times:
+                times[j].extend(tau for _, tau in moves if tau > self.lo[j])
+        levels: dict[int, list[tuple[float, float]]] = {}
+        for j, values in times.items():
+            distinct = _dedupe(sorted(values), float(self.hi[j])) if values else []
+            if len(distinct) > _MAX_LEVELS:
+                # Any set of levels is valid; keep evenly ranked ones (earliest included).
+                ranks = np.linspace(0, len(distinct) - 1, _MAX_LEVELS).round().astype(int)
+                distinct = [distinct[r] for r in sorted(set(ranks.tolist()))]
             previous = float(self.lo[j])
             steps = []
-            for tau in np.unique(times[times > previous]):
-                steps.append((float(tau) - previous, members[times < tau].tolist(),
-                              members[times >= tau].tolist()))
-                previous = float(tau)
+            for tau in distinct:
+                if tau - previous > 1e-9 * max(1.0, float(self.hi[j])):
+                    steps.append((tau - previous, tau))
+                    previous = tau
             levels[j] = steps
         return levels
+
+    def _covers(self) -> dict[tuple[int, int, int], tuple[list[int], int]]:
+        """Knapsack covers per target j and type k: for each distinct capped holding alpha,
+        the candidates holding at least alpha and the fewest r of them any covering coalition
+        contains (the others together, plus r - 1 of the largest, fall short)."""
+        p = self.problem
+        covers: dict[tuple[int, int, int], tuple[list[int], int]] = {}
+        for j in self.breakpoints:
+            members = np.flatnonzero(self.cand[:, j])
+            for k in np.flatnonzero(p.requirement[j] > 0):
+                need = int(p.requirement[j, k])
+                held = np.minimum(p.resources[members, k], need)
+                for alpha in np.unique(held[held > 0]).tolist():
+                    big = np.sort(held[held >= alpha])[::-1]
+                    short = need - int(held[held < alpha].sum())
+                    if short <= 0:
+                        continue
+                    reached = np.flatnonzero(np.cumsum(big) >= short)
+                    if len(reached):
+                        covers[int(j), int(k), int(alpha)] = (
+                            members[held >= alpha].tolist(), int(reached[0]) + 1)
+        return covers
 
     def _fewest_members(self) -> np.ndarray:
         """A lower bound on the coalition size of each target: per resource type, the fewest
@@ -388,6 +453,8 @@ class AllocationMILP:
             f_left, f_right = math.exp(-beta * left), math.exp(-beta * right)
             slope = (f_right - f_left) / (right - left) if right > left else 0.0
             spans[j, s] = (left, right, f_left, slope)
+        # The points this block is built on (refinement may add more before the next one).
+        self._block_breakpoints = {j: list(pts) for j, pts in self.breakpoints.items()}
         block = pyo.Block()
         model.exp_pw = block
         block.SEG = pyo.Set(initialize=segments, dimen=2, ordered=True)
@@ -412,12 +479,16 @@ class AllocationMILP:
     # ------------------------------------------------------------------ solve
     def solve(self, time_limit: float | None = None, *, seed: int | None = None,
               gap_tolerance: float = GAP_TOLERANCE, max_iterations: int = 30,
-              tee: bool = False) -> AllocatorResult:
+              tee: bool = False, start: Allocation | None = None) -> AllocatorResult:
         """Solve, refining the chords at each plan's arrival times until the certified
         relative gap (UB - LB) / max(1, |LB|) is at most ``gap_tolerance``.
 
         ``time_limit`` (seconds) is a wall budget for the whole loop; when it runs out the best
-        plan so far and the best bound are returned with status ``time_limit``.
+        plan so far and the best bound are returned with status ``time_limit``. ``start``: a
+        feasible plan handed to HiGHS as its first incumbent (it prunes against it from the
+        first node; a plan the model cannot represent, e.g. with a pruned membership, or one
+        breaking added constraints, is ignored by HiGHS). It is not counted as a lower bound
+        unless HiGHS returns it.
         """
         started = time.perf_counter()
         deadline = None if time_limit is None else started + max(0.0, time_limit)
@@ -444,8 +515,10 @@ class AllocationMILP:
                                 rejected, gap_tolerance, random_seed,
                                 time.perf_counter() - started)
         if self._solver is None:
-            self._solver = SolverFactory("highs")
-        warm_start = False
+            # Fixed variables stay columns with equal bounds: fixing and unfixing (lns repairs)
+            # then changes bounds instead of making Pyomo regenerate every constraint.
+            self._solver = SolverFactory("highs", treat_fixed_vars_as_params=False)
+        warm_start = start is not None and self._load_plan(start)
         for iteration in range(max_iterations):
             budget = None if deadline is None else deadline - time.perf_counter()
             if budget is not None and budget <= 0:
@@ -506,6 +579,8 @@ class AllocationMILP:
                 break
             if _gap(upper, best) <= gap_tolerance or not added:
                 break
+            if iteration + 1 == max_iterations:
+                break  # no rebuild for a solve that will not run (the points are kept)
             self._add_piecewise(model)
             if warm_start:
                 self._place_on_chords()
@@ -513,11 +588,63 @@ class AllocationMILP:
         return self._result(best, upper, stopped, infeasible, termination, nodes, history,
                             rejected, gap_tolerance, random_seed, solve_time)
 
+    def _load_plan(self, plan: Allocation) -> bool:
+        """Set every model variable to represent ``plan`` at its true arrival times and
+        rewards (under the current chords, which over-estimate them); False if the model
+        cannot hold it."""
+        p, model = self.problem, self.model
+        evaluation = evaluate(p, plan)
+        if not evaluation.feasible:
+            return False
+        member = {(i, j) for i, seq in enumerate(plan.sequences) for j in seq}
+        if any(not self.cand[i, j] for i, j in member):
+            return False
+        times = {j: float(t) for j, t in evaluation.arrival_times.items()}
+        served = {j for _, j in member}
+        arcs = {(i, a, b) for i, seq in enumerate(plan.sequences) for a, b in pairwise(seq)}
+        for j in range(p.n_targets):
+            if not model.y[j].fixed:
+                model.y[j].set_value(int(j in served))
+            t = times.get(j, float(self.lo[j]) if j in self.breakpoints else 0.0)
+            if not model.t[j].fixed:
+                model.t[j].set_value(min(max(t, float(self.lo[j])), float(self.hi[j])))
+            if not model.g[j].fixed:
+                model.g[j].set_value(math.exp(-p.beta * t) * (1 - 1e-12) if j in served else 0.0)
+        for i, j in model.P:
+            seq = plan.sequences[i]
+            inside = (i, j) in member
+            model.x[i, j].set_value(int(inside))
+            model.start[i, j].set_value(int(inside and seq[0] == j))
+            model.end[i, j].set_value(int(inside and seq[-1] == j))
+            model.q[i, j].set_value(times[j] if inside else 0.0)
+            model.flow_end[i, j].set_value(times[j] if inside and seq[-1] == j else 0.0)
+        for i, a, b in model.A:
+            model.arc[i, a, b].set_value(int((i, a, b) in arcs))
+            model.flow[i, a, b].set_value(times[a] if (i, a, b) in arcs else 0.0)
+        for i, j, k in model.U:
+            model.c[i, j, k].set_value(plan.consumption.get(j, {}).get(i, (0,) * p.n_types)[k])
+        for j, s in model.L:
+            level = self._level_times[j][s]
+            late = j in served and times[j] >= level - 1e-9 * max(1.0, float(self.hi[j]))
+            model.late[j, s].set_value(int(late))
+        # Ranks: the depth in the graph of flown arcs (a DAG for a deadlock-free plan).
+        depth = dict.fromkeys(range(p.n_targets), 0)
+        for _ in range(p.n_targets):
+            for _, a, b in arcs:
+                depth[b] = max(depth[b], depth[a] + 1)
+        for j in range(p.n_targets):
+            model.rank[j].set_value(min(depth[j], max(p.n_targets - 1, 0)))
+        flown = {(a, b) for _, a, b in arcs}
+        for a, b in model.S:
+            model.before[a, b].set_value(int((a, b) in flown))
+        self._place_on_chords()
+        return True
+
     def _place_on_chords(self) -> None:
         """Complete the loaded solution for a rebuilt ``exp_pw``: each t_j in its segment, g_j
         under the new chord (breakpoints were added at these t_j, so the chord is exact)."""
         model, block = self.model, self.model.exp_pw
-        for j, pts in self.breakpoints.items():
+        for j, pts in self._block_breakpoints.items():
             t = min(max(float(pyo.value(model.t[j])), pts[0]), pts[-1])
             s = max(0, min(int(np.searchsorted(pts, t, side="right")) - 1, len(pts) - 2))
             for seg in range(max(len(pts) - 1, 1)):
@@ -535,6 +662,8 @@ class AllocationMILP:
         through the Pyomo HiGHS interface's column map; without it, no start is given."""
         solver = self._solver
         try:
+            if getattr(solver, "_model", None) is not self.model:
+                solver.set_instance(self.model)
             solver.update()
             columns = solver._pyomo_var_to_solver_var_map
             pairs = [(columns[key], var.value) for key, (var, *_) in solver._vars.items()
