@@ -70,6 +70,10 @@ MAX_MILP_ARCS = 2500
 _MIN_MILP_BUDGET = 0.5
 # Improvements below this (relative) are float noise, not progress.
 _IMPROVEMENT = 1e-9
+# After this many iterations in a row without a new best plan, every further such stretch
+# lets one more UAV into the neighbourhood: small neighbourhoods solve fast, and when they
+# stop paying the larger ones reach moves they cannot.
+_WIDEN_EVERY = 100
 # The MILP repair's cutoff sits this far (relative) below the current plan's utility.
 _CUTOFF_SLACK = 1e-7
 
@@ -101,6 +105,8 @@ class _Search:
         self.problem, self.rng, self.deadline = p, rng, deadline
         self.destroy_min, self.destroy_max = destroy_min, destroy_max
         self.neighbourhood_uavs, self.swap_candidates = neighbourhood_uavs, swap_candidates
+        # Extra UAVs per neighbourhood, raised while the search stalls (see _WIDEN_EVERY).
+        self.widen = 0
         self.repair_time_limit, self.milp_share, self.seed = repair_time_limit, milp_share, seed
         speed = p.speed.astype(float)
         self.start_time = (p.start_leg / speed[:, None]).tolist()
@@ -312,6 +318,11 @@ class _Search:
         """The destroyed targets' members plus the closest other candidates, in turn."""
         p = self.problem
         chosen = sorted({i for j in destroyed for i in plan.allocation.coalitions.get(j, ())})
+        limit = max(self.neighbourhood_uavs + self.widen, 1)
+        if len(chosen) > limit:
+            # Re-routing every member of a few coalitions is nearly the whole problem (and
+            # slow to solve); the members left out keep their routes and memberships.
+            chosen = sorted(self.rng.choice(chosen, size=limit, replace=False).tolist())
         seqs = plan.sequences
         ranked = []
         for j in destroyed:
@@ -321,24 +332,25 @@ class _Search:
                                 *(float(p.leg[i, a, j]) for a in seqs[i])])
                     ranked.append((near, i))
         for _, i in sorted(ranked):
-            if len(chosen) >= max(self.neighbourhood_uavs, 1):
+            if len(chosen) >= limit:
                 break
             if i not in chosen:
                 chosen.append(i)
         return sorted(chosen)
 
     # ------------------------------------------------------------ repair
-    def repair(self, plan: _Plan, destroyed: list[int]) -> _Plan | None:
+    def repair(self, plan: _Plan, destroyed: list[int]) -> tuple[_Plan | None, list[int]]:
         """Exact (MILP) repair with probability ``milp_share`` when the model exists,
-        otherwise greedy re-insertion."""
+        otherwise greedy re-insertion; also the neighbourhood's UAVs."""
         uavs = self.neighbourhood(plan, destroyed)
         if self.milp is not None and self.rng.random() < self.milp_share:
             budget = min(self.repair_time_limit, self.deadline - time.perf_counter())
             if budget < _MIN_MILP_BUDGET:
-                return self.greedy_repair(plan, destroyed)
-            seqs = self.milp.repair(plan.sequences, destroyed, uavs, budget, plan.utility)
-            return None if seqs is None else self.confirm(seqs, None)
-        return self.greedy_repair(plan, destroyed)
+                return self.greedy_repair(plan, destroyed), uavs
+            seqs = self.milp.repair(plan.sequences, destroyed, uavs, budget, plan.utility,
+                                    plan.allocation)
+            return (None if seqs is None else self.confirm(seqs, None)), uavs
+        return self.greedy_repair(plan, destroyed), uavs
 
     def greedy_repair(self, plan: _Plan, destroyed: list[int]) -> _Plan | None:
         """Re-insert the destroyed targets one at a time in random order, each with the best
@@ -406,7 +418,6 @@ class _MilpRepair:
 
         from .milp import AllocationMILP
 
-        self.pyo = pyo
 
         # Symmetry breaking orders identical UAVs, which a fixed plan need not respect.
         self.milp = AllocationMILP(problem, symmetry_breaking=False)
@@ -415,15 +426,25 @@ class _MilpRepair:
         model = self.model
         self.base_fixed = {key for key in model.x if model.x[key].fixed}
         self.y_fixed = {j for j in model.y if model.y[j].fixed}
+        # The cutoff is one constraint with a mutable right-hand side: adding and removing a
+        # constraint per repair would make Pyomo re-sync the model each time. Without a
+        # cutoff it sits at a floor every plan meets (no reward, every cost term at hi_j).
+        self.floor = -sum(problem.w2 * float(problem.speed[i]) / problem.length_unit
+                          * float(self.milp.hi[j]) for i, j in model.P) - 1.0
+        model.lns_cutoff_value = pyo.Param(mutable=True, initialize=self.floor)
+        model.lns_cutoff = pyo.Constraint(expr=model.utility >= model.lns_cutoff_value)
 
     def covers(self, seqs: Sequences) -> bool:
         """Every membership of the plan is a variable of the model (not pruned away)."""
         return all(self.milp.cand[i, j] for i, seq in enumerate(seqs) for j in seq)
 
     def repair(self, seqs: Sequences, destroyed: Sequence[int], uavs: Sequence[int],
-               time_limit: float, cutoff: float = -math.inf) -> Sequences | None:
+               time_limit: float, cutoff: float = -math.inf, start: Allocation | None = None
+               ) -> Sequences | None:
         """The best plan keeping everything but ``destroyed`` and the routes of ``uavs``
-        (see the module docstring), worth at least ``cutoff``; None if HiGHS found none."""
+        (see the module docstring), worth at least ``cutoff``; None if HiGHS found none.
+        ``start`` (the current plan, which lies in the neighbourhood) is HiGHS's first
+        incumbent."""
         if not self.covers(seqs):
             return None
         model, p = self.model, self.problem
@@ -471,14 +492,15 @@ class _MilpRepair:
                     fix(model.y[j], 1.0 if j in served else 0.0)
         # The current plan satisfies the chords (they over-estimate its reward), so asking for
         # at least its true utility keeps it feasible and prunes every worse branch.
-        if math.isfinite(cutoff):
-            model.lns_cutoff = self.pyo.Constraint(
-                expr=model.utility >= cutoff - _CUTOFF_SLACK * max(1.0, abs(cutoff)))
+        model.lns_cutoff_value.set_value(
+            cutoff - _CUTOFF_SLACK * max(1.0, abs(cutoff)) if math.isfinite(cutoff)
+            else self.floor)
         try:
-            result = self.milp.solve(time_limit, seed=self.seed)
+            # One chord MILP per repair: the evaluator re-scores the plan anyway, and refining
+            # the chords would rebuild their block (a full Pyomo re-sync) every time.
+            result = self.milp.solve(time_limit, seed=self.seed, max_iterations=1,
+                                     start=start)
         finally:
-            if model.find_component("lns_cutoff") is not None:
-                model.del_component("lns_cutoff")
             for var in fixed:
                 var.unfix()
         if result.status not in ("optimal", "feasible", "time_limit"):
@@ -488,10 +510,11 @@ class _MilpRepair:
 
 @register_allocator("lns")
 def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: float | None = None,
-        feedback: Any = None, iterations: int | None = None, max_stall: int | None = 150,
-        destroy_min: int = 2, destroy_max: int = 4, neighbourhood_uavs: int = 6,
-        swap_candidates: int = 8, repair_time_limit: float = 5.0,
-        milp_repair: bool | None = None, milp_share: float = 0.3, **options: Any
+        feedback: Any = None, iterations: int | None = None, max_stall: int | None = 500,
+        destroy_min: int = 2, destroy_max: int = 4, neighbourhood_uavs: int = 4,
+        swap_candidates: int = 8, repair_time_limit: float = 0.5,
+        milp_repair: bool | None = None, milp_share: float = 0.2, accept_within: float = 0.02,
+        **options: Any
         ) -> AllocatorResult:
     """Large-neighbourhood search from the negotiation plan (see the module docstring).
 
@@ -579,18 +602,24 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
             info["iterations"] += 1
             count = int(search.rng.integers(min(destroy_min, m), min(destroy_max, m) + 1))
             destroyed = search.destroy(current, count)
-            repaired = search.repair(current, destroyed)
+            search.widen = stall // _WIDEN_EVERY
+            repaired, uavs = search.repair(current, destroyed)
             if repaired is None:
                 stall += 1
                 continue
-            touched = {j for i in search.neighbourhood(current, destroyed)
-                       for j in repaired.allocation.sequences[i]} | set(destroyed)
+            touched = {j for i in uavs for j in repaired.allocation.sequences[i]} | set(
+                destroyed)
             repaired = search.improve(repaired, sorted(touched))
-            if search.better(repaired.utility, current.utility):
+            if search.better(repaired.utility, best.utility):
                 current, stall = repaired, 0
                 record(current)
             else:
                 stall += 1
+                # Record-to-record travel: a plan not far below the best may replace the
+                # current one (a way out of local optima; the best is kept aside).
+                floor = best.utility - accept_within * max(1.0, abs(best.utility))
+                if repaired.utility != current.utility and repaired.utility >= floor:
+                    current = repaired
         current = best
         info["evaluations"] = search.evaluations
 
