@@ -277,3 +277,41 @@ def test_a_target_near_a_wall_is_reached_with_a_heading_that_can_turn_inside() -
     assert all(p.synchronised and p.feasible for p in mission.coalition_plans.values())
     for heading in mission.coalition_plans[3].arrival_headings.values():
         assert math.sin(heading) >= -1e-9
+
+
+RANGE_SHORT = """
+name = "range-short"
+[params]
+serve_all = true
+[region]
+bounds = [0.0, 0.0, 3000.0, 3000.0]
+[[uavs]]
+id = "U1"
+position = [100.0, 100.0]
+heading = 0.0
+resources = [1]
+max_range = 5000.0
+[[uavs]]
+id = "U2"
+position = [200.0, 100.0]
+heading = 0.0
+resources = [1]
+max_range = 500.0
+[[targets]]
+id = "T1"
+position = [2000.0, 2000.0]
+requirement = [2]
+value = 10.0
+"""
+
+
+def test_a_target_out_of_range_of_the_uavs_it_needs_is_named_in_the_reason(tmp_path) -> None:
+    # U2 is needed (T1 takes both units) but cannot reach T1 within its 500 m range. Was only
+    # "T1: not served, but serve_all requires every target".
+    path = tmp_path / "range.toml"
+    path.write_text(RANGE_SHORT)
+    out = tmp_path / "r.json"
+    assert main(["solve", str(path), "--estimator", "straight", "--planner", "none",
+                 "--json", str(out)]) == 3
+    reason = json.loads(out.read_text())["reason"]
+    assert "can reach them within range" in reason and "T1" in reason

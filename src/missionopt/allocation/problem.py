@@ -112,14 +112,24 @@ class AllocationProblem:
 
     def shortfall(self) -> dict[str, Any]:
         """Why the mission cannot serve every target, if it cannot: per resource type the total
-        short, and the targets that need more than all UAVs hold together."""
+        short, the targets that need more than all UAVs hold together, and the targets that
+        need more than the UAVs able to reach them within range hold (shortest chains of legs
+        from each start)."""
         total = self.resources.sum(axis=0)
         short_types = {int(k): int(need - have) for k, (need, have)
                        in enumerate(zip(self.requirement.sum(axis=0), total, strict=True))
                        if need > have}
         too_big = [self.target_ids[j] for j in range(self.n_targets)
                    if np.any(self.requirement[j] > total)]
-        return {"short_types": short_types, "unservable_targets": too_big}
+        reach = self.start_leg.copy()
+        for _ in range(self.n_targets - 1):  # Bellman-Ford over the targets
+            reach = np.minimum(reach, np.min(reach[:, :, None] + self.leg, axis=1))
+        within = reach <= self.max_range[:, None] * (1.0 + 1e-9)
+        out_of_range = [self.target_ids[j] for j in range(self.n_targets)
+                        if self.target_ids[j] not in too_big and np.any(
+                            self.requirement[j] > self.resources[within[:, j]].sum(axis=0))]
+        return {"short_types": short_types, "unservable_targets": too_big,
+                "out_of_range_targets": out_of_range}
 
 
 @dataclass(frozen=True)

@@ -152,7 +152,8 @@ class MissionPlan:
     def timed_out_without_plan(self) -> bool:
         short = self.problem.shortfall()
         return (self.result.status == "time_limit" and not self.failed
-                and not short["short_types"] and not short["unservable_targets"])
+                and not short["short_types"] and not short["unservable_targets"]
+                and not short["out_of_range_targets"])
 
     @property
     def violations(self) -> list[str]:
@@ -267,6 +268,9 @@ def _infeasibility_reason(problem: AllocationProblem, evaluation: Evaluation,
     if short["unservable_targets"]:
         parts.append("targets needing more than all UAVs hold: "
                      + ", ".join(short["unservable_targets"]))
+    if short["out_of_range_targets"]:
+        parts.append("targets needing more than the UAVs that can reach them within range hold: "
+                     + ", ".join(short["out_of_range_targets"]))
     parts.extend(evaluation.violations)
     parts.extend(failures or [])
     return "; ".join(parts)
