@@ -93,6 +93,9 @@ def check_options(scenario: Scenario, options: SolveOptions) -> None:
 
 # Allocators that call the coalition planner after each round (Algorithm 1, line 12).
 ROUND_PLANNING_ALLOCATORS = frozenset({"negotiation", "welfare"})
+# Allocators that plan their negotiation start round by round and then search on: the pipeline
+# replans only the coalitions their search changed.
+START_PLANNING_ALLOCATORS = frozenset({"lns"})
 
 
 @dataclass(frozen=True)
@@ -582,7 +585,8 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
     if options.planner != "none":
         planning = _CoalitionPlanning(scenario, options.planner, seeds[2], clock)
     feedback = None
-    if planning is not None and options.allocator in ROUND_PLANNING_ALLOCATORS:
+    round_planned = options.allocator in ROUND_PLANNING_ALLOCATORS
+    if planning is not None and (round_planned or options.allocator in START_PLANNING_ALLOCATORS):
         feedback = planning.feedback(problem)
         if options.estimator != "straight":
             planning.reestimator = _reestimator(scenario, options.estimator, seeds[0],
@@ -590,13 +594,13 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
 
     tic = time.perf_counter()
     # A round-planning allocator is fast; its budget is enforced through the planning hook.
-    allocator_budget = None if feedback is not None else clock.remaining(0.6)
+    allocator_budget = None if feedback is not None and round_planned else clock.remaining(0.6)
     result = allocate(problem, options.allocator, seed=seeds[1],
                       time_limit=allocator_budget, feedback=feedback,
                       **dict(options.allocator_options))
     timings["allocate"] = time.perf_counter() - tic - (planning.elapsed if planning else 0.0)
     allocation = result.allocation
-    if planning is not None and planning.next_rows:
+    if planning is not None and planning.next_rows and round_planned:
         # Score on the legs the rounds used: re-estimated from real arrival headings.
         leg = problem.leg.copy()
         for (i, j), row in planning.next_rows.items():
