@@ -74,6 +74,9 @@ _IMPROVEMENT = 1e-9
 # lets one more UAV into the neighbourhood: small neighbourhoods solve fast, and when they
 # stop paying the larger ones reach moves they cannot.
 _WIDEN_EVERY = 100
+# Worse plans (within accept_within of the best) are accepted only after this many
+# iterations in a row without a new best: intensify first, then diversify.
+_DIVERSIFY_AFTER = 20
 # The MILP repair's cutoff sits this far (relative) below the current plan's utility.
 _CUTOFF_SLACK = 1e-7
 
@@ -513,7 +516,7 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
         feedback: Any = None, iterations: int | None = None, max_stall: int | None = 500,
         destroy_min: int = 2, destroy_max: int = 4, neighbourhood_uavs: int = 4,
         swap_candidates: int = 8, repair_time_limit: float = 0.5,
-        milp_repair: bool | None = None, milp_share: float = 0.2, accept_within: float = 0.02,
+        milp_repair: bool | None = None, milp_share: float = 0.3, accept_within: float = 0.05,
         **options: Any
         ) -> AllocatorResult:
     """Large-neighbourhood search from the negotiation plan (see the module docstring).
@@ -615,10 +618,12 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
                 record(current)
             else:
                 stall += 1
-                # Record-to-record travel: a plan not far below the best may replace the
-                # current one (a way out of local optima; the best is kept aside).
+                # Record-to-record travel once the search stalls: a plan not far below the
+                # best may replace the current one (a way out of local optima; the best is
+                # kept aside).
                 floor = best.utility - accept_within * max(1.0, abs(best.utility))
-                if repaired.utility != current.utility and repaired.utility >= floor:
+                if (stall >= _DIVERSIFY_AFTER and repaired.utility != current.utility
+                        and repaired.utility >= floor):
                     current = repaired
         current = best
         info["evaluations"] = search.evaluations
