@@ -765,15 +765,17 @@ def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
                    time_limit: float | None = None, feedback: Any = None,
                    initial_segments: int = 2, chord_tolerance: float = CHORD_TOLERANCE,
                    symmetry_breaking: bool = True, gap_tolerance: float = GAP_TOLERANCE,
-                   max_iterations: int = 30) -> AllocatorResult:
+                   max_iterations: int = 30, start: Allocation | None = None) -> AllocatorResult:
     """Build and solve :class:`AllocationMILP`; ``time_limit`` covers build and solve.
-    ``feedback`` is accepted for the common signature and unused (legs are fixed)."""
+    ``start``: a plan (e.g. another allocator's) as HiGHS's first incumbent; with symmetry
+    breaking on, a plan that orders interchangeable UAVs the other way is not representable
+    and is ignored. ``feedback`` is accepted for the common signature and unused."""
     del feedback
     milp = AllocationMILP(problem, initial_segments=initial_segments,
                           chord_tolerance=chord_tolerance, symmetry_breaking=symmetry_breaking)
     remaining = None if time_limit is None else max(0.0, time_limit - milp.build_time)
     return milp.solve(remaining, seed=seed, gap_tolerance=gap_tolerance,
-                      max_iterations=max_iterations)
+                      max_iterations=max_iterations, start=start)
 
 
 def _gap(upper: float, best: tuple[float, Allocation, float] | None) -> float:
