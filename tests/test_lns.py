@@ -102,3 +102,16 @@ def test_bad_options_are_refused() -> None:
         allocate(problem, "lns", bogus=1)
     with pytest.raises(ValueError, match="destroy_min"):
         allocate(problem, "lns", destroy_min=3, destroy_max=2)
+
+
+def test_default_budget_caps_a_given_time_limit() -> None:
+    problem = random_problem(902, 4, 3, force_coalitions=True)
+    capped = allocate(problem, "lns", seed=0, time_limit=1000.0, default_budget=True,
+                      iterations=3)
+    negotiation_seconds = capped.info["negotiation_seconds"]
+    assert capped.info["budget"] == pytest.approx(10.0 + 10.0 * negotiation_seconds)
+    tighter = allocate(problem, "lns", seed=0, time_limit=0.25, default_budget=True,
+                       iterations=3)
+    assert tighter.info["budget"] == 0.25
+    plain = allocate(problem, "lns", seed=0, time_limit=1000.0, iterations=3)
+    assert plain.info["budget"] == 1000.0

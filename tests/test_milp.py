@@ -174,3 +174,18 @@ def test_rejects_objectives_that_reward_lateness() -> None:
     bad = type(problem)(**{**problem.__dict__, "w2": -0.1})
     with pytest.raises(ValueError, match="w2 >= 0"):
         AllocationMILP(bad)
+
+
+def test_start_plan_is_the_first_incumbent() -> None:
+    """A plan handed to solve() as a start is the incumbent of a solve that stops after one
+    chord MILP, and a full solve from it still proves the optimum."""
+    for seed in range(4):
+        problem = random_problem(700 + seed, 4, 3, 3, force_coalitions=True)
+        oracle = allocate(problem, "brute")
+        assert oracle.status == "optimal"
+        milp = AllocationMILP(problem, symmetry_breaking=False)
+        result = milp.solve(seed=0, start=oracle.allocation, max_iterations=1)
+        assert result.info["utility"] == pytest.approx(oracle.bound, rel=1e-6)
+        assert result.bound >= oracle.bound - 1e-6 * max(1.0, oracle.bound)
+        full = allocate(problem, "milp", seed=0, start=oracle.allocation)
+        assert full.status == "optimal" and _close(full.info["utility"], oracle.bound)

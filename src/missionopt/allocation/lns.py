@@ -19,18 +19,24 @@ are worth sending to the evaluator.
 3. **Repair**, exact where the model is small enough (at most ``MAX_MILP_ARCS`` arc variables,
    e.g. 6 UAVs x 20 targets): one :class:`~missionopt.allocation.milp.AllocationMILP` of the
    whole problem is built once; for a repair, every kept target's membership is fixed, the
-   destroyed targets may only take members among the neighbourhood's UAVs (their old members
-   plus the ``neighbourhood_uavs`` closest candidates), and the routes of every UAV outside the
-   neighbourhood are fixed arc by arc. HiGHS then finds the best coalitions for the destroyed
-   targets together with the neighbourhood UAVs' sequences and all arrival times (the freed
-   resources and timing follow from the fixed rest). The current plan lies in the neighbourhood,
-   so the repair is never worse than it up to the MILP's gap. Beyond ``MAX_MILP_ARCS`` (where
-   building the model alone would cost more than the budget) the repair is greedy instead:
-   destroyed targets are re-inserted one at a time with the negotiation's exact coalition
-   choice (:func:`~missionopt.allocation.negotiation.best_coalition`) over each UAV's best
-   insertion position and spare resources.
+   destroyed targets may only take members among the neighbourhood's UAVs (at most
+   ``neighbourhood_uavs`` of their old members, drawn at random when there are more, topped up
+   with the closest other candidates; one more per ``_WIDEN_EVERY`` iterations without a new
+   best), and the routes of every UAV outside the neighbourhood are fixed arc by arc (its
+   memberships too, also at destroyed targets). HiGHS, started from the current plan (which
+   lies in the neighbourhood) and cut off below it, then finds the best coalitions for the
+   destroyed targets together with the neighbourhood UAVs' sequences and all arrival times
+   within ``repair_time_limit`` (one chord MILP, not refined: the evaluator re-scores it).
+   Beyond ``MAX_MILP_ARCS`` (where building the model alone would cost more than the budget)
+   the repair is greedy instead: destroyed targets are re-inserted one at a time with the
+   negotiation's exact coalition choice
+   (:func:`~missionopt.allocation.negotiation.best_coalition`) over each UAV's best insertion
+   position and spare resources; where the model exists, the greedy repair takes the
+   iterations the MILP does not (``milp_share``).
 4. The repaired plan is improved by cheap moves on the touched targets and replaces the current
-   plan if the evaluator scores it higher.
+   plan if the evaluator scores it above the best plan; after ``_DIVERSIFY_AFTER`` iterations
+   without a new best, also if it is at most ``accept_within`` below the best (record-to-record
+   travel). The best plan is kept and returned.
 
 Budget: ``time_limit`` (seconds, wall, including the negotiation start) defaults to
 ``DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR x`` the negotiation's runtime;
@@ -517,7 +523,7 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
         destroy_min: int = 2, destroy_max: int = 4, neighbourhood_uavs: int = 4,
         swap_candidates: int = 8, repair_time_limit: float = 0.5,
         milp_repair: bool | None = None, milp_share: float = 0.3, accept_within: float = 0.05,
-        **options: Any
+        default_budget: bool = False, **options: Any
         ) -> AllocatorResult:
     """Large-neighbourhood search from the negotiation plan (see the module docstring).
 
@@ -528,7 +534,11 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     UAVs tried per member swap; ``repair_time_limit``: seconds per MILP repair; ``milp_repair``:
     force the exact repair on or off (default: on when the model has at most ``MAX_MILP_ARCS``
     arc variables); ``milp_share``: the fraction of iterations repaired by the MILP when it is
-    on (the rest re-insert greedily, which costs milliseconds instead of about a second).
+    on (the rest re-insert greedily, which costs milliseconds instead of about a second);
+    ``accept_within``: after 20 iterations without a new best, a repaired plan at most this
+    fraction of |best| below the best replaces the current one (record-to-record travel);
+    ``default_budget``: search for the default budget even when ``time_limit`` is given (then
+    only capping it), e.g. under ``missionopt bench``, which hands every solver its limit.
     ``info["trajectory"]`` lists (seconds since the call, best utility) at the start and at
     each improvement.
     """
@@ -543,8 +553,9 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     started = time.perf_counter()
     start = negotiation(problem)
     negotiation_time = time.perf_counter() - started
-    budget = (DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR * negotiation_time
-              if time_limit is None else max(0.0, time_limit))
+    budget = DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR * negotiation_time
+    if time_limit is not None:
+        budget = min(budget, max(0.0, time_limit)) if default_budget else max(0.0, time_limit)
     deadline = started + budget
     rng = np.random.default_rng(seed)
     arcs = sum(int(c) * (int(c) - 1) for c in candidate_members(problem).sum(axis=1))
