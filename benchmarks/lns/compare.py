@@ -4,7 +4,8 @@ Three parts, straight-line legs throughout, every utility from the one evaluator
 
 * ``coalition``: coalition-forcing instances (``missionopt generate --coalitions``) of 5-8 UAVs x
   4-6 targets; gap = (MILP bound - utility) / |MILP bound| for negotiation, lns and the MILP's
-  own incumbent, with runtimes.
+  own incumbent, with runtimes. The reference MILP starts from lns's plan; "best known" is the
+  best plan any of the three found.
 * ``paper-mc``: the paper's Monte Carlo sizes, 6 UAVs x 10-30 targets; lns's improvement over
   negotiation per size (the MILP proves nothing there).
 * ``large``: 30 UAVs x 100 targets under a 60 s budget.
@@ -12,7 +13,7 @@ Three parts, straight-line legs throughout, every utility from the one evaluator
 Usage::
 
     python benchmarks/lns/compare.py [--parts coalition,paper-mc,large] [--count 2]
-        [--milp-limit 30] [--seed 9] [--out benchmarks/lns/results.json]
+        [--milp-limit 120] [--seed 9] [--out benchmarks/lns/results.json]
 
 Instances are drawn in memory with ``missionopt.bench.generate_scenario`` from
 ``SeedSequence(seed, spawn_key=(N, M, k))``. lns runs with its default budget (10 s + 10x the
@@ -50,7 +51,8 @@ def run(problem: AllocationProblem, solver: str, **options: Any) -> dict[str, An
     seconds = time.perf_counter() - tick
     verdict = evaluate(problem, result.allocation)
     return {"utility": verdict.utility, "status": result.status, "seconds": seconds,
-            "bound": result.bound, "iterations": result.info.get("iterations")}
+            "bound": result.bound, "iterations": result.info.get("iterations"),
+            "allocation": result.allocation}
 
 
 def gap(bound: float, utility: float | None) -> float | None:
@@ -64,11 +66,17 @@ def coalition_part(seed: int, count: int, milp_limit: float) -> list[dict[str, A
             problem = instance(seed, uavs, targets, k, coalitions=True)
             neg = run(problem, "negotiation")
             lns = run(problem, "lns")
-            milp = run(problem, "milp", time_limit=milp_limit)
+            # The reference: the MILP started from lns's plan (its bound is certified whatever
+            # the start; the start only lets HiGHS prune from the first node).
+            milp = run(problem, "milp", time_limit=milp_limit, start=lns["allocation"])
             bound = milp["bound"]
+            best = max(u for u in (milp["utility"], lns["utility"], neg["utility"])
+                       if u is not None)
             row = {"size": f"{uavs}x{targets}", "k": k, "negotiation": neg, "lns": lns,
                    "milp": milp, "gap_negotiation": gap(bound, neg["utility"]),
                    "gap_lns": gap(bound, lns["utility"]), "gap_milp": gap(bound, milp["utility"]),
+                   "best_known": best, "lns_below_best": gap(best, lns["utility"]),
+                   "lns_budget": 10.0 + 10.0 * neg["seconds"],
                    "lns_budget_ok": lns["seconds"] <= 10.0 + 10.0 * neg["seconds"] + 0.5}
             rows.append(row)
             print(f"{row['size']} #{k}: neg {neg['utility']:.3f} lns {lns['utility']:.3f} "
@@ -108,9 +116,10 @@ def large_part(seed: int) -> list[dict[str, Any]]:
 def summary(results: dict[str, list[dict[str, Any]]]) -> str:
     lines = []
     if results.get("coalition"):
-        lines += ["| size | n | negotiation gap median / worst | lns gap median / worst | "
-                  "MILP incumbent gap median | negotiation s | lns s (median) | MILP s |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += ["| size | n | MILP proved | negotiation gap median / worst | "
+                  "lns gap median / worst | lns below best known, worst | "
+                  "negotiation s | lns s (median / max) | MILP s (median) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         groups: dict[str, list[dict[str, Any]]] = {}
         for row in results["coalition"]:
             groups.setdefault(row["size"], []).append(row)
@@ -118,14 +127,14 @@ def summary(results: dict[str, list[dict[str, Any]]]) -> str:
         for size, rows in [*groups.items(), ("all", every)]:
             neg = [r["gap_negotiation"] for r in rows]
             lns = [r["gap_lns"] for r in rows]
-            milp = [r["gap_milp"] for r in rows if r["gap_milp"] is not None]
+            lns_seconds = [r["lns"]["seconds"] for r in rows]
+            proved = sum(r["milp"]["status"] == "optimal" for r in rows)
             lines.append(
-                f"| {size} | {len(rows)} | {100 * statistics.median(neg):.2f}% / "
+                f"| {size} | {len(rows)} | {proved} | {100 * statistics.median(neg):.2f}% / "
                 f"{100 * max(neg):.2f}% | {100 * statistics.median(lns):.2f}% / "
-                f"{100 * max(lns):.2f}% | "
-                f"{100 * statistics.median(milp) if milp else float('nan'):.2f}% | "
+                f"{100 * max(lns):.2f}% | {100 * max(r['lns_below_best'] for r in rows):.2f}% | "
                 f"{statistics.median(r['negotiation']['seconds'] for r in rows):.3f} | "
-                f"{statistics.median(r['lns']['seconds'] for r in rows):.1f} | "
+                f"{statistics.median(lns_seconds):.1f} / {max(lns_seconds):.1f} | "
                 f"{statistics.median(r['milp']['seconds'] for r in rows):.1f} |")
         lines.append("")
     for part in ("paper-mc", "large"):
@@ -146,11 +155,20 @@ def summary(results: dict[str, list[dict[str, Any]]]) -> str:
     return "\n".join(lines)
 
 
+def _plan_json(value: Any) -> Any:
+    """Plans go into the results file as their sequences (UAV index -> target indices)."""
+    sequences = getattr(value, "sequences", None)
+    if sequences is None:
+        raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+    return [list(seq) for seq in sequences]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--parts", default="coalition,paper-mc,large")
     parser.add_argument("--count", type=int, default=2, help="instances per size")
-    parser.add_argument("--milp-limit", type=float, default=30.0)
+    parser.add_argument("--milp-limit", type=float, default=120.0,
+                        help="seconds for the reference MILP (its bound certifies the gaps)")
     parser.add_argument("--seed", type=int, default=9)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/lns/results.json"))
     args = parser.parse_args()
@@ -162,7 +180,7 @@ def main() -> None:
         results["paper-mc"] = paper_part(args.seed, args.count)
     if "large" in parts:
         results["large"] = large_part(args.seed)
-    args.out.write_text(json.dumps(results, indent=1))
+    args.out.write_text(json.dumps(results, indent=1, default=_plan_json))
     print(summary(results))
 
 
