@@ -315,3 +315,30 @@ def test_a_target_out_of_range_of_the_uavs_it_needs_is_named_in_the_reason(tmp_p
                  "--json", str(out)]) == 3
     reason = json.loads(out.read_text())["reason"]
     assert "can reach them within range" in reason and "T1" in reason
+
+
+def test_lns_replans_only_the_coalitions_its_search_changed(monkeypatch) -> None:
+    """lns plans its negotiation start round by round; after the search the pipeline reuses
+    the plans of coalitions flown from unchanged member states and plans the others. The
+    result equals planning lns's allocation from scratch."""
+    from missionopt.allocation import AllocatorResult
+    from missionopt.allocation.problem import ALLOCATORS
+
+    def replay(problem, *, seed=None, time_limit=None, feedback=None, allocation=None):
+        return AllocatorResult(allocation, "feasible", "test-replay", seed=seed)
+
+    monkeypatch.setitem(ALLOCATORS, "test-replay", replay)
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "benchmarks" / "small"
+                             / "cf-4x3-s43-002.toml")
+    searched = plan(scenario, SolveOptions(estimator="straight", planner="cpso", seed=0,
+                                           allocator="lns",
+                                           allocator_options={"iterations": 30}))
+    served = set(searched.allocation.coalitions)
+    assert searched.reused and set(searched.reused) < served  # some kept, some changed
+    assert searched.result.info["planning_seconds"] > 0.0
+    afresh = plan(scenario, SolveOptions(estimator="straight", planner="cpso", seed=0,
+                                         allocator="test-replay",
+                                         allocator_options={"allocation": searched.allocation}))
+    assert set(afresh.coalition_plans) == served == set(searched.coalition_plans)
+    for j in served:
+        assert searched.coalition_plans[j].leg_lengths == afresh.coalition_plans[j].leg_lengths

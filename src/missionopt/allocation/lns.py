@@ -45,9 +45,10 @@ row without improvement. With an iteration budget (and a time limit that is not 
 result depends only on the seed; when the wall budget stops the search, or a MILP repair hits
 ``repair_time_limit``, the result can vary with machine speed.
 
-``feedback`` (a path-planner hook) is accepted and unused: lns is not a round-planning
-allocator, so the pipeline plans every coalition's paths after the search (it does not skip
-coalitions unchanged from the negotiation start).
+``feedback`` (the pipeline's path-planning hook, Algorithm 1 line 12) goes to the negotiation
+start, which is then planned round by round; the pipeline replans after the search only the
+coalitions the search changed. The planning time is added to the default budget (not
+multiplied by ``DEFAULT_NEGOTIATION_FACTOR``).
 """
 
 from __future__ import annotations
@@ -542,7 +543,6 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     ``info["trajectory"]`` lists (seconds since the call, best utility) at the start and at
     each improvement.
     """
-    del feedback
     if options:
         raise ValueError(f"lns: unknown options {', '.join(sorted(options))}")
     if destroy_min < 1 or destroy_max < destroy_min:
@@ -551,9 +551,20 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     if iterations is not None and iterations < 0:
         raise ValueError(f"lns: iterations must be >= 0, got {iterations}")
     started = time.perf_counter()
-    start = negotiation(problem)
-    negotiation_time = time.perf_counter() - started
-    budget = DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR * negotiation_time
+    planning_time = 0.0
+
+    def timed_feedback(*args: Any) -> Any:
+        nonlocal planning_time
+        tick = time.perf_counter()
+        try:
+            return feedback(*args)
+        finally:
+            planning_time += time.perf_counter() - tick
+
+    start = negotiation(problem, feedback=None if feedback is None else timed_feedback)
+    negotiation_time = time.perf_counter() - started - planning_time
+    budget = (planning_time + DEFAULT_BASE_SECONDS
+              + DEFAULT_NEGOTIATION_FACTOR * negotiation_time)
     if time_limit is not None:
         budget = min(budget, max(0.0, time_limit)) if default_budget else max(0.0, time_limit)
     deadline = started + budget
@@ -564,7 +575,8 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
 
     verdict = evaluate(problem, start.allocation)
     info: dict[str, Any] = {"start_utility": verdict.utility, "start_status": start.status,
-                            "negotiation_seconds": negotiation_time, "budget": budget,
+                            "negotiation_seconds": negotiation_time,
+                            "planning_seconds": planning_time, "budget": budget,
                             "milp_repair": use_milp, "iterations": 0, "improvements": 0}
     timings = {"negotiation": negotiation_time}
     current: _Plan | None = None

@@ -388,7 +388,7 @@ class _CoalitionPlanning:
                                length_before=self.length_before[i],
                                speed=self.scenario.uavs[i].speed,
                                min_turn_radius=self.scenario.uavs[i].min_turn_radius)
-                   for i in coalition]
+                   for i in sorted(coalition)]  # the plan must not depend on the members' order
         seed = None if self.seed is None else spawn_seeds(self.seed + 7919 * j, 1)[0]
         self.inputs[j] = self._state(coalition)
         tic = time.perf_counter()
