@@ -108,14 +108,6 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         if time_limit is not None and time.perf_counter() - started > time_limit:
             stopped = True
             break
-        # A UAV with nothing left can still serve targets that require nothing.
-        free = [j for j in open_targets if not problem.requirement[j].any()]
-        choices = {i: open_targets if remaining[i].any() else free for i in range(n)}
-        active = [i for i in range(n) if choices[i]]
-        if not active:
-            for j in open_targets:
-                dropped[tid[j]] = "no UAV has resources left"
-            break
         legs = np.array([problem.start_leg[i] if position[i] is None
                          else leg_from.get(i, problem.leg[i, position[i]]) for i in range(n)])
         eta = (flown[:, None] + legs) / speed[:, None]  # Eq. 15, (N, M)
@@ -123,16 +115,16 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         excluded: list[str] = []
         formed: FormedCoalition | None = None
         while open_targets:
-            active = [i for i in active if any(j in open_targets for j in choices[i])]
-            if not active:  # only targets that need resources are left, and nobody has any
+            # A UAV with nothing left can still serve targets that require nothing.
+            free = [j for j in open_targets if not problem.requirement[j].any()]
+            choices = {i: open_targets if remaining[i].any() else free for i in range(n)}
+            active = [i for i in range(n) if choices[i]]
+            if not active:  # nobody holds resources and every open target needs some
                 for j in open_targets:
                     dropped[tid[j]] = "no UAV has resources left"
                 open_targets.clear()
                 break
-            pre = {}
-            for i in active:
-                options = [j for j in choices[i] if j in open_targets]
-                pre[i] = options[int(np.argmax(reward[i, options]))]
+            pre = {i: choices[i][int(np.argmax(reward[i, choices[i]]))] for i in active}
             manager = max(active, key=lambda i: (reward[i, pre[i]], -i))  # Eq. 17
             target = pre[manager]
             need = problem.requirement[target] > 0
