@@ -448,23 +448,18 @@ class _CoalitionPlanning:
             self.pose[i] = (self.scenario.targets[j].position, float(plan.arrival_headings[i]))
 
     def reuse(self, earlier: _CoalitionPlanning, j: int, coalition: tuple[int, ...]) -> bool:
-        """Take ``earlier``'s plan (or failure) of target ``j`` when it was made for the same
-        members starting from the same poses and lengths flown as now: it is then exactly what
-        planning again would give. False otherwise."""
+        """Take ``earlier``'s plan of target ``j`` when it was made for the same members
+        starting from the same poses and lengths flown as now: it is then exactly what planning
+        again would give. False otherwise (a coalition nobody could fly is planned again: how
+        far its members got depends on the caller's estimate)."""
         plan = earlier.plans.get(j)
         state = self._state(coalition)
-        if earlier.inputs.get(j) != state or (plan is not None
-                                              and set(plan.paths) != set(coalition)):
+        if plan is None or set(plan.paths) != set(coalition) or earlier.inputs.get(j) != state:
             return False
-        if plan is None and j not in earlier.failed:
-            return False
-        self.inputs[j] = state
-        if j in earlier.failed:
+        if j in earlier.failed:  # flown, but not flyable: the mission still fails on it
             self.failed[j] = earlier.failed[j]
-        if plan is None:
-            self._stand_at(j, coalition)
-        else:
-            self._adopt(j, coalition, plan)
+        self.inputs[j] = state
+        self._adopt(j, coalition, plan)
         self.reused.append(j)
         return True
 
@@ -640,7 +635,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, **overrides: A
             mission.warnings.append(
                 "time limit: coalitions not planned (scored on estimated legs): "
                 + ", ".join(problem.target_ids[j] for j in timed_out))
-        mission.warnings.extend(planning.notes)
+        mission.warnings.extend(dict.fromkeys(planning.notes))  # a replanned failure repeats
         timings["plan"] = planning.elapsed
         mission.coalition_plans = dict(planning.plans)
         mission.member_arrivals = {j: dict(p.arrival_times) for j, p in planning.plans.items()}
