@@ -121,10 +121,9 @@ class AllocationProblem:
                        if need > have}
         too_big = [self.target_ids[j] for j in range(self.n_targets)
                    if np.any(self.requirement[j] > total)]
-        reach = self.start_leg.copy()
-        for _ in range(self.n_targets - 1):  # Bellman-Ford over the targets
-            reach = np.minimum(reach, np.min(reach[:, :, None] + self.leg, axis=1))
-        within = reach <= self.max_range[:, None] * (1.0 + 1e-9)
+        from ._exact import candidate_members  # built on this module
+
+        within = candidate_members(self, prune=False)
         out_of_range = [self.target_ids[j] for j in range(self.n_targets)
                         if self.target_ids[j] not in too_big and np.any(
                             self.requirement[j] > self.resources[within[:, j]].sum(axis=0))]
