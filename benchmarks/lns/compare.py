@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from missionopt.allocation import AllocationProblem, allocate, evaluate
+from missionopt.allocation.lns import DEFAULT_BASE_SECONDS, DEFAULT_NEGOTIATION_FACTOR
 from missionopt.bench.generate import generate_scenario
 
 COALITION_SIZES = [(5, 4), (6, 4), (6, 5), (7, 5), (8, 5), (8, 6)]
@@ -70,14 +71,14 @@ def coalition_part(seed: int, count: int, milp_limit: float) -> list[dict[str, A
             # the start; the start only lets HiGHS prune from the first node).
             milp = run(problem, "milp", time_limit=milp_limit, start=lns["allocation"])
             bound = milp["bound"]
+            budget = DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR * neg["seconds"]
             best = max(u for u in (milp["utility"], lns["utility"], neg["utility"])
                        if u is not None)
             row = {"size": f"{uavs}x{targets}", "k": k, "negotiation": neg, "lns": lns,
                    "milp": milp, "gap_negotiation": gap(bound, neg["utility"]),
                    "gap_lns": gap(bound, lns["utility"]), "gap_milp": gap(bound, milp["utility"]),
                    "best_known": best, "lns_below_best": gap(best, lns["utility"]),
-                   "lns_budget": 10.0 + 10.0 * neg["seconds"],
-                   "lns_budget_ok": lns["seconds"] <= 10.0 + 10.0 * neg["seconds"] + 0.5}
+                   "lns_budget": budget, "lns_budget_ok": lns["seconds"] <= budget + 0.5}
             rows.append(row)
             print(f"{row['size']} #{k}: neg {neg['utility']:.3f} lns {lns['utility']:.3f} "
                   f"milp {milp['utility']} bound {bound:.3f} ({milp['status']}) "
