@@ -115,3 +115,84 @@ def test_default_budget_caps_a_given_time_limit() -> None:
     assert tighter.info["budget"] == 0.25
     plain = allocate(problem, "lns", seed=0, time_limit=1000.0, iterations=3)
     assert plain.info["budget"] == 1000.0
+
+
+def _search(problem, **settings):
+    import time
+
+    import numpy as np
+
+    from missionopt.allocation.lns import _Search
+
+    options = {"destroy_min": 2, "destroy_max": 4, "neighbourhood_uavs": 4,
+               "swap_candidates": 8, "repair_time_limit": 0.5, "milp_share": 0.0,
+               "kick_share": 0.0, "seed": 0, "use_milp": False}
+    options.update(settings)
+    return _Search(problem, np.random.default_rng(0), time.perf_counter() + 600, **options)
+
+
+def _optima_with_moved_coalitions(seeds):
+    """(problem, search, optimum utility, a plan one exchange or one member trade away from
+    the brute-force optimum, the target the move touched) for every such plan the evaluator
+    accepts."""
+    for seed in seeds:
+        problem = random_problem(700 + seed, 4, 3, force_coalitions=True)
+        brute = allocate(problem, "brute")
+        assert brute.status == "optimal"
+        search = _search(problem)
+        optimum = search.confirm(tuple(tuple(s) for s in brute.allocation.sequences), None)
+        assert optimum is not None
+        coalitions = optimum.allocation.coalitions
+        for a in coalitions:
+            for b in coalitions:
+                if a < b:
+                    seqs, _ = search.exchanged(optimum, a, b)
+                    yield problem, search, optimum.utility, search.confirm(seqs, None), a
+                for giver, k, taker in search.trades(optimum, a):
+                    seqs, _ = search.traded(optimum, a, giver, k, taker)
+                    yield problem, search, optimum.utility, search.confirm(seqs, None), a
+
+
+def test_exchange_and_trade_moves_climb_back_to_the_optimum() -> None:
+    """From a plan one coalition exchange or member trade away from the brute-force optimum,
+    the best cheap move on the touched target is that optimum (no other plan is better)."""
+    checked = 0
+    for _, search, optimum, moved, j in _optima_with_moved_coalitions(range(12)):
+        if moved is None or not search.better(optimum, moved.utility):
+            continue
+        found = search.best_move(moved, j)
+        assert found is not None
+        assert found.utility == pytest.approx(optimum, rel=1e-9)
+        checked += 1
+    assert checked >= 5
+
+
+def test_neighbourhood_takes_outsiders_when_members_fill_it() -> None:
+    problem = random_problem(911, 7, 4, 3, force_coalitions=True)
+    search = _search(problem, neighbourhood_uavs=3)
+    start = allocate(problem, "negotiation").allocation
+    plan = search.confirm(tuple(tuple(s) for s in start.sequences), start.consumption)
+    assert plan is not None
+    coalitions = plan.allocation.coalitions
+    destroyed = sorted(coalitions)[:2]
+    members = {i for j in destroyed for i in coalitions[j]}
+    assert len(members) >= 3
+    outsiders = {i for j in destroyed for i in range(problem.n_uavs)
+                 if search.cand[i, j]} - members
+    assert outsiders
+    for _ in range(10):
+        chosen = set(search.neighbourhood(plan, destroyed))
+        assert len(chosen) == 3
+        assert chosen - members and chosen & members
+
+
+def test_restarts_keep_the_best_plan_and_the_determinism() -> None:
+    problem = random_problem(912, 6, 5, 3, force_coalitions=True)
+    start = evaluate(problem, allocate(problem, "negotiation").allocation).utility
+    runs = [allocate(problem, "lns", seed=4, iterations=40, restart_after=5, max_stall=None,
+                     milp_repair=False, time_limit=600) for _ in range(2)]
+    assert runs[0].info["restarts"] >= 3
+    assert runs[0].allocation == runs[1].allocation
+    utilities = [u for _, u in runs[0].info["trajectory"]]
+    assert all(b >= a for a, b in pairwise(utilities))
+    assert start is not None and _utility(problem, runs[0]) >= start - 1e-9

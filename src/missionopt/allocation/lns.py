@@ -55,8 +55,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 from itertools import pairwise
 from typing import Any
 
@@ -84,6 +85,12 @@ _WIDEN_EVERY = 100
 # Worse plans (within accept_within of the best) are accepted only after this many
 # iterations in a row without a new best: intensify first, then diversify.
 _DIVERSIFY_AFTER = 20
+# Improving moves per target whose consumption only a max flow can tell are tried up to this
+# many, best first (the best may still lack resources: the scorer does not see them).
+_MAX_FLOWS = 3
+# A restart's construction leaves each UAV out of each coalition choice with this probability:
+# diverse starts, each still built from good coalitions.
+_FRESH_DROPOUT = 0.3
 # The MILP repair's cutoff sits this far (relative) below the current plan's utility.
 _CUTOFF_SLACK = 1e-7
 
@@ -110,7 +117,8 @@ class _Search:
     def __init__(self, problem: AllocationProblem, rng: np.random.Generator, deadline: float,
                  *, destroy_min: int, destroy_max: int,
                  neighbourhood_uavs: int, swap_candidates: int, repair_time_limit: float,
-                 milp_share: float, seed: int | None, use_milp: bool) -> None:
+                 milp_share: float, kick_share: float, seed: int | None,
+                 use_milp: bool) -> None:
         p = problem
         self.problem, self.rng, self.deadline = p, rng, deadline
         self.destroy_min, self.destroy_max = destroy_min, destroy_max
@@ -118,6 +126,9 @@ class _Search:
         # Extra UAVs per neighbourhood, raised while the search stalls (see _WIDEN_EVERY).
         self.widen = 0
         self.repair_time_limit, self.milp_share, self.seed = repair_time_limit, milp_share, seed
+        self.kick_share = kick_share
+        # The operator of the latest repair ("milp", "kick" or "greedy").
+        self.operator = ""
         speed = p.speed.astype(float)
         self.start_time = (p.start_leg / speed[:, None]).tolist()
         self.leg_time = (p.leg / speed[:, None, None]).tolist()
@@ -209,23 +220,21 @@ class _Search:
         """The best improving cheap move on target j that the evaluator accepts.
 
         A move that changes j's coalition hands the leaving member's share to the remaining
-        members' spare resources; only when that fails is the best such move tried once with
-        a max-flow consumption (a global rebalance)."""
+        members' spare resources; only when that fails are the best such moves (up to
+        ``_MAX_FLOWS``) tried with a max-flow consumption (a global rebalance)."""
         seqs = plan.sequences
         members = [i for i, seq in enumerate(seqs) if j in seq]
         if not members:
             return None
-        spare = self.problem.resources.astype(np.int64).copy()
-        for row in plan.allocation.consumption.values():
-            for i, amounts in row.items():
-                spare[i] -= np.asarray(amounts, dtype=np.int64)
+        spare = self.spare(plan)
         same = plan.allocation.consumption
         moves: list[tuple[float, Sequences, Consumption | None]] = []
 
         def consider(candidate: Sequences, value: float | None,
-                     consumption: Consumption | None) -> None:
+                     consumption: Callable[[], Consumption | None]) -> None:
+            # The consumption is worked out only for improving moves.
             if value is not None and self.better(value, plan.utility):
-                moves.append((value, candidate, consumption))
+                moves.append((value, candidate, consumption()))
 
         def replaced(base: Sequences, i: int, seq: tuple[int, ...]) -> Sequences:
             return (*base[:i], seq, *base[i + 1:])
@@ -235,12 +244,13 @@ class _Search:
             removed = replaced(seqs, i, without)
             if len(members) > 1:
                 stay = [k for k in members if k != i]
-                consider(removed, self.score(removed), self.handover(plan, spare, j, i, stay))
+                consider(removed, self.score(removed),
+                         partial(self.handover, plan, spare, j, i, stay))
             here = seqs[i].index(j)
             for position in range(len(without) + 1):
                 if position != here:
                     moved = replaced(seqs, i, (*without[:position], j, *without[position:]))
-                    consider(moved, self.score(moved), same)
+                    consider(moved, self.score(moved), lambda: same)
             for other in self.swap_partners(plan, j, members):
                 best: tuple[float, Sequences] | None = None
                 for position in range(len(seqs[other]) + 1):
@@ -250,25 +260,42 @@ class _Search:
                     if value is not None and (best is None or value > best[0]):
                         best = (value, candidate)
                 if best is not None:
-                    stay = [other, *(k for k in members if k != i)]
-                    consider(best[1], best[0], self.handover(plan, spare, j, i, stay))
+                    joined = [other, *(k for k in members if k != i)]
+                    consider(best[1], best[0],
+                             partial(self.handover, plan, spare, j, i, joined))
+        for other in self.exchange_partners(plan, j, members):
+            exchanged, coalitions = self.exchanged(plan, j, other)
+            consider(exchanged, self.score(exchanged),
+                     partial(self.reassigned, plan, spare, coalitions))
+        for giver, k, taker in self.trades(plan, j):
+            traded, coalitions = self.traded(plan, j, giver, k, taker)
+            consider(traded, self.score(traded),
+                     partial(self.reassigned, plan, spare, coalitions))
         if not self.problem.serve_all:
             dropped = tuple(tuple(t for t in seq if t != j) for seq in seqs)
-            consumption = {t: row for t, row in same.items() if t != j}
-            consider(dropped, self.score(dropped), consumption)
+            consider(dropped, self.score(dropped),
+                     lambda: {t: row for t, row in same.items() if t != j})
         moves.sort(key=lambda move: -move[0])
-        flow_tried = False
+        flows = 0
         for _, candidate, consumption in moves:
             if consumption is _IMPOSSIBLE:
                 continue
             if consumption is None:
-                if flow_tried:
+                if flows == _MAX_FLOWS:
                     continue
-                flow_tried = True
+                flows += 1
             found = self.confirm(candidate, consumption)
             if found is not None and self.better(found.utility, plan.utility):
                 return found
         return None
+
+    def spare(self, plan: _Plan) -> np.ndarray:
+        """Each UAV's resources left after the plan's consumption, (N, K)."""
+        spare = self.problem.resources.astype(np.int64).copy()
+        for row in plan.allocation.consumption.values():
+            for i, amounts in row.items():
+                spare[i] -= np.asarray(amounts, dtype=np.int64)
+        return spare
 
     def could_cover(self, j: int, coalition: Sequence[int]) -> bool:
         """Whether the coalition's whole holdings meet j's requirement (necessary for any
@@ -295,6 +322,74 @@ class _Search:
         consumption = dict(plan.allocation.consumption)
         consumption[j] = {i: tuple(int(a) for a in c) for i, c in new_row.items()}
         return consumption
+
+    def reassigned(self, plan: _Plan, spare: np.ndarray,
+                   coalitions: Mapping[int, Sequence[int]]) -> Consumption | None:
+        """The plan's consumption after the given targets take the given coalitions, each
+        giving greedily from the spare resources their old shares free; None or
+        ``_IMPOSSIBLE`` as in :meth:`handover`."""
+        p, old = self.problem, plan.allocation.consumption
+        free = spare.copy()
+        for j in coalitions:
+            for i, amounts in old.get(j, {}).items():
+                free[i] += np.asarray(amounts, dtype=np.int64)
+        consumption = {j: row for j, row in old.items() if j not in coalitions}
+        for j, coalition in coalitions.items():
+            if not coalition:
+                continue
+            given = greedy_consumption(p, j, coalition, free)
+            if (np.sum(list(given.values()), axis=0) < p.requirement[j]).any():
+                possible = all(self.could_cover(t, c) for t, c in coalitions.items() if c)
+                return None if possible else _IMPOSSIBLE
+            for i, amounts in given.items():
+                free[i] -= np.asarray(amounts, dtype=np.int64)
+            consumption[j] = given
+        return consumption
+
+    def exchanged(self, plan: _Plan, a: int, b: int
+                  ) -> tuple[Sequences, dict[int, tuple[int, ...]]]:
+        """Targets a and b trade coalitions: every member flies to the other target where it
+        flew to its own. Also the two new coalitions."""
+        seqs = tuple(tuple(b if t == a else a if t == b else t for t in seq)
+                     for seq in plan.sequences)
+        coalitions = plan.allocation.coalitions
+        return seqs, {a: coalitions.get(b, ()), b: coalitions.get(a, ())}
+
+    def traded(self, plan: _Plan, j: int, giver: int, k: int, taker: int
+               ) -> tuple[Sequences, dict[int, tuple[int, ...]]]:
+        """Member ``giver`` of j and member ``taker`` of k trade places: each flies to the
+        other's target where it flew to its own. Also the two new coalitions."""
+        seqs = list(plan.sequences)
+        seqs[giver] = tuple(k if t == j else t for t in seqs[giver])
+        seqs[taker] = tuple(j if t == k else t for t in seqs[taker])
+        coalitions = plan.allocation.coalitions
+        return tuple(seqs), {j: tuple(taker if i == giver else i for i in coalitions[j]),
+                             k: tuple(giver if i == taker else i for i in coalitions[k])}
+
+    def trades(self, plan: _Plan, j: int) -> list[tuple[int, int, int]]:
+        """(giver, k, taker) for every member trade of j with a partner target k."""
+        coalitions = plan.allocation.coalitions
+        members = coalitions.get(j, ())
+        found = []
+        partners = sorted((k for k in coalitions if k != j),
+                          key=lambda k: (self.closeness[j, k], k))[:self.swap_candidates]
+        for k in partners:
+            for giver in members:
+                if giver in coalitions[k] or not self.cand[giver, k]:
+                    continue
+                found.extend((giver, k, taker) for taker in coalitions[k]
+                             if taker not in members and self.cand[taker, j])
+        return found
+
+    def exchange_partners(self, plan: _Plan, j: int, members: Sequence[int]) -> list[int]:
+        """Targets whose coalition could take j's place and ``members`` theirs (every member
+        a candidate of the other target), closest first."""
+        coalitions = plan.allocation.coalitions
+        partners = [b for b in range(self.problem.n_targets) if b != j
+                    and all(self.cand[i, b] for i in members)
+                    and all(self.cand[i, j] for i in coalitions.get(b, ()))
+                    and (b in coalitions or not self.problem.serve_all)]
+        return sorted(partners, key=lambda b: (self.closeness[j, b], b))[:self.swap_candidates]
 
     def swap_partners(self, plan: _Plan, j: int, members: Sequence[int]) -> list[int]:
         """Non-members that could serve j, closest first (by their nearest leg into j)."""
@@ -325,46 +420,90 @@ class _Search:
         return sorted(chosen)
 
     def neighbourhood(self, plan: _Plan, destroyed: Sequence[int]) -> list[int]:
-        """The destroyed targets' members plus the closest other candidates, in turn."""
+        """The destroyed targets' members and the closest other candidates; when the members
+        alone fill it, a random part of them and one to half of it from the closest others."""
         p = self.problem
-        chosen = sorted({i for j in destroyed for i in plan.allocation.coalitions.get(j, ())})
+        members = sorted({i for j in destroyed for i in plan.allocation.coalitions.get(j, ())})
         limit = max(self.neighbourhood_uavs + self.widen, 1)
-        if len(chosen) > limit:
-            # Re-routing every member of a few coalitions is nearly the whole problem (and
-            # slow to solve); the members left out keep their routes and memberships.
-            chosen = sorted(self.rng.choice(chosen, size=limit, replace=False).tolist())
         seqs = plan.sequences
-        ranked = []
+        nearest: dict[int, float] = {}
         for j in destroyed:
             for i in range(p.n_uavs):
-                if self.cand[i, j] and i not in chosen:
+                if self.cand[i, j] and i not in members:
                     near = min([float(p.start_leg[i, j]),
                                 *(float(p.leg[i, a, j]) for a in seqs[i])])
-                    ranked.append((near, i))
-        for _, i in sorted(ranked):
-            if len(chosen) >= limit:
-                break
-            if i not in chosen:
-                chosen.append(i)
-        return sorted(chosen)
+                    nearest[i] = min(near, nearest.get(i, math.inf))
+        outsiders = sorted(nearest, key=lambda i: (nearest[i], i))
+        # Re-routing every member of a few coalitions is nearly the whole problem (and slow
+        # to solve); a member left out keeps its route and memberships. Outsiders are what
+        # lets a coalition change hands when its members alone fill the neighbourhood.
+        if len(members) < limit:
+            chosen = members + outsiders[:limit - len(members)]
+        else:
+            outside = 0
+            if outsiders and limit > 1:
+                outside = min(len(outsiders), int(self.rng.integers(1, limit // 2 + 1)))
+            chosen = self.rng.choice(members, size=limit - outside, replace=False).tolist()
+            chosen += outsiders[:outside]
+        return sorted(int(i) for i in chosen)
 
     # ------------------------------------------------------------ repair
-    def repair(self, plan: _Plan, destroyed: list[int]) -> tuple[_Plan | None, list[int]]:
-        """Exact (MILP) repair with probability ``milp_share`` when the model exists,
-        otherwise greedy re-insertion; also the neighbourhood's UAVs."""
+    def repair(self, plan: _Plan, destroyed: list[int]) -> tuple[_Plan | None, set[int]]:
+        """Exact (MILP) repair with probability ``milp_share`` when the model exists, a kick
+        (on one of the destroyed targets) with probability ``kick_share``, otherwise greedy
+        re-insertion; also the targets the new plan may have changed."""
+        draw = self.rng.random()
+        if draw < self.kick_share:
+            self.operator = "kick"
+            return self.kick(plan, destroyed[int(self.rng.integers(len(destroyed)))])
         uavs = self.neighbourhood(plan, destroyed)
-        if self.milp is not None and self.rng.random() < self.milp_share:
-            budget = min(self.repair_time_limit, self.deadline - time.perf_counter())
-            if budget < _MIN_MILP_BUDGET:
-                return self.greedy_repair(plan, destroyed), uavs
+        repaired: _Plan | None = None
+        budget = min(self.repair_time_limit, self.deadline - time.perf_counter())
+        if (self.milp is not None and draw < self.kick_share + self.milp_share
+                and budget >= _MIN_MILP_BUDGET):
+            self.operator = "milp"
             seqs = self.milp.repair(plan.sequences, destroyed, uavs, budget, plan.utility,
                                     plan.allocation)
-            return (None if seqs is None else self.confirm(seqs, None)), uavs
-        return self.greedy_repair(plan, destroyed), uavs
+            repaired = None if seqs is None else self.confirm(seqs, None)
+        else:
+            self.operator = "greedy"
+            repaired = self.greedy_repair(plan, destroyed)
+        if repaired is None:
+            return None, set()
+        return repaired, {j for i in uavs for j in repaired.allocation.sequences[i]} | set(
+            destroyed)
 
-    def greedy_repair(self, plan: _Plan, destroyed: list[int]) -> _Plan | None:
+    def kick(self, plan: _Plan, j: int) -> tuple[_Plan | None, set[int]]:
+        """A random exchange or member trade of target j with a related target, whatever it
+        does to the utility: the cheap moves that follow climb from there (iterated local
+        search), reaching plans two improving moves apart only through a worse one."""
+        members = plan.allocation.coalitions.get(j, ())
+        if not members:
+            return None, set()
+        spare = self.spare(plan)
+        moves: list[tuple[int, int, int]] = [(-1, b, -1) for b in
+                                             self.exchange_partners(plan, j, members)]
+        moves.extend(self.trades(plan, j))
+        if not moves:
+            return None, set()
+        giver, k, taker = moves[int(self.rng.integers(len(moves)))]
+        if giver < 0:
+            seqs, coalitions = self.exchanged(plan, j, k)
+        else:
+            seqs, coalitions = self.traded(plan, j, giver, k, taker)
+        consumption = self.reassigned(plan, spare, coalitions)
+        if consumption is _IMPOSSIBLE or self.score(seqs) is None:
+            return None, set()
+        kicked = self.confirm(seqs, consumption)
+        touched = {j, k} | {t for seq in seqs for t in seq if j in seq or k in seq}
+        return kicked, touched
+
+    def greedy_repair(self, plan: _Plan, destroyed: list[int], dropout: float = 0.0
+                      ) -> _Plan | None:
         """Re-insert the destroyed targets one at a time in random order, each with the best
-        coalition over the UAVs' best insertion positions and spare resources."""
+        coalition over the UAVs' best insertion positions and spare resources; with
+        ``dropout``, each UAV sits out a target's coalition choice with that probability
+        (all take part again if the rest cannot form one)."""
         p = self.problem
         gone = set(destroyed)
         seqs = [[t for t in seq if t not in gone] for seq in plan.sequences]
@@ -386,7 +525,13 @@ class _Search:
                 eta[i], where[i] = self.insertion(frozen[i], i, j, times)
             need = p.requirement[j] > 0
             applicants = [i for i in where if not need.any() or (spare[i][need] > 0).any()]
-            choice = best_coalition(p, j, eta, spare, applicants)
+            choice = None
+            if dropout > 0:
+                keep = self.rng.random(len(applicants)) >= dropout
+                choice = best_coalition(p, j, eta, spare,
+                                        [i for i, k in zip(applicants, keep, strict=True) if k])
+            if choice is None:
+                choice = best_coalition(p, j, eta, spare, applicants)
             if choice is None or (not p.serve_all and choice.utility < 0):
                 if p.serve_all:
                     return None
@@ -397,6 +542,14 @@ class _Search:
                 spare[i] -= np.asarray(spent[i], dtype=np.int64)
                 seqs[i].insert(where[i], j)
         return self.confirm(tuple(tuple(s) for s in seqs), consumption)
+
+    def fresh(self) -> _Plan | None:
+        """A new start: every target inserted greedily, in random order and with random UAVs
+        sitting out each choice, into the empty plan (None if that serves too little)."""
+        p = self.problem
+        empty = Allocation.from_sequences(p, [()] * p.n_uavs, {})
+        return self.greedy_repair(_Plan(empty, 0.0, {}), list(range(p.n_targets)),
+                                  dropout=_FRESH_DROPOUT)
 
     def insertion(self, seq: tuple[int, ...], i: int, j: int, times: dict[int, float]
                   ) -> tuple[float, int]:
@@ -523,7 +676,8 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
         feedback: Any = None, iterations: int | None = None, max_stall: int | None = 500,
         destroy_min: int = 2, destroy_max: int = 4, neighbourhood_uavs: int = 4,
         swap_candidates: int = 8, repair_time_limit: float = 0.5,
-        milp_repair: bool | None = None, milp_share: float = 0.3, accept_within: float = 0.05,
+        milp_repair: bool | None = None, milp_share: float = 0.3, kick_share: float = 0.2,
+        accept_within: float = 0.05, restart_after: int | None = 60,
         default_budget: bool = False, **options: Any
         ) -> AllocatorResult:
     """Large-neighbourhood search from the negotiation plan (see the module docstring).
@@ -577,7 +731,8 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     info: dict[str, Any] = {"start_utility": verdict.utility, "start_status": start.status,
                             "negotiation_seconds": negotiation_time,
                             "planning_seconds": planning_time, "budget": budget,
-                            "milp_repair": use_milp, "iterations": 0, "improvements": 0}
+                            "milp_repair": use_milp, "iterations": 0, "improvements": 0,
+                            "restarts": 0}
     timings = {"negotiation": negotiation_time}
     current: _Plan | None = None
     if verdict.feasible and verdict.utility is not None:
@@ -592,7 +747,7 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
         settings = {"destroy_min": destroy_min, "destroy_max": destroy_max,
                     "neighbourhood_uavs": neighbourhood_uavs,
                     "swap_candidates": swap_candidates, "repair_time_limit": repair_time_limit,
-                    "milp_share": milp_share, "seed": seed}
+                    "milp_share": milp_share, "kick_share": kick_share, "seed": seed}
         try:
             search = _Search(problem, rng, deadline, use_milp=use_milp, **settings)
         except ValueError as exc:  # the exact model refuses (e.g. negative weights)
@@ -613,41 +768,61 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
         best = current
         stall = 0
 
-        def record(plan: _Plan) -> None:
+        def record(plan: _Plan) -> bool:
+            """Keep the plan if it is the best so far (and say so)."""
             nonlocal best
-            if search.better(plan.utility, best.utility):
-                best = plan
-                info["improvements"] += 1
-                trajectory.append((time.perf_counter() - started, plan.utility))
+            if not search.better(plan.utility, best.utility):
+                return False
+            best = plan
+            info["improvements"] += 1
+            trajectory.append((time.perf_counter() - started, plan.utility))
+            return True
 
         current = search.improve(current, range(m))
         record(current)
+        # An episode runs from the start or a restart; ``quiet`` counts its iterations since
+        # its own best plan (``episode``) last improved.
+        episode, quiet = current.utility, 0
+        operators: dict[str, dict[str, Any]] = info.setdefault("operators", {})
         while not search.late() and (iterations is None or info["iterations"] < iterations):
             if max_stall is not None and stall >= max_stall:
                 break
             info["iterations"] += 1
+            if restart_after is not None and quiet >= restart_after:
+                fresh = search.fresh()
+                if fresh is not None:
+                    info["restarts"] += 1
+                    current = search.improve(fresh, range(m))
+                    episode, quiet = current.utility, 0
+                    stall += 0 if record(current) else 1
+                    continue
             count = int(search.rng.integers(min(destroy_min, m), min(destroy_max, m) + 1))
             destroyed = search.destroy(current, count)
             search.widen = stall // _WIDEN_EVERY
-            repaired, uavs = search.repair(current, destroyed)
+            tick = time.perf_counter()
+            repaired, touched = search.repair(current, destroyed)
+            if repaired is not None:
+                repaired = search.improve(repaired, sorted(touched))
+            tally = operators.setdefault(search.operator, {"calls": 0, "seconds": 0.0,
+                                                           "new_best": 0})
+            tally["calls"] += 1
+            tally["seconds"] += time.perf_counter() - tick
             if repaired is None:
-                stall += 1
+                stall, quiet = stall + 1, quiet + 1
                 continue
-            touched = {j for i in uavs for j in repaired.allocation.sequences[i]} | set(
-                destroyed)
-            repaired = search.improve(repaired, sorted(touched))
-            if search.better(repaired.utility, best.utility):
-                current, stall = repaired, 0
-                record(current)
-            else:
-                stall += 1
-                # Record-to-record travel once the search stalls: a plan not far below the
-                # best may replace the current one (a way out of local optima; the best is
-                # kept aside).
-                floor = best.utility - accept_within * max(1.0, abs(best.utility))
-                if (stall >= _DIVERSIFY_AFTER and repaired.utility != current.utility
-                        and repaired.utility >= floor):
-                    current = repaired
+            found_best = record(repaired)
+            tally["new_best"] += found_best
+            stall = 0 if found_best else stall + 1
+            if search.better(repaired.utility, episode):
+                current, episode, quiet = repaired, repaired.utility, 0
+                continue
+            quiet += 1
+            # Record-to-record travel once the episode stalls: a plan not far below its best
+            # may replace the current one (a way out of local optima; the best is kept aside).
+            floor = episode - accept_within * max(1.0, abs(episode))
+            if (quiet >= _DIVERSIFY_AFTER and repaired.utility != current.utility
+                    and repaired.utility >= floor):
+                current = repaired
         current = best
         info["evaluations"] = search.evaluations
 
