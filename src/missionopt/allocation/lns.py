@@ -8,9 +8,11 @@ are worth sending to the evaluator.
 1. **Cheap moves** (local search, first improvement over the targets in random order): drop a
    member whose resources the rest of the coalition can replace; swap a member for another UAV,
    inserted at its best position in that UAV's sequence; move a target to another position of a
-   member's sequence; with ``serve_all = false``, drop a target. (Adding a member alone never
-   raises the objective: the coalition's arrival is a maximum over more members and it costs
-   another speed term; it only pays as half of a swap.)
+   member's sequence; exchange two targets' coalitions (each member flies to the other target
+   where it flew to its own); trade one member of a target for one of a related target; with
+   ``serve_all = false``, drop a target. (Adding a member alone never raises the objective:
+   the coalition's arrival is a maximum over more members and it costs another speed term; it
+   only pays as half of a swap.)
 2. **Destroy**: ``destroy_min``..``destroy_max`` targets, chosen by relatedness (Shaw removal):
    the first is drawn with weight rising with its arrival rank (late targets first); each next
    one is drawn close to an already chosen one in the order of shortest leg between them (min
@@ -20,10 +22,11 @@ are worth sending to the evaluator.
    e.g. 6 UAVs x 20 targets): one :class:`~missionopt.allocation.milp.AllocationMILP` of the
    whole problem is built once; for a repair, every kept target's membership is fixed, the
    destroyed targets may only take members among the neighbourhood's UAVs (at most
-   ``neighbourhood_uavs`` of their old members, drawn at random when there are more, topped up
-   with the closest other candidates; one more per ``_WIDEN_EVERY`` iterations without a new
-   best), and the routes of every UAV outside the neighbourhood are fixed arc by arc (its
-   memberships too, also at destroyed targets). HiGHS, started from the current plan (which
+   ``neighbourhood_uavs``: their old members topped up with the closest other candidates; when
+   the members alone fill it, a random part of them and one to half of it from the closest
+   others; one more per ``_WIDEN_EVERY`` iterations without a new best), and the routes of
+   every UAV outside the neighbourhood are fixed arc by arc (its memberships too, also at
+   destroyed targets). HiGHS, started from the current plan (which
    lies in the neighbourhood) and cut off below it, then finds the best coalitions for the
    destroyed targets together with the neighbourhood UAVs' sequences and all arrival times
    within ``repair_time_limit`` (one chord MILP, not refined: the evaluator re-scores it).
@@ -32,11 +35,19 @@ are worth sending to the evaluator.
    negotiation's exact coalition choice
    (:func:`~missionopt.allocation.negotiation.best_coalition`) over each UAV's best insertion
    position and spare resources; where the model exists, the greedy repair takes the
-   iterations the MILP does not (``milp_share``).
+   iterations the MILP and the kicks do not (``milp_share``, ``kick_share``).
+   A **kick** (``kick_share`` of the iterations) applies one random exchange or member trade
+   of a destroyed target whatever it does to the utility: the cheap moves then climb from
+   there (iterated local search), reaching plans two improving moves apart only through a
+   worse one.
 4. The repaired plan is improved by cheap moves on the touched targets and replaces the current
-   plan if the evaluator scores it above the best plan; after ``_DIVERSIFY_AFTER`` iterations
-   without a new best, also if it is at most ``accept_within`` below the best (record-to-record
-   travel). The best plan is kept and returned.
+   plan if the evaluator scores it above the episode's best; after ``_DIVERSIFY_AFTER``
+   iterations without that improving, also if it is at most ``accept_within`` below it
+   (record-to-record travel). After ``restart_after`` such iterations a new episode starts from
+   a randomised construction (every target inserted greedily, in random order, with each UAV
+   sitting out each coalition choice with probability ``_FRESH_DROPOUT``): small instances
+   have deep local optima several coalitions apart, which no neighbourhood of a few targets
+   leaves. The best plan over all episodes is kept and returned.
 
 Budget: ``time_limit`` (seconds, wall, including the negotiation start) defaults to
 ``DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR x`` the negotiation's runtime;
@@ -676,8 +687,8 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
         feedback: Any = None, iterations: int | None = None, max_stall: int | None = 500,
         destroy_min: int = 2, destroy_max: int = 4, neighbourhood_uavs: int = 4,
         swap_candidates: int = 8, repair_time_limit: float = 0.5,
-        milp_repair: bool | None = None, milp_share: float = 0.3, kick_share: float = 0.2,
-        accept_within: float = 0.05, restart_after: int | None = 60,
+        milp_repair: bool | None = None, milp_share: float = 0.1, kick_share: float = 0.2,
+        accept_within: float = 0.05, restart_after: int | None = 30,
         default_budget: bool = False, **options: Any
         ) -> AllocatorResult:
     """Large-neighbourhood search from the negotiation plan (see the module docstring).
@@ -689,13 +700,17 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     UAVs tried per member swap; ``repair_time_limit``: seconds per MILP repair; ``milp_repair``:
     force the exact repair on or off (default: on when the model has at most ``MAX_MILP_ARCS``
     arc variables); ``milp_share``: the fraction of iterations repaired by the MILP when it is
-    on (the rest re-insert greedily, which costs milliseconds instead of about a second);
-    ``accept_within``: after 20 iterations without a new best, a repaired plan at most this
-    fraction of |best| below the best replaces the current one (record-to-record travel);
+    on (a MILP repair costs 0.1-0.5 s, a greedy one or a kick milliseconds); ``kick_share``:
+    the fraction of iterations that kick (see the module docstring); ``accept_within``: after
+    20 iterations without a new best in the episode, a repaired plan at most this fraction of
+    |episode best| below it replaces the current one (record-to-record travel);
+    ``restart_after``: iterations without a new episode best before a restart (None: never);
     ``default_budget``: search for the default budget even when ``time_limit`` is given (then
     only capping it), e.g. under ``missionopt bench``, which hands every solver its limit.
     ``info["trajectory"]`` lists (seconds since the call, best utility) at the start and at
-    each improvement.
+    each improvement; ``info["operators"]`` has each repair operator's calls, seconds (repair
+    and the cheap moves after it) and new best plans; ``info["restarts"]`` counts episodes
+    after the first.
     """
     if options:
         raise ValueError(f"lns: unknown options {', '.join(sorted(options))}")
