@@ -126,7 +126,7 @@ def _search(problem, **settings):
 
     options = {"destroy_min": 2, "destroy_max": 4, "neighbourhood_uavs": 4,
                "swap_candidates": 8, "repair_time_limit": 0.5, "milp_share": 0.0,
-               "kick_share": 0.0, "seed": 0, "use_milp": False}
+               "kick_share": 0.0, "anneal_steps": 0, "seed": 0, "use_milp": False}
     options.update(settings)
     return _Search(problem, np.random.default_rng(0), time.perf_counter() + 600, **options)
 

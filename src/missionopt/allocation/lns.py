@@ -74,6 +74,7 @@ from typing import Any
 
 import numpy as np
 
+from ._anneal import ResourceCheck, anneal, small_enough
 from ._exact import RANGE_TOLERANCE, candidate_members
 from .evaluate import arrival_times, evaluate
 from .negotiation import best_coalition, greedy_consumption, negotiation
@@ -102,6 +103,10 @@ _MAX_FLOWS = 3
 # A restart's construction leaves each UAV out of each coalition choice with this probability:
 # diverse starts, each still built from good coalitions.
 _FRESH_DROPOUT = 0.3
+# Annealing restarts (small instances): start temperature per mean w1 * Value_j, and the
+# factor it cools by over the run.
+_ANNEAL_START = 0.3
+_ANNEAL_COOLING = 1e-3
 # The MILP repair's cutoff sits this far (relative) below the current plan's utility.
 _CUTOFF_SLACK = 1e-7
 
@@ -128,8 +133,8 @@ class _Search:
     def __init__(self, problem: AllocationProblem, rng: np.random.Generator, deadline: float,
                  *, destroy_min: int, destroy_max: int,
                  neighbourhood_uavs: int, swap_candidates: int, repair_time_limit: float,
-                 milp_share: float, kick_share: float, seed: int | None,
-                 use_milp: bool) -> None:
+                 milp_share: float, kick_share: float, anneal_steps: int,
+                 seed: int | None, use_milp: bool) -> None:
         p = problem
         self.problem, self.rng, self.deadline = p, rng, deadline
         self.destroy_min, self.destroy_max = destroy_min, destroy_max
@@ -137,7 +142,8 @@ class _Search:
         # Extra UAVs per neighbourhood, raised while the search stalls (see _WIDEN_EVERY).
         self.widen = 0
         self.repair_time_limit, self.milp_share, self.seed = repair_time_limit, milp_share, seed
-        self.kick_share = kick_share
+        self.kick_share, self.anneal_steps = kick_share, anneal_steps
+        self.resource_check = ResourceCheck(p) if small_enough(p) else None
         # The operator of the latest repair ("milp", "kick" or "greedy").
         self.operator = ""
         speed = p.speed.astype(float)
@@ -554,13 +560,23 @@ class _Search:
                 seqs[i].insert(where[i], j)
         return self.confirm(tuple(tuple(s) for s in seqs), consumption)
 
-    def fresh(self) -> _Plan | None:
+    def fresh(self, best: _Plan) -> _Plan | None:
         """A new start: every target inserted greedily, in random order and with random UAVs
-        sitting out each choice, into the empty plan (None if that serves too little)."""
+        sitting out each choice, into the empty plan; on small instances then annealed for
+        ``anneal_steps`` moves (from ``best`` if the construction serves too little). None
+        if nothing feasible comes of it."""
         p = self.problem
         empty = Allocation.from_sequences(p, [()] * p.n_uavs, {})
-        return self.greedy_repair(_Plan(empty, 0.0, {}), list(range(p.n_targets)),
-                                  dropout=_FRESH_DROPOUT)
+        built = self.greedy_repair(_Plan(empty, 0.0, {}), list(range(p.n_targets)),
+                                   dropout=_FRESH_DROPOUT)
+        if self.resource_check is None or not self.anneal_steps:
+            return built
+        # The temperature scales with the rewards at stake: worsening by a third of a mean
+        # target's reward is accepted with probability 1/e at the start.
+        hot = _ANNEAL_START * float(np.mean(p.w1 * p.value))
+        found = anneal((built or best).sequences, self.score, self.resource_check, self.cand,
+                       self.rng, self.anneal_steps, hot, hot * _ANNEAL_COOLING, self.late)
+        return None if found is None else self.confirm(found[1], None)
 
     def insertion(self, seq: tuple[int, ...], i: int, j: int, times: dict[int, float]
                   ) -> tuple[float, int]:
@@ -688,7 +704,8 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
         destroy_min: int = 2, destroy_max: int = 4, neighbourhood_uavs: int = 4,
         swap_candidates: int = 8, repair_time_limit: float = 0.5,
         milp_repair: bool | None = None, milp_share: float = 0.1, kick_share: float = 0.2,
-        accept_within: float = 0.05, restart_after: int | None = 30,
+        accept_within: float = 0.05, restart_after: int | None = 15,
+        anneal_steps: int = 40000,
         default_budget: bool = False, **options: Any
         ) -> AllocatorResult:
     """Large-neighbourhood search from the negotiation plan (see the module docstring).
@@ -717,6 +734,8 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     if destroy_min < 1 or destroy_max < destroy_min:
         raise ValueError(f"lns needs 1 <= destroy_min <= destroy_max, got {destroy_min}, "
                          f"{destroy_max}")
+    if anneal_steps < 0:
+        raise ValueError(f"lns: anneal_steps must be >= 0, got {anneal_steps}")
     if iterations is not None and iterations < 0:
         raise ValueError(f"lns: iterations must be >= 0, got {iterations}")
     started = time.perf_counter()
@@ -762,7 +781,8 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
         settings = {"destroy_min": destroy_min, "destroy_max": destroy_max,
                     "neighbourhood_uavs": neighbourhood_uavs,
                     "swap_candidates": swap_candidates, "repair_time_limit": repair_time_limit,
-                    "milp_share": milp_share, "kick_share": kick_share, "seed": seed}
+                    "milp_share": milp_share, "kick_share": kick_share,
+                    "anneal_steps": anneal_steps, "seed": seed}
         try:
             search = _Search(problem, rng, deadline, use_milp=use_milp, **settings)
         except ValueError as exc:  # the exact model refuses (e.g. negative weights)
@@ -804,7 +824,7 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
                 break
             info["iterations"] += 1
             if restart_after is not None and quiet >= restart_after:
-                fresh = search.fresh()
+                fresh = search.fresh(best)
                 if fresh is not None:
                     info["restarts"] += 1
                     current = search.improve(fresh, range(m))
