@@ -26,6 +26,7 @@ Sequences = tuple[tuple[int, ...], ...]
 
 
 def small_enough(problem: AllocationProblem) -> bool:
+    """Whether :class:`ResourceCheck` (and so annealing) takes this instance."""
     return problem.n_uavs <= MAX_UAVS and problem.n_targets <= MAX_TARGETS
 
 
