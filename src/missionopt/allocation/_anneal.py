@@ -80,6 +80,21 @@ def member_masks(seqs: Sequence[Sequence[int]], n_targets: int) -> list[int]:
     return masks
 
 
+def exchange_targets(seqs: Sequences, a: int, b: int) -> Sequences:
+    """Targets a and b trade coalitions: every member flies to the other target where it flew
+    to its own."""
+    return tuple(tuple(b if t == a else a if t == b else t for t in seq) for seq in seqs)
+
+
+def trade_members(seqs: Sequences, j: int, giver: int, k: int, taker: int) -> Sequences:
+    """Member ``giver`` of j and member ``taker`` of k trade places: each flies to the other's
+    target where it flew to its own."""
+    new = list(seqs)
+    new[giver] = tuple(k if t == j else t for t in seqs[giver])
+    new[taker] = tuple(j if t == k else t for t in seqs[taker])
+    return tuple(new)
+
+
 def anneal(seqs: Sequences, score: Callable[[Sequences], float | None],
            check: ResourceCheck, candidates: np.ndarray, rng: np.random.Generator,
            steps: int, t_start: float, t_end: float, stop: Callable[[], bool]
@@ -94,18 +109,18 @@ def anneal(seqs: Sequences, score: Callable[[Sequences], float | None],
     coalition with another target's, or trade a member with another target's. Metropolis
     acceptance on the score; a move whose coalitions no consumption can cover is refused."""
     n, m = candidates.shape
-    current = [list(s) for s in seqs]
-    value = score(seqs)
+    current = tuple(tuple(s) for s in seqs)
+    value = score(current)
     if value is None:
         return None
-    best = (value, tuple(tuple(s) for s in current))
+    best = (value, current)
+    masks = member_masks(current, m)
     cooling = (t_end / t_start) ** (1.0 / max(steps, 1))
     temperature = t_start
     for step in range(steps):
         if step % _STOP_EVERY == 0 and stop():
             break
         temperature *= cooling
-        masks = member_masks(current, m)
         served = [j for j in range(m) if masks[j]]
         if not served:
             break
@@ -115,23 +130,23 @@ def anneal(seqs: Sequences, score: Callable[[Sequences], float | None],
         moved = _random_move(current, j, members, outsiders, served, masks, candidates, rng)
         if moved is None:
             continue
-        candidate = tuple(tuple(s) for s in moved)
-        new_value = score(candidate)
+        new_value = score(moved)
         if new_value is None:
             continue
         if new_value < value and rng.random() >= math.exp((new_value - value) / temperature):
             continue
-        if not check.feasible(member_masks(moved, m)):
+        moved_masks = member_masks(moved, m)
+        if not check.feasible(moved_masks):
             continue
-        current, value = moved, new_value
+        current, value, masks = moved, new_value, moved_masks
         if value > best[0]:
-            best = (value, candidate)
+            best = (value, current)
     return best
 
 
-def _random_move(seqs: list[list[int]], j: int, members: list[int], outsiders: list[int],
+def _random_move(seqs: Sequences, j: int, members: list[int], outsiders: list[int],
                  served: list[int], masks: list[int], candidates: np.ndarray,
-                 rng: np.random.Generator) -> list[list[int]] | None:
+                 rng: np.random.Generator) -> Sequences | None:
     """One random move of :func:`anneal` on target j (None when the drawn kind does not
     apply)."""
     new = [list(s) for s in seqs]
@@ -161,14 +176,12 @@ def _random_move(seqs: list[list[int]], j: int, members: list[int], outsiders: l
         other = pick(served)
         if other == j:
             return None
-        if kind < 0.90:  # exchange the two coalitions
-            return [[other if t == j else j if t == other else t for t in s] for s in new]
+        if kind < 0.90:
+            return exchange_targets(seqs, j, other)
         givers = [i for i in members if not masks[other] >> i & 1 and candidates[i, other]]
-        takers = [i for i in range(len(new)) if masks[other] >> i & 1
+        takers = [i for i in range(len(seqs)) if masks[other] >> i & 1
                   and not masks[j] >> i & 1 and candidates[i, j]]
         if not givers or not takers:
             return None
-        giver, taker = pick(givers), pick(takers)
-        new[giver] = [other if t == j else t for t in new[giver]]
-        new[taker] = [j if t == other else t for t in new[taker]]
-    return new
+        return trade_members(seqs, j, pick(givers), other, pick(takers))
+    return tuple(tuple(s) for s in new)

@@ -66,7 +66,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
 from itertools import pairwise
@@ -74,7 +74,7 @@ from typing import Any
 
 import numpy as np
 
-from ._anneal import ResourceCheck, anneal, small_enough
+from ._anneal import ResourceCheck, anneal, exchange_targets, small_enough, trade_members
 from ._exact import RANGE_TOLERANCE, candidate_members
 from .evaluate import arrival_times, evaluate
 from .negotiation import best_coalition, greedy_consumption, negotiation
@@ -306,13 +306,20 @@ class _Search:
                 return found
         return None
 
-    def spare(self, plan: _Plan) -> np.ndarray:
-        """Each UAV's resources left after the plan's consumption, (N, K)."""
+    def spare(self, plan: _Plan, without: Collection[int] = ()) -> np.ndarray:
+        """Each UAV's resources left after the plan's consumption at every target not in
+        ``without``, (N, K)."""
         spare = self.problem.resources.astype(np.int64).copy()
-        for row in plan.allocation.consumption.values():
-            for i, amounts in row.items():
-                spare[i] -= np.asarray(amounts, dtype=np.int64)
+        for j, row in plan.allocation.consumption.items():
+            if j not in without:
+                for i, amounts in row.items():
+                    spare[i] -= np.asarray(amounts, dtype=np.int64)
         return spare
+
+    def nearest_leg(self, seqs: Sequences, i: int, j: int) -> float:
+        """UAV i's shortest leg into j: from its start or from a target of its sequence."""
+        p = self.problem
+        return min([float(p.start_leg[i, j]), *(float(p.leg[i, a, j]) for a in seqs[i])])
 
     def could_cover(self, j: int, coalition: Sequence[int]) -> bool:
         """Whether the coalition's whole holdings meet j's requirement (necessary for any
@@ -367,21 +374,18 @@ class _Search:
                   ) -> tuple[Sequences, dict[int, tuple[int, ...]]]:
         """Targets a and b trade coalitions: every member flies to the other target where it
         flew to its own. Also the two new coalitions."""
-        seqs = tuple(tuple(b if t == a else a if t == b else t for t in seq)
-                     for seq in plan.sequences)
         coalitions = plan.allocation.coalitions
-        return seqs, {a: coalitions.get(b, ()), b: coalitions.get(a, ())}
+        return (exchange_targets(plan.sequences, a, b),
+                {a: coalitions.get(b, ()), b: coalitions.get(a, ())})
 
     def traded(self, plan: _Plan, j: int, giver: int, k: int, taker: int
                ) -> tuple[Sequences, dict[int, tuple[int, ...]]]:
         """Member ``giver`` of j and member ``taker`` of k trade places: each flies to the
         other's target where it flew to its own. Also the two new coalitions."""
-        seqs = list(plan.sequences)
-        seqs[giver] = tuple(k if t == j else t for t in seqs[giver])
-        seqs[taker] = tuple(j if t == k else t for t in seqs[taker])
         coalitions = plan.allocation.coalitions
-        return tuple(seqs), {j: tuple(taker if i == giver else i for i in coalitions[j]),
-                             k: tuple(giver if i == taker else i for i in coalitions[k])}
+        return (trade_members(plan.sequences, j, giver, k, taker),
+                {j: tuple(taker if i == giver else i for i in coalitions[j]),
+                 k: tuple(giver if i == taker else i for i in coalitions[k])})
 
     def trades(self, plan: _Plan, j: int) -> list[tuple[int, int, int]]:
         """(giver, k, taker) for every member trade of j with a partner target k."""
@@ -410,12 +414,10 @@ class _Search:
 
     def swap_partners(self, plan: _Plan, j: int, members: Sequence[int]) -> list[int]:
         """Non-members that could serve j, closest first (by their nearest leg into j)."""
-        p = self.problem
         seqs = plan.sequences
-        others = [i for i in range(p.n_uavs) if i not in members and self.cand[i, j]]
-        def nearest(i: int) -> float:
-            return min([float(p.start_leg[i, j]), *(float(p.leg[i, a, j]) for a in seqs[i])])
-        return sorted(others, key=lambda i: (nearest(i), i))[:self.swap_candidates]
+        others = [i for i in range(self.problem.n_uavs) if i not in members and self.cand[i, j]]
+        return sorted(others, key=lambda i: (self.nearest_leg(seqs, i, j), i)
+                      )[:self.swap_candidates]
 
     # ------------------------------------------------------------ destroy
     def destroy(self, plan: _Plan, count: int) -> list[int]:
@@ -447,8 +449,7 @@ class _Search:
         for j in destroyed:
             for i in range(p.n_uavs):
                 if self.cand[i, j] and i not in members:
-                    near = min([float(p.start_leg[i, j]),
-                                *(float(p.leg[i, a, j]) for a in seqs[i])])
+                    near = self.nearest_leg(seqs, i, j)
                     nearest[i] = min(near, nearest.get(i, math.inf))
         outsiders = sorted(nearest, key=lambda i: (nearest[i], i))
         # Re-routing every member of a few coalitions is nearly the whole problem (and slow
@@ -524,11 +525,8 @@ class _Search:
         p = self.problem
         gone = set(destroyed)
         seqs = [[t for t in seq if t not in gone] for seq in plan.sequences]
-        spare = p.resources.astype(np.int64).copy()
+        spare = self.spare(plan, gone)
         consumption = {j: row for j, row in plan.allocation.consumption.items() if j not in gone}
-        for row in consumption.values():
-            for i, amounts in row.items():
-                spare[i] -= np.asarray(amounts, dtype=np.int64)
         for j in self.rng.permutation(destroyed).tolist():
             frozen = tuple(tuple(s) for s in seqs)
             times = arrival_times(p, frozen)
