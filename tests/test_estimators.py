@@ -112,3 +112,19 @@ def test_parallel_legs_equal_serial_legs(scenario, world):
     np.testing.assert_array_equal([e.cost for e in parallel], [e.cost for e in serial])
     with pytest.raises(ValueError, match="jobs"):
         estimate_legs(queries, est, world, seed=5, jobs=0)
+
+
+def test_batched_leg_specs_are_leg_spec_where_the_chord_is_clear(queries, world):
+    from missionopt.paths.estimators import leg_specs
+    from missionopt.paths.shape import leg_spec
+
+    specs = leg_specs(queries, world)
+    assert any(s is None for s in specs) and sum(s is not None for s in specs) > len(specs) // 2
+    for q, spec in zip(queries, specs, strict=True):
+        one = leg_spec(q, world)
+        if spec is None:
+            assert len(one.waypoints) > 0
+            continue
+        assert spec.ref_length == one.ref_length and spec.waypoints.shape == (0, 2)
+        assert (spec.start, spec.goal, spec.start_heading) == (one.start, one.goal,
+                                                               one.start_heading)

@@ -5,9 +5,10 @@
 Legs in an empty world: R_min uniform in [20, 100] m, chord d R_min with d log-uniform in
 [1, 128] (the table's range), start anywhere in a 10 km square, bearing and start heading
 uniform. Random legs are drawn until ``--legs`` of them fall where the table answers; each is
-then solved by the full estimator (one seeded run, as the eager table does) and the relative
-error |table - full| / full is summarised (median, 95th percentile, max), with the share of
-drawn legs the table answered. Writes a JSON summary.
+then solved by the full estimator
+(one seeded run, as the eager table does) and the relative error |table - full| / full is
+summarised (median, 95th percentile, max), with the share of drawn legs the table answered and
+the same statistics per band of the cell's length over the chord. Writes a JSON summary.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 from missionopt.geometry import World
 from missionopt.paths.base import LegQuery, spawn_seeds
 from missionopt.paths.estimators import PHPSOEstimator
-from missionopt.paths.freespace import table_answers
+from missionopt.paths.freespace import canonical, shipped_table, table_answers
 
 
 def random_legs(rng: np.random.Generator, count: int) -> list[LegQuery]:
@@ -34,6 +35,25 @@ def random_legs(rng: np.random.Generator, count: int) -> list[LegQuery]:
     goal = start + chord[:, None] * np.column_stack([np.cos(bearing), np.sin(bearing)])
     return [LegQuery(tuple(start[k]), float(heading[k]), tuple(goal[k]), float(radius[k]))
             for k in range(count)]
+
+
+def stats(error: np.ndarray) -> dict[str, float]:
+    if not error.size:
+        return {"legs": 0}
+    return {"legs": int(error.size), "median": float(np.median(error)),
+            "p95": float(np.percentile(error, 95)), "max": float(error.max())}
+
+
+def cell_ratio(queries: list[LegQuery]) -> np.ndarray:
+    """The longest corner (length over chord) of each query's cell."""
+    table = shipped_table()
+    _, d, rel = canonical(queries)
+    a = np.clip(np.searchsorted(table.log2_d, np.log2(d), side="right") - 1, 0,
+                len(table.log2_d) - 2)
+    b = np.clip(np.searchsorted(table.phi, np.abs(rel), side="right") - 1, 0,
+                len(table.phi) - 2)
+    r = table.ratio
+    return np.maximum.reduce([r[a, b], r[a + 1, b], r[a, b + 1], r[a + 1, b + 1]])
 
 
 def main() -> None:
@@ -62,10 +82,19 @@ def main() -> None:
     exact = np.array([e.length for e in full])
     error = np.abs(table - exact) / exact
     signed = (table - exact) / exact
+    ratio = cell_ratio(queries)
+    bands = {}
+    for lo, hi in ((1.0, 1.1), (1.1, 1.2), (1.2, 1.3), (1.3, 1.5), (1.5, math.inf)):
+        inside = (ratio > lo) & (ratio <= hi) if lo > 1.0 else ratio <= hi
+        bands[f"({lo}, {hi}]"] = {**stats(error[inside]),
+                                  "table_shorter": int(np.sum(signed[inside] < 0)),
+                                  "table_longer": int(np.sum(signed[inside] > 0))}
     summary = {
         "legs": len(covered), "drawn": drawn, "answered_share": answered / drawn,
-        "median": float(np.median(error)), "p95": float(np.percentile(error, 95)),
-        "max": float(error.max()), "mean_signed": float(signed.mean()),
+        **{k: v for k, v in stats(error).items() if k != "legs"},
+        "mean_signed": float(signed.mean()),
+        "table_shorter": int(np.sum(signed < 0)), "table_longer": int(np.sum(signed > 0)),
+        "by_cell_ratio": bands,
         "full_infeasible": int(sum(not e.feasible for e in full)),
         "full_estimator_seconds": seconds, "seed": args.seed,
     }

@@ -4,7 +4,9 @@
 
 Grid: log2(d) in [0, 7] (d = chord / R_min from 1 to 128) at 6 nodes per octave, the folded
 start heading phi in [0, pi] at 5 degree steps; every node and every cell centre is the best
-of two seeded full ``ph-pso`` runs (see ``missionopt.paths.freespace``).
+of two seeded full ``ph-pso`` runs (see ``missionopt.paths.freespace``). The table keeps each
+node's decision vector (two moduli over the chord, the arrival heading relative to the
+bearing) and its length over the chord.
 """
 
 from __future__ import annotations

@@ -41,6 +41,10 @@ out = {"wall": wall, "timings": mission.timings,
        "feasible": mission.feasible, "unplanned": len(mission.unplanned),
        "coalitions": {str(k): list(v) for k, v in mission.allocation.coalitions.items()}}
 legs = mission.on_demand
+if legs is not None:
+    answers = list(legs.fill.cache.values())
+    out["from_table"] = sum(a.status == "free-space-table" for a in answers)
+    out["queries"] = len(answers)
 if legs is not None and sys.argv[2] == "compare":
     from missionopt.paths import get_estimator
     from missionopt.paths.tables import LegsFromPoses
@@ -55,7 +59,7 @@ if legs is not None and sys.argv[2] == "compare":
     out["compare_seconds"] = time.perf_counter() - tic
     diff = np.abs(fast - eager) / eager
     table = diff[diff > 0]
-    out["leg_error"] = {"legs": len(requests), "from_table": int(table.size),
+    out["leg_error"] = {"legs": len(requests), "differ": int(table.size),
                         "median": float(np.median(diff)), "p95": float(np.percentile(diff, 95)),
                         "max": float(diff.max()),
                         "table_median": float(np.median(table)) if table.size else 0.0,

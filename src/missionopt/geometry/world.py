@@ -224,6 +224,18 @@ class World:
         p, q = _as_points(a), _as_points(b)
         return not bool(self._segments_blocked(p, q)[0])
 
+    def direct(self, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """Per pair: whether ``shortest_path(start, goal)`` is the straight segment, i.e.
+        both ends are finite, inside the region and outside every inflated obstacle and the
+        segment is clear (False wherever it is not, or would raise)."""
+        p, q = _as_points(starts), _as_points(goals)
+        ok = np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1)
+        if ok.any():
+            ok[ok] &= ~self.collides(p[ok]) & ~self.collides(q[ok])
+        if ok.any():
+            ok[ok] &= ~self._segments_blocked(p[ok], q[ok])
+        return ok
+
     def escape_sector(self, point: Sequence[float],
                       min_turn_radius: float) -> tuple[float, float] | None:
         """Arrival headings at ``point`` from which a UAV can still turn inside the region,

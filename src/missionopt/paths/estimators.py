@@ -78,9 +78,9 @@ class PHPSOEstimator:
     """Options: PSO ``population``, ``iterations``, ``stall_iterations``, ``time_limit``
     (seconds per batch), ``samples_per_segment`` of the clearance check, ``batch_size`` (legs
     per swarm batch), ``verify`` (re-check each path at 1 m spacing with the world) and
-    ``freespace`` (answer legs in clear corridors from the scale-free table of
-    :mod:`.freespace`, lengths without paths: for callers that need only lengths, as the
-    pipeline's leg estimation does; ignored with ``verify``, which needs every path)."""
+    ``freespace`` (answer legs whose chord is clear from the scale-free table of
+    :mod:`.freespace` when the table's curve passes the exact re-check in this world; the
+    pipeline's leg estimation turns it on)."""
 
     population: int = 50
     iterations: int = 100
@@ -104,29 +104,57 @@ class PHPSOEstimator:
                         seeds: Sequence[int]) -> list[LegEstimate]:
         """Like ``estimate_many`` with one explicit seed per query."""
         results: list[LegEstimate | None] = [None] * len(queries)
-        if self.freespace and not self.verify:
+        specs = leg_specs(queries, world)
+        for k, q in enumerate(queries):
+            if specs[k] is None:
+                try:
+                    specs[k] = leg_spec(q, world)
+                except NoPathError as error:
+                    results[k] = _no_path(error)
+        if self.freespace:
             from .freespace import table_answers
 
-            results = table_answers(queries, world)
-        specs: list[tuple[int, LegSpec]] = []
-        for k, q in enumerate(queries):
-            if results[k] is not None:
-                continue
-            try:
-                specs.append((k, leg_spec(q, world)))
-            except NoPathError as error:
-                results[k] = _no_path(error)
-        for k, est in zip([k for k, _ in specs],
-                          solve_specs([s for _, s in specs], world, [seeds[k] for k, _ in specs],
-                                      self.options(), self.samples_per_segment, self.batch_size),
-                          strict=True):
-            if self.verify and est.path is not None:
-                check = verify_path(est.path, world, queries[k].min_turn_radius)
-                est.info["check"] = check
-                if not check.ok:
-                    est.feasible, est.status = False, "infeasible"
+            for k, answer in enumerate(table_answers(queries, world, specs)):
+                # A table curve the 1 m check rejects goes to the full estimator.
+                if answer is not None and (not self.verify or self._verified(answer, queries[k],
+                                                                             world)):
+                    results[k] = answer
+        todo = [k for k in range(len(queries)) if results[k] is None]
+        solved = solve_specs([specs[k] for k in todo], world,  # type: ignore[misc]
+                             [seeds[k] for k in todo], self.options(),
+                             self.samples_per_segment, self.batch_size)
+        for k, est in zip(todo, solved, strict=True):
+            if self.verify and est.path is not None and not self._verified(est, queries[k],
+                                                                            world):
+                est.feasible, est.status = False, "infeasible"
             results[k] = est
         return [r for r in results if r is not None]
+
+    @staticmethod
+    def _verified(est: LegEstimate, query: LegQuery, world: World) -> bool:
+        """Re-check ``est``'s path at 1 m spacing (kept in ``info["check"]``)."""
+        check = verify_path(est.path, world, query.min_turn_radius)  # type: ignore[arg-type]
+        est.info["check"] = check
+        return check.ok
+
+
+def leg_specs(queries: Sequence[LegQuery], world: World) -> list[LegSpec | None]:
+    """``leg_spec`` of every query whose chord is its shortest path (one vectorised test),
+    exactly as ``leg_spec`` builds it; None for the others."""
+    if not queries:
+        return []
+    ends = np.array([(*q.start, *q.goal) for q in queries], dtype=float).reshape(-1, 4)
+    direct = world.direct(ends[:, :2], ends[:, 2:])
+    no_waypoints = np.zeros((0, 2))
+    return [LegSpec(start=(float(q.start[0]), float(q.start[1])),
+                    start_heading=float(q.start_heading),
+                    goal=(float(q.goal[0]), float(q.goal[1])),
+                    min_turn_radius=float(q.min_turn_radius), waypoints=no_waypoints.copy(),
+                    ref_length=max(float(np.linalg.norm(ends[k, 2:] - ends[k, :2])),
+                                   float(q.min_turn_radius)),
+                    goal_sector=q.goal_sector, smooth_weight=float(q.smooth_weight))
+            if direct[k] and q.min_turn_radius > 0 else None
+            for k, q in enumerate(queries)]
 
 
 def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
