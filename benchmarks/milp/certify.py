@@ -1,0 +1,86 @@
+"""Certified gaps of the exact method (``milp-cg``) on paper-mc instances, one process.
+
+    python benchmarks/milp/certify.py --time-limit 600 --out benchmarks/milp/certify.jsonl \\
+        benchmarks/paper-mc-20/mc-6x10-*.toml
+    python benchmarks/milp/certify.py --table benchmarks/milp/certify.jsonl
+
+Straight legs, no planner, seed 0. Each line: the instance, status, plan J, certified bound,
+gap, wall and CPU seconds (``time.process_time``: the machine is shared, wall times are
+inflated), and the stages' seconds. Instances already in ``--out`` are skipped (resumable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from missionopt.allocation import AllocationProblem, allocate, straight_legs
+from missionopt.scenario import load_scenario
+
+
+def run(paths: list[Path], time_limit: float, out: Path) -> None:
+    done = set()
+    if out.exists():
+        done = {json.loads(line)["instance"] for line in out.read_text().splitlines() if line}
+    for path in paths:
+        if path.stem in done:
+            continue
+        scenario = load_scenario(path)
+        problem = AllocationProblem.from_scenario(scenario, straight_legs(scenario))
+        cpu, wall = time.process_time(), time.perf_counter()
+        result = allocate(problem, "milp-cg", seed=0, time_limit=time_limit)
+        routes = result.info.get("route_bound", {})
+        row = {"instance": path.stem, "targets": problem.n_targets, "time_limit": time_limit,
+               "status": result.status, "utility": result.info.get("utility"),
+               "bound": result.bound, "gap": result.info.get("gap"),
+               "lns": result.info.get("lns_utility"), "route_bound": routes.get("bound"),
+               "route_converged": routes.get("converged"),
+               "milp": result.info.get("milp"), "fixed": result.info.get("fixed"),
+               "cpu": time.process_time() - cpu, "wall": time.perf_counter() - wall,
+               "timings": result.timings}
+        with out.open("a") as handle:
+            handle.write(json.dumps(row) + "\n")
+        print(json.dumps({k: row[k] for k in ("instance", "status", "gap", "cpu", "wall")}),
+              flush=True)
+
+
+def table(paths: list[Path]) -> str:
+    rows = [json.loads(line) for path in paths for line in path.read_text().splitlines()
+            if line]
+    by_size: dict[int, list[dict]] = defaultdict(list)
+    for row in rows:
+        by_size[row["targets"]].append(row)
+    lines = ["| size | runs | budget s | proven | gap median | gap max | wall median s | "
+             "CPU median s |", "|---|---|---|---|---|---|---|---|"]
+    for m in sorted(by_size):
+        group = by_size[m]
+        gaps = [r["gap"] for r in group if r["gap"] is not None]
+        proven = sum(r["status"] == "optimal" for r in group)
+        budgets = sorted({r["time_limit"] for r in group})
+        lines.append(
+            f"| 6 x {m} | {len(group)} | {'/'.join(f'{b:g}' for b in budgets)} | {proven} | "
+            f"{100 * statistics.median(gaps):.3f}% | {100 * max(gaps):.3f}% | "
+            f"{statistics.median(r['wall'] for r in group):.1f} | "
+            f"{statistics.median(r['cpu'] for r in group):.1f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("paths", nargs="+", type=Path)
+    parser.add_argument("--time-limit", type=float, default=600.0)
+    parser.add_argument("--out", type=Path, default=Path("certify.jsonl"))
+    parser.add_argument("--table", action="store_true", help="summarise result files")
+    args = parser.parse_args()
+    if args.table:
+        print(table(args.paths))
+    else:
+        run(args.paths, args.time_limit, args.out)
+
+
+if __name__ == "__main__":
+    main()

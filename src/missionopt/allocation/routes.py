@@ -1,0 +1,577 @@
+"""A certified upper bound on J by column generation over relaxed UAV routes.
+
+The relaxation (valid for every plan of the evaluator's model, ``docs/milp.md``): each target j
+is *credited* to one member (any one), which earns j's reward at its own arrival time; the
+other members only pay their flight-time cost there; nobody waits for a coalition (departing at
+its own arrival can only make everything earlier), capacity and deadlock are dropped. Every term
+of J falls as arrival times grow (``check_objective_signs``), so the relaxed value of the real
+plan's routes is at least J.
+
+Lagrangian: with a multiplier lambda_j on "j credited exactly once" (at most once without
+``serve_all``; then lambda >= 0), ``L(lambda) = sum_j lambda_j + sum_i P_i(lambda)`` where
+``P_i`` is UAV i's best route value with every credited visit of j charged lambda_j (0 for not
+flying). Routes may revisit targets (q-routes; immediate returns excluded), a further
+relaxation, and are priced by a backward dynamic programme over a time grid that rounds every
+arrival *down* to a grid point: the value to go from a target is non-increasing in time, so the
+grid values are upper bounds of the true ones. ``L(lambda)`` is an upper bound on the optimum
+for *any* lambda; a restricted master LP (set partitioning over the routes priced so far,
+HiGHS) supplies good multipliers, and the best ``L`` over its iterations is returned.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import highspy
+import numba
+import numpy as np
+from pyomo.common.tee import capture_output
+
+from ..results import relative_gap
+from ._exact import arrival_time_bounds, candidate_members, check_objective_signs, travel_times
+from .evaluate import evaluate
+from .lns import lns
+from .milp import GAP_TOLERANCE, AllocationMILP
+from .problem import (
+    RANGE_TOLERANCE,
+    Allocation,
+    AllocationProblem,
+    AllocatorResult,
+    register_allocator,
+)
+
+# Grid resolution: points evenly spaced in exp(-beta t) by this fraction of exp(0) = 1, so a
+# rounding step overstates a reward by at most w1 Value_j times it; no wider than the shortest
+# leg (every move then lands on a later grid point) nor than _MAX_STEP seconds.
+REWARD_STEP = 1e-4
+_MAX_STEP = 1.0
+_MAX_POINTS = 400_000
+# Legs shorter than this (seconds) would need a finer grid than _MAX_POINTS allows.
+_MIN_LEG_TIME = 1e-3
+
+
+@dataclass
+class RouteBound:
+    """The best Lagrangian bound found (``bound``, None when the relaxation does not apply:
+    ``reason`` says why), the master LP's value at the end, iterations, columns, seconds."""
+
+    bound: float | None
+    reason: str = ""
+    master: float | None = None
+    iterations: int = 0
+    columns: int = 0
+    seconds: float = 0.0
+    grid_points: int = 0
+    converged: bool = False
+    history: list[tuple[float, float]] = field(default_factory=list)
+    # The multipliers of ``bound`` (per target) and the relaxation they price.
+    multipliers: np.ndarray | None = field(default=None, repr=False)
+    relaxation: _Relaxation | None = field(default=None, repr=False)
+
+    def info(self) -> dict[str, Any]:
+        return {"bound": self.bound, "reason": self.reason, "master": self.master,
+                "iterations": self.iterations, "columns": self.columns,
+                "seconds": self.seconds, "grid_points": self.grid_points,
+                "converged": self.converged}
+
+
+@numba.njit(cache=True)
+def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndarray,
+           leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, cost: float,
+           beta: float, latest: np.ndarray, allowed: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Backward DP for one UAV over the time grid. ``value[k, b]``: the best relaxed value to
+    go from target k at time grid[b] (0: stop); ``move[k, b]``: its next target (+ M when
+    passed through without credit, -1 to stop); ``value2``/``move2``: the best whose next
+    target differs (read when the best would return straight to the predecessor).
+    ``start_value[m]``: the best route value with first target m (-inf if none)."""
+    m_count, points = legs.shape[0], grid.shape[0]
+    value = np.zeros((m_count, points))
+    move = np.full((m_count, points), -1, dtype=np.int32)
+    value2 = np.zeros((m_count, points))
+    move2 = np.full((m_count, points), -1, dtype=np.int32)
+    pointer = np.full((m_count, m_count), points - 1, dtype=np.int64)
+    for b in range(points - 1, -1, -1):
+        t = grid[b]
+        for k in range(m_count):
+            if not allowed[k]:
+                continue
+            b1, m1, b2, m2 = 0.0, -1, 0.0, -1
+            for m in range(m_count):
+                if m == k or not allowed[m]:
+                    continue
+                a = t + legs[k, m]
+                if a > latest[m]:
+                    continue
+                p = pointer[k, m]
+                while grid[p] > a:
+                    p -= 1
+                pointer[k, m] = p
+                nxt = move[m, p]
+                after = value2[m, p] if nxt >= 0 and nxt % m_count == k else value[m, p]
+                gain = reward[m] * decay[b] * leg_decay[k, m] - lam[m]
+                code = m
+                if gain < 0.0:
+                    gain, code = 0.0, m + m_count
+                total = gain - cost * a + after
+                if total > b1:
+                    b2, m2 = b1, m1
+                    b1, m1 = total, code
+                elif total > b2:
+                    b2, m2 = total, code
+            value[k, b], move[k, b], value2[k, b], move2[k, b] = b1, m1, b2, m2
+    start_value = np.full(m_count, -np.inf)
+    for m in range(m_count):
+        a = first[m]
+        if not allowed[m] or a > latest[m]:
+            continue
+        p = points - 1
+        while grid[p] > a:
+            p -= 1
+        gain = max(reward[m] * math.exp(-beta * a) - lam[m], 0.0)
+        start_value[m] = gain - cost * a + value[m, p]
+    return value, move, value2, move2, start_value
+
+
+@numba.njit(cache=True)
+def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndarray,
+             leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, cost: float,
+             beta: float, latest: np.ndarray, allowed: np.ndarray, value: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """For one UAV, the best relaxed route value (multipliers charged) among routes that visit
+    target k (``visit[k]``) or fly k -> m (``arc[k, m]``); -inf where none. A forward DP of
+    prefixes (revisits allowed: only ever larger) joined to the backward ``value``."""
+    m_count, points = legs.shape[0], grid.shape[0]
+    prefix = np.full((m_count, points), -np.inf)
+    for m in range(m_count):
+        a = first[m]
+        if not allowed[m] or a > latest[m]:
+            continue
+        p = points - 1
+        while grid[p] > a:
+            p -= 1
+        gain = max(reward[m] * math.exp(-beta * a) - lam[m], 0.0) - cost * a
+        prefix[m, p] = max(prefix[m, p], gain)
+    arc = np.full((m_count, m_count), -np.inf)
+    pointer = np.zeros((m_count, m_count), dtype=np.int64)
+    for b in range(points):
+        t = grid[b]
+        for k in range(m_count):
+            here = prefix[k, b]
+            if here == -np.inf:
+                continue
+            for m in range(m_count):
+                if m == k or not allowed[m]:
+                    continue
+                a = t + legs[k, m]
+                if a > latest[m]:
+                    continue
+                p = pointer[k, m]
+                while p + 1 < points and grid[p + 1] <= a:
+                    p += 1
+                pointer[k, m] = p
+                step = max(reward[m] * decay[b] * leg_decay[k, m] - lam[m], 0.0) - cost * a
+                if here + step > prefix[m, p]:
+                    prefix[m, p] = here + step
+                if here + step + value[m, p] > arc[k, m]:
+                    arc[k, m] = here + step + value[m, p]
+    visit = np.full(m_count, -np.inf)
+    for k in range(m_count):
+        for b in range(points):
+            if prefix[k, b] > -np.inf and prefix[k, b] + value[k, b] > visit[k]:
+                visit[k] = prefix[k, b] + value[k, b]
+    return visit, arc
+
+
+class _Relaxation:
+    """The instance data the pricing reads: per UAV its allowed targets, flight times and
+    latest allowed arrivals; the grid."""
+
+    def __init__(self, problem: AllocationProblem) -> None:
+        p = self.problem = problem
+        check_objective_signs(p)
+        self.cand = candidate_members(p)
+        self.servable = self.cand.any(axis=0)
+        self.start, self.legs = travel_times(p)
+        _, hi = arrival_time_bounds(p, self.cand)
+        endurance = p.max_range * (1 + RANGE_TOLERANCE) / p.speed
+        # A member's relaxed arrival is at most its real one: at most t_j <= hi_j and within
+        # its endurance.
+        self.latest = np.minimum(hi[None, :], endurance[:, None])
+        self.reward = p.w1 * p.value.astype(float)
+        self.cost = p.w2 * p.speed.astype(float) / p.length_unit
+        self.reason = ""
+        if p.serve_all and not self.servable.all():
+            self.reason = "a target no UAV can serve (the problem is infeasible)"
+        self.grid = np.zeros(1)
+        if not self.reason:
+            self.grid = self._grid()
+
+    def _grid(self) -> np.ndarray:
+        p = self.problem
+        shortest = math.inf
+        for i in range(p.n_uavs):
+            allowed = np.flatnonzero(self.cand[i])
+            if len(allowed) > 1:
+                sub = self.legs[i][np.ix_(allowed, allowed)]
+                off = sub[~np.eye(len(allowed), dtype=bool)]
+                shortest = min(shortest, float(off.min()))
+        if shortest < _MIN_LEG_TIME:
+            self.reason = (f"a leg of {shortest:.3g} s (the grid needs every leg of at "
+                           f"least {_MIN_LEG_TIME} s)")
+            return np.zeros(1)
+        widest = min(_MAX_STEP, shortest)
+        horizon = float(np.max(np.where(self.cand, self.latest, 0.0), initial=0.0))
+        points, t = [], 0.0
+        while t <= horizon:
+            points.append(t)
+            step = widest if p.beta <= 0 else min(widest, REWARD_STEP * math.exp(
+                p.beta * t) / p.beta)
+            t += step
+            if len(points) > _MAX_POINTS:
+                self.reason = (f"the time grid would need more than {_MAX_POINTS} points "
+                               f"(horizon {horizon:.0f} s, shortest leg {shortest:.3g} s)")
+                return np.zeros(1)
+        return np.array(points)
+
+    def price(self, i: int, lam: np.ndarray) -> tuple[Any, ...]:
+        p, grid = self.problem, self.grid
+        return _price(grid, np.exp(-p.beta * grid), self.start[i], self.legs[i],
+                      np.exp(-p.beta * self.legs[i]), self.reward, lam, float(self.cost[i]),
+                      float(p.beta), self.latest[i], self.cand[i])
+
+    def through(self, i: int, lam: np.ndarray, value: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        p, grid = self.problem, self.grid
+        return _through(grid, np.exp(-p.beta * grid), self.start[i], self.legs[i],
+                        np.exp(-p.beta * self.legs[i]), self.reward, lam, float(self.cost[i]),
+                        float(p.beta), self.latest[i], self.cand[i], value)
+
+    def route(self, i: int, first: int, lam: np.ndarray, priced: tuple[Any, ...]
+              ) -> tuple[list[tuple[int, bool]], float]:
+        """The route with this first target along the DP's moves: (target, credited) visits
+        and its value before multipliers (:func:`_route_value`)."""
+        _, move, _, move2, _ = priced
+        p, grid, m_count = self.problem, self.grid, self.problem.n_targets
+        a = float(self.start[i, first])
+        visits = [(first, self.reward[first] * math.exp(-p.beta * a) >= lam[first])]
+        k, prev = first, -1
+        b = int(np.searchsorted(grid, a, side="right")) - 1
+        while True:
+            code = int(move[k, b])
+            if code >= 0 and code % m_count == prev:
+                code = int(move2[k, b])
+            if code < 0:
+                break
+            m = code % m_count
+            visits.append((m, code < m_count))
+            a = float(grid[b] + self.legs[i, k, m])
+            prev, k = k, m
+            b = int(np.searchsorted(grid, a, side="right")) - 1
+        return visits, _route_value(self, i, visits)
+
+
+def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
+                plans: list[Allocation] | tuple[Allocation, ...] = (),
+                columns_per_uav: int = 4, smoothing: float = 0.7,
+                tolerance: float = 1e-7) -> RouteBound:
+    """The best Lagrangian bound of the route relaxation (module docstring) within
+    ``time_limit`` seconds; ``plans`` (feasible plans, e.g. a heuristic's) seed the master
+    with their routes. The bound is valid whenever it is returned, converged or not.
+
+    Multipliers are smoothed (Wentges): routes are priced at ``smoothing`` times the best
+    multipliers so far plus the rest times the master's duals; when that finds no route worth
+    adding for the master, the master's own duals are priced, and no route there means the
+    master LP is optimal (its value is then the bound, up to the grid's rounding)."""
+    started = time.perf_counter()
+    deadline = math.inf if time_limit is None else started + max(0.0, time_limit)
+    if problem.n_uavs == 0 or problem.n_targets == 0:
+        return RouteBound(None, "no UAVs or no targets")
+    relax = _Relaxation(problem)
+    if relax.reason:
+        return RouteBound(None, relax.reason, seconds=time.perf_counter() - started)
+    p = problem
+    n, m_count = p.n_uavs, p.n_targets
+    targets = [j for j in range(m_count) if relax.servable[j]]
+    row_of = {j: r for r, j in enumerate(targets)}
+    master = _Master(len(targets), n, p.serve_all,
+                     big=10.0 * (float(relax.reward.sum()) + 1.0))
+    for i, j in zip(*np.nonzero(relax.cand), strict=True):
+        master.add(int(i), [row_of[int(j)]], _route_value(relax, int(i), [(int(j), True)]))
+    for plan in plans:
+        for i, visits in _plan_routes(p, plan):
+            master.add(i, [row_of[j] for j, credited in visits if credited],
+                       _route_value(relax, i, visits))
+    result = RouteBound(None, grid_points=len(relax.grid), relaxation=relax)
+    best, center = math.inf, None
+    while True:
+        objective, lam_rows, mu = master.solve()
+        if not p.serve_all:
+            lam_rows = np.maximum(lam_rows, 0.0)  # "at most once" rows: L needs lambda >= 0
+        result.master = objective
+        alpha = smoothing if center is not None else 0.0
+        while True:
+            point = lam_rows if center is None else alpha * center + (1 - alpha) * lam_rows
+            lam = np.zeros(m_count)
+            lam[targets] = point
+            total, found = float(point.sum()), []
+            for i in range(n):
+                priced = relax.price(i, lam)
+                start_value = priced[4]
+                total += max(0.0, float(np.max(start_value, initial=-np.inf)))
+                for first in np.argsort(-start_value)[:columns_per_uav]:
+                    if not math.isfinite(start_value[first]) or start_value[first] <= 0:
+                        break
+                    found.append((i, *relax.route(i, int(first), lam, priced)))
+            if total < best:
+                best, center = total, point.copy()
+            result.iterations += 1
+            result.history.append((time.perf_counter() - started, best))
+            added = 0
+            scale = tolerance * max(1.0, abs(objective))
+            for i, visits, value in found:
+                rows = [row_of[j] for j, credited in visits if credited]
+                reduced = value - float(lam_rows[rows].sum()) - mu[i]
+                if reduced > scale:
+                    master.add(i, rows, value)
+                    added += 1
+            if added or alpha == 0.0 or time.perf_counter() >= deadline:
+                break
+            alpha = 0.0  # mispricing: price the master's duals themselves
+        if added == 0 and alpha == 0.0:
+            result.converged = True
+            break
+        if best - objective <= scale or time.perf_counter() >= deadline:
+            result.converged = best - objective <= scale
+            break
+    result.bound = best if math.isfinite(best) else None
+    if center is not None:
+        result.multipliers = np.zeros(m_count)
+        result.multipliers[targets] = center
+    result.columns = master.columns
+    result.seconds = time.perf_counter() - started
+    return result
+
+
+def excluded(routes: RouteBound, threshold: float
+             ) -> tuple[set[tuple[int, int]], set[tuple[int, int, int]], set[tuple[int, int]]]:
+    """Memberships (i, j), arcs (i, a, b) and first targets (i, j) that no plan worth more than
+    ``threshold`` uses: the route bound with that element forced in (the other UAVs at their
+    best routes, this one at its best route through the element) is at most ``threshold``."""
+    relax, lam = routes.relaxation, routes.multipliers
+    visits: set[tuple[int, int]] = set()
+    arcs: set[tuple[int, int, int]] = set()
+    starts: set[tuple[int, int]] = set()
+    if relax is None or lam is None:
+        return visits, arcs, starts
+    p = relax.problem
+    priced = [relax.price(i, lam) for i in range(p.n_uavs)]
+    best = [max(0.0, float(np.max(pr[4], initial=-np.inf))) for pr in priced]
+    base = float(lam.sum()) + sum(best)
+    for i, pr in enumerate(priced):
+        others = base - best[i]
+        visit, arc = relax.through(i, lam, pr[0])
+        for j in np.flatnonzero(relax.cand[i]):
+            if others + visit[j] <= threshold:
+                visits.add((i, int(j)))
+            if others + pr[4][j] <= threshold:
+                starts.add((i, int(j)))
+        for a, b in zip(*np.nonzero(others + arc <= threshold), strict=True):
+            if relax.cand[i, a] and relax.cand[i, b] and a != b:
+                arcs.add((i, int(a), int(b)))
+    return visits, arcs, starts
+
+
+def _route_value(relax: _Relaxation, i: int, visits: list[tuple[int, bool]]) -> float:
+    """A route's value in the pricing's arithmetic (the grid's rounding), before multipliers."""
+    p, grid = relax.problem, relax.grid
+    value, b, k = 0.0, -1, -1
+    for m, credited in visits:
+        if k < 0:
+            a = float(relax.start[i, m])
+            factor = math.exp(-p.beta * a)
+        else:
+            a = float(grid[b] + relax.legs[i, k, m])
+            factor = math.exp(-p.beta * grid[b]) * math.exp(-p.beta * relax.legs[i, k, m])
+        if credited:
+            value += relax.reward[m] * factor
+        value -= relax.cost[i] * a
+        b = int(np.searchsorted(grid, a, side="right")) - 1
+        k = m
+    return value
+
+
+def _plan_routes(problem: AllocationProblem, plan: Allocation
+                 ) -> list[tuple[int, list[tuple[int, bool]]]]:
+    """A plan's routes with each served target credited to its first listed member."""
+    if not evaluate(problem, plan).feasible:
+        return []
+    lead = {j: members[0] for j, members in plan.coalitions.items() if members}
+    return [(i, [(j, lead.get(j) == i) for j in seq])
+            for i, seq in enumerate(plan.sequences) if seq]
+
+
+class _Master:
+    """The restricted master LP: maximise the routes' values, each target credited once (at
+    most once without serve_all), each UAV at most one route; HiGHS, as a minimisation."""
+
+    def __init__(self, rows: int, uavs: int, serve_all: bool, big: float) -> None:
+        with capture_output(capture_fd=True):  # HiGHS prints a banner when constructed
+            self.highs = highspy.Highs()
+        self.highs.setOptionValue("output_flag", False)
+        # One thread, as the MILP's HiGHS runs: HiGHS's thread scheduler is process-wide and
+        # refuses a later threads=1 once started with more.
+        self.highs.setOptionValue("threads", 1)
+        self.rows, self.uavs = rows, uavs
+        inf = highspy.kHighsInf
+        for _ in range(rows):
+            self.highs.addRow(1.0 if serve_all else -inf, 1.0, 0, np.array([], dtype=np.int32),
+                              np.array([]))
+        for _ in range(uavs):
+            self.highs.addRow(-inf, 1.0, 0, np.array([], dtype=np.int32), np.array([]))
+        self.columns = 0
+        if serve_all:
+            # Coverage slacks at a prohibitive price keep the master feasible before routes
+            # cover every target (they never enter the bound: L is computed from lambda).
+            for r in range(rows):
+                self.highs.addCol(big, 0.0, inf, 1, np.array([r], dtype=np.int32),
+                                  np.array([1.0]))
+
+    def add(self, i: int, rows: list[int], value: float) -> None:
+        counts: dict[int, float] = {}
+        for r in rows:
+            counts[r] = counts.get(r, 0.0) + 1.0
+        index = np.array([*counts, self.rows + i], dtype=np.int32)
+        coef = np.array([*counts.values(), 1.0])
+        self.highs.addCol(-value, 0.0, highspy.kHighsInf, len(index), index, coef)
+        self.columns += 1
+
+    def solve(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """The master's value and the multipliers (lambda per target row, mu per UAV)."""
+        self.highs.run()
+        dual = np.asarray(self.highs.getSolution().row_dual)
+        objective = -float(self.highs.getInfo().objective_function_value)
+        return objective, -dual[:self.rows], -dual[self.rows:]
+
+
+@register_allocator("milp-cg", exact=True, anytime=True)
+def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
+            time_limit: float | None = None, feedback: Any = None, lns_share: float = 0.1,
+            bound_share: float = 0.35, milp_max_cells: int = 20_000,
+            gap_tolerance: float = GAP_TOLERANCE, start: Allocation | None = None
+            ) -> AllocatorResult:
+    """The exact method at the paper's sizes (``docs/milp.md``): lns's plan as the incumbent
+    (its default budget, at most ``lns_share`` of ``time_limit``), the route bound by column
+    generation seeded with it (up to ``bound_share``), then, while the gap is open and the
+    model has at most ``milp_max_cells`` sequencing arcs, the ``milp`` refinement from that
+    plan for the rest. Before the MILP, every membership, arc and first target that the route
+    bound shows cannot beat the incumbent is fixed to 0 (reduced-cost fixing). The bound is
+    the lower of the two certified ones; the plan the best found. ``start``: a further plan to
+    start from. ``feedback`` is accepted for the common signature and unused."""
+    del feedback
+    for name, share in (("lns_share", lns_share), ("bound_share", bound_share)):
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"milp-cg: {name} must be in [0, 1], got {share}")
+    check_objective_signs(problem)
+    started = time.perf_counter()
+    deadline = None if time_limit is None else started + max(0.0, time_limit)
+
+    def remaining(share: float = 1.0) -> float | None:
+        if deadline is None or time_limit is None:
+            return None
+        return max(0.0, min(deadline - time.perf_counter(), share * time_limit))
+
+    timings: dict[str, float] = {}
+    tick = time.perf_counter()
+    # lns's own default budget (10 s + 10 x negotiation's time), capped by its share.
+    heuristic = lns(problem, seed=seed, time_limit=remaining(lns_share), default_budget=True)
+    timings["lns"] = time.perf_counter() - tick
+    best: tuple[float, Allocation] | None = None
+    for plan in (heuristic.allocation, start):
+        verdict = None if plan is None else evaluate(problem, plan)
+        if verdict is not None and verdict.feasible and verdict.utility is not None and (
+                best is None or verdict.utility > best[0]):
+            best = (verdict.utility, plan)
+    tick = time.perf_counter()
+    routes = route_bound(problem, time_limit=remaining(bound_share),
+                         plans=[] if best is None else [best[1]])
+    timings["bound"] = time.perf_counter() - tick
+    upper = math.inf if routes.bound is None else routes.bound
+    info: dict[str, Any] = {"lns_utility": None if best is None else best[0],
+                            "route_bound": routes.info()}
+    milp_result = None
+    floor = -math.inf
+    n_cells = problem.n_uavs * problem.n_targets ** 2
+    if (_open(upper, best, gap_tolerance) and n_cells <= milp_max_cells
+            and (deadline is None or deadline > time.perf_counter())):
+        tick = time.perf_counter()
+        exact = AllocationMILP(problem)
+        if best is not None and routes.multipliers is not None:
+            # Reduced-cost fixing: what cannot beat the incumbent is left out, so the MILP's
+            # bound certifies the rest and the incumbent the part left out.
+            info["fixed"] = _fix(exact, *excluded(routes, best[0]))
+            floor = best[0]
+        budget = remaining()
+        milp_result = exact.solve(None if budget is None else max(0.0, budget - exact.build_time),
+                                  seed=seed, gap_tolerance=gap_tolerance,
+                                  start=None if best is None else best[1])
+        timings["milp"] = time.perf_counter() - tick
+        info["milp"] = {k: milp_result.info.get(k) for k in ("gap", "termination", "nodes",
+                                                              "iterations")}
+        info["milp"]["bound"] = milp_result.bound
+        info["milp"]["status"] = milp_result.status
+        if milp_result.status == "infeasible":
+            return AllocatorResult(Allocation.empty(problem), "infeasible", "milp-cg", None,
+                                   seed, timings, None, info, milp_result.message)
+        if milp_result.bound is not None:
+            upper = min(upper, max(milp_result.bound, floor))
+        found = milp_result.info.get("utility")
+        if found is not None and (best is None or found > best[0]):
+            best = (float(found), milp_result.allocation)
+    timings["allocate"] = time.perf_counter() - started
+    if best is None:
+        status = "time_limit" if deadline is not None and time.perf_counter() >= deadline \
+            else "infeasible"
+        return AllocatorResult(Allocation.empty(problem), status, "milp-cg",
+                               None if math.isinf(upper) else upper, seed, timings, None, info,
+                               heuristic.message or "no feasible plan found")
+    upper = max(upper, best[0])  # float noise must not put the bound below the plan
+    gap = relative_gap(upper if math.isfinite(upper) else None, best[0])
+    info["gap"], info["utility"] = gap, best[0]
+    if gap is not None and gap <= gap_tolerance:
+        status, message = "optimal", ""
+    elif deadline is not None and time.perf_counter() >= deadline - 1e-3:
+        status, message = "time_limit", "time limit reached before the gap closed"
+    else:
+        status, message = "feasible", f"gap {gap:.3g} left" if gap is not None else "no bound"
+    return AllocatorResult(best[1], status, "milp-cg", upper if math.isfinite(upper) else None,
+                           seed, timings, None, info, message)
+
+
+def _fix(milp: AllocationMILP, visits: set[tuple[int, int]], arcs: set[tuple[int, int, int]],
+         starts: set[tuple[int, int]]) -> dict[str, int]:
+    """Fix the MILP's variables of excluded elements to 0; the counts fixed."""
+    md = milp.model
+    count = {"memberships": 0, "arcs": 0, "starts": 0}
+    for i, j in visits:
+        if (i, j) in md.P and not md.x[i, j].fixed:
+            md.x[i, j].fix(0)
+            count["memberships"] += 1
+    for key in arcs:
+        if key in md.A and not md.arc[key].fixed:
+            md.arc[key].fix(0)
+            count["arcs"] += 1
+    for key in starts:
+        if key in md.P and not md.start[key].fixed:
+            md.start[key].fix(0)
+            count["starts"] += 1
+    count["of_arcs"] = len(md.A)
+    return count
+
+
+def _open(upper: float, best: tuple[float, Allocation] | None, tolerance: float) -> bool:
+    gap = relative_gap(upper if math.isfinite(upper) else None, None if best is None else best[0])
+    return gap is None or gap > tolerance

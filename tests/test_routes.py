@@ -1,0 +1,118 @@
+"""The route bound (column generation) and the milp-cg allocator: a valid bound on every plan,
+the brute-force optimum on tiny instances, the MILP's optimum on benchmarks/small."""
+
+from __future__ import annotations
+
+from itertools import pairwise
+from pathlib import Path
+
+import pytest
+from instances import random_problem
+
+from missionopt.allocation import AllocationProblem, allocate, evaluate, straight_legs
+from missionopt.allocation.routes import excluded, route_bound
+from missionopt.scenario import load_scenario
+
+SMALL = Path(__file__).resolve().parents[1] / "benchmarks" / "small"
+KINDS = {
+    "plain": {},
+    "coalitions": {"force_coalitions": True},
+    "coalitions-optional": {"force_coalitions": True, "serve_all": False},
+    "scarce-optional": {"scarce": True, "serve_all": False},
+    "range-detours": {"tight_range": True, "detours": True, "serve_all": False},
+    "detours": {"detours": True},
+}
+SHAPES = [(2, 2), (3, 2), (3, 3), (4, 3), (2, 3)]
+FAST = {"lns_share": 0.0}  # the negotiation plan as the incumbent: keeps the tests short
+
+
+def _tiny(kind: str, count: int = 10) -> list[AllocationProblem]:
+    return [random_problem(7000 + 100 * len(kind) + seed, *SHAPES[seed % len(SHAPES)],
+                           **KINDS[kind]) for seed in range(count)]
+
+
+def _members(plan) -> tuple[set, set, set]:
+    visits = {(i, j) for i, seq in enumerate(plan.sequences) for j in seq}
+    arcs = {(i, a, b) for i, seq in enumerate(plan.sequences) for a, b in pairwise(seq)}
+    starts = {(i, seq[0]) for i, seq in enumerate(plan.sequences) if seq}
+    return visits, arcs, starts
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_route_bound_is_above_the_optimum_and_keeps_its_elements(kind: str) -> None:
+    """Every bound the relaxation returns is at least the brute-force optimum, and fixing
+    against a threshold just below the optimum never excludes a part of the optimal plan."""
+    for problem in _tiny(kind):
+        oracle = allocate(problem, "brute")
+        if oracle.status != "optimal":
+            continue
+        routes = route_bound(problem, plans=[oracle.allocation])
+        assert routes.bound is not None, (problem.name, routes.reason)
+        assert routes.converged, problem.name
+        opt = oracle.bound
+        assert routes.bound >= opt - 1e-9 * max(1.0, abs(opt)), (problem.name, routes.bound, opt)
+        for history_bound in (b for _, b in routes.history):
+            assert history_bound >= routes.bound
+        visits, arcs, starts = excluded(routes, opt - 1e-6 * max(1.0, abs(opt)))
+        used_visits, used_arcs, used_starts = _members(oracle.allocation)
+        assert not visits & used_visits, problem.name
+        assert not arcs & used_arcs, problem.name
+        assert not starts & used_starts, problem.name
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_milp_cg_reaches_the_brute_force_optimum(kind: str) -> None:
+    for problem in _tiny(kind, 6):
+        oracle = allocate(problem, "brute")
+        result = allocate(problem, "milp-cg", seed=0, time_limit=60, **FAST)
+        assert result.status == oracle.status, problem.name
+        if oracle.status != "optimal":
+            continue
+        verdict = evaluate(problem, result.allocation)
+        assert verdict.feasible, problem.name
+        assert verdict.utility == pytest.approx(oracle.bound, rel=1e-6, abs=1e-6)
+        assert result.bound >= verdict.utility
+        assert result.bound >= oracle.bound - 1e-9 * max(1.0, abs(oracle.bound))
+
+
+def test_milp_cg_matches_the_milp_on_the_small_suite() -> None:
+    """On one instance of each size of benchmarks/small (the -002 ones, which the MILP proves
+    within a second or two), milp-cg proves the MILP's optimum, and its bound and the route
+    bound are at or above every allocator's plan."""
+    paths = sorted(SMALL.glob("cf-*-002.toml"))
+    assert len(paths) == 12
+    for path in paths:
+        scenario = load_scenario(path)
+        problem = AllocationProblem.from_scenario(scenario, straight_legs(scenario))
+        milp = allocate(problem, "milp", seed=0, time_limit=30)
+        ours = allocate(problem, "milp-cg", seed=0, time_limit=30, **FAST)
+        routes = ours.info["route_bound"]["bound"]
+        plans = [allocate(problem, name, seed=0, time_limit=0.5).allocation
+                 for name in ("negotiation", "welfare", "lns")]
+        plans += [milp.allocation, ours.allocation]
+        values = [evaluate(problem, plan).utility for plan in plans
+                  if evaluate(problem, plan).feasible]
+        for value in values:
+            assert ours.bound >= value - 1e-9 * max(1.0, abs(value)), path.name
+            if routes is not None:
+                assert routes >= value - 1e-9 * max(1.0, abs(value)), path.name
+        if milp.status == "optimal":
+            assert ours.status == "optimal", path.name
+            assert ours.info["utility"] == pytest.approx(milp.info["utility"], rel=1e-6)
+
+
+def test_route_bound_declines_zero_length_legs() -> None:
+    problem = random_problem(5, 3, 3, coincident=True)
+    routes = route_bound(problem)
+    assert routes.bound is None and "leg" in routes.reason
+    result = allocate(problem, "milp-cg", seed=0, time_limit=60, **FAST)
+    oracle = allocate(problem, "brute")
+    assert result.status == oracle.status
+    if oracle.status == "optimal":
+        assert result.info["utility"] == pytest.approx(oracle.bound, rel=1e-6, abs=1e-6)
+
+
+def test_milp_cg_rejects_bad_shares() -> None:
+    problem = _tiny("plain", 1)[0]
+    with pytest.raises(ValueError, match="lns_share"):
+        allocate(problem, "milp-cg", lns_share=1.5)
