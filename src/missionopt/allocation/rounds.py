@@ -264,8 +264,10 @@ class _LazyRewards:
     exact rewards and an upper bound (from the legs' lower bounds) elsewhere; both are
     computed exactly as the eager loop computes them, so fetched values match bit for bit."""
 
-    # Legs fetched per UAV per pass while its pre-allocation is not settled.
-    PER_PASS = 4
+    # Legs fetched per UAV per pass while its pre-allocation is not settled (the coalition's
+    # applicants: twice as many). One is cheapest: a leg costs more than a pass, measured on
+    # the 6 x 30 and 20 x 60 scale instances (CPU 3.5 s / 5.0 s and 6.6 s / 9.2 s for 1 / 4).
+    PER_PASS = 1
 
     def __init__(self, problem: AllocationProblem, legs: LegsOnDemand) -> None:
         self.problem, self.legs = problem, legs
