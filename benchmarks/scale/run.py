@@ -10,7 +10,9 @@ side by side, so the speed-up is a ratio measured in the same run. Each child re
 seconds per stage, peak RSS, distinct legs, estimated and planned utility; a fast child also
 re-estimates every leg it fetched with the full estimator (the eager path's answer to the
 same query and seed) and reports the relative differences. Writes ``results.json``,
-``results.md`` (the table) and ``runtime.png`` (log-log runtime against N*M).
+``results.md`` (the table) and ``runtime.png`` (log-log wall and CPU seconds against N*M).
+The PH kernels' backend is the environment's (``MISSIONOPT_PH_BACKEND``, passed to the
+children).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ scenario = load_scenario(sys.argv[1])
 tic = time.perf_counter()
 mission = plan(scenario)
 wall = time.perf_counter() - tic
-out = {"wall": wall, "timings": mission.timings,
+out = {"wall": wall, "cpu": mission.cpu_time, "timings": mission.timings,
        "distinct_legs": distinct_legs(instance_size(scenario)),
        "legs_estimated": mission.legs_estimated,
        "estimated_utility": mission.utility,
@@ -88,13 +90,14 @@ def generate(out: Path, n: int, m: int) -> Path:
 
 
 def table(rows: list[dict]) -> str:
-    head = ("| size | N*M | distinct legs | legs estimated | path | estimate s | allocate s | "
-            "plan s | total s | peak RSS MB | estimated utility | planned utility |")
-    lines = [head, "|" + "---|" * 12]
+    head = ("| size | N*M | distinct legs | legs estimated | from table | path | estimate s | "
+            "allocate s | plan s | total s | CPU s | peak RSS MB | estimated utility | "
+            "planned utility |")
+    lines = [head, "|" + "---|" * 14]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['size']} | {r['nm']} | | | {r['path']} | error: "
-                         f"{' '.join(r['error'])} |||||||")
+            lines.append(f"| {r['size']} | {r['nm']} | | | | {r['path']} | error: "
+                         f"{' '.join(r['error'])} ||||||||")
             continue
         t = r["timings"]
         est = "-" if r["estimated_utility"] is None else f"{r['estimated_utility']:.2f}"
@@ -102,8 +105,10 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['size']} | {r['nm']} | {r['distinct_legs']} | "
             f"{r['legs_estimated'] if r['legs_estimated'] is not None else 'all + rows'} | "
+            f"{r.get('from_table', '-')} | "
             f"{r['path']} | {t.get('estimate', 0):.1f} | {t.get('allocate', 0):.1f} | "
-            f"{t.get('plan', 0):.1f} | {t['total']:.1f} | {r['peak_rss_mb']:.0f} | "
+            f"{t.get('plan', 0):.1f} | {t['total']:.1f} | {r['cpu']:.1f} | "
+            f"{r['peak_rss_mb']:.0f} | "
             f"{est} | {planned} |")
     return "\n".join(lines)
 
@@ -116,10 +121,12 @@ def plot(rows: list[dict], path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for name, marker in (("fast", "o"), ("eager", "s")):
-        pts = sorted((r["nm"], r["timings"]["total"]) for r in rows
-                     if r["path"] == name and "error" not in r)
-        if pts:
-            ax.loglog(*zip(*pts, strict=True), marker=marker, label=name)
+        done = [r for r in rows if r["path"] == name and "error" not in r]
+        for key, style, what in (("wall", "-", "wall"), ("cpu", "--", "CPU")):
+            pts = sorted((r["nm"], r[key]) for r in done)
+            if pts:
+                ax.loglog(*zip(*pts, strict=True), marker=marker, linestyle=style,
+                          label=f"{name} ({what} s)")
     for seconds, (n, m) in ((3, (6, 30)), (15, (20, 60)), (60, (50, 150)), (180, (100, 300))):
         ax.scatter([n * m], [seconds], marker="_", s=200, color="red")
     ax.set_xlabel("UAVs x targets (N*M)")
