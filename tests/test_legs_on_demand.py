@@ -78,10 +78,11 @@ def test_rounds_on_demand_follow_a_hook_that_reestimates_rows() -> None:
     assert _records(lazy.rounds, "negotiation") == _records(eager.rounds, "negotiation")
 
 
-def test_on_demand_fill_matches_the_eager_table_on_the_legs_both_compute() -> None:
+@pytest.mark.parametrize("freespace", [False, True])
+def test_on_demand_fill_matches_the_eager_table_on_the_legs_both_compute(freespace: bool) -> None:
     scenario = load_scenario(MODELS / "paper_5_2.toml")
     world = World.from_scenario(scenario)
-    est = get_estimator("ph-pso", population=12, iterations=8, freespace=False)
+    est = get_estimator("ph-pso", population=12, iterations=8, freespace=freespace)
     eager = leg_table(scenario, est, seed=5, world=world).table
     fill = LegsFromPoses(scenario, est, world, seed=5)
     legs = fill.on_demand()
@@ -93,6 +94,8 @@ def test_on_demand_fill_matches_the_eager_table_on_the_legs_both_compute() -> No
     for (i, o, j), length in zip(order, got, strict=True):
         expected = eager.start_leg[i, j] if o is None else eager.leg[i, o, j]
         assert length == expected
+    from_table = sum(a.status == "free-space-table" for a in fill.cache.values())
+    assert (from_table > 0) == freespace
     # Cached: asking again estimates nothing.
     before = fill.seconds
     legs.get(requests)
@@ -123,7 +126,7 @@ def test_limits_count_distinct_legs() -> None:
     check_size(scenario, "negotiation", "ph-pso", "cpso")
 
 
-@pytest.mark.parametrize("model", ["paper_5_1", "paper_5_2", "forest_fire"])
+@pytest.mark.parametrize("model", ["paper_5_1", "paper_5_2", "forest_fire", "paper_5_1_dynamic"])
 def test_shipped_models_give_the_same_coalitions_with_fast_legs_on_and_off(model: str) -> None:
     from missionopt.pipeline import plan
 

@@ -1,7 +1,7 @@
 """Swarm scale: the default pipeline (ph-pso, negotiation, cpso) from 6 x 30 to 100 x 300.
 
     python benchmarks/scale/run.py [--sizes 6x30,20x60,50x150,100x300] [--eager 6x30,20x60]
-                                   [--out benchmarks/scale/results]
+                                   [--backend numba] [--out benchmarks/scale/results]
 
 For each size it generates one instance (``missionopt generate --uavs N --targets M --count 1
 --seed 7``), then solves it in a fresh process with the fast legs (on demand, free-space
@@ -11,8 +11,8 @@ seconds per stage, peak RSS, distinct legs, estimated and planned utility; a fas
 re-estimates every leg it fetched with the full estimator (the eager path's answer to the
 same query and seed) and reports the relative differences. Writes ``results.json``,
 ``results.md`` (the table) and ``runtime.png`` (log-log wall and CPU seconds against N*M).
-The PH kernels' backend is the environment's (``MISSIONOPT_PH_BACKEND``, passed to the
-children).
+The fast path runs the PH kernels of ``--backend`` (default numba); today's eager path runs
+the numpy kernels.
 """
 
 from __future__ import annotations
@@ -71,8 +71,10 @@ print(json.dumps(out))
 """
 
 
-def run_child(instance: Path, fast: bool, compare: bool) -> dict:
-    env = {**os.environ, "MISSIONOPT_FAST_LEGS": "1" if fast else "0"}
+def run_child(instance: Path, fast: bool, compare: bool, backend: str) -> dict:
+    # Today's path: the eager table on the numpy kernels.
+    env = {**os.environ, "MISSIONOPT_FAST_LEGS": "1" if fast else "0",
+           "MISSIONOPT_PH_BACKEND": backend if fast else "numpy"}
     done = subprocess.run([sys.executable, "-c", CHILD, str(instance),
                            "compare" if compare else "plain"],
                           capture_output=True, text=True, env=env, check=False)
@@ -144,6 +146,8 @@ def main() -> None:
     parser.add_argument("--eager", default="6x30,20x60")
     parser.add_argument("--compare", default="6x30,20x60,50x150,100x300",
                         help="sizes whose fast legs are re-estimated by the full estimator")
+    parser.add_argument("--backend", default=os.environ.get("MISSIONOPT_PH_BACKEND", "numba"),
+                        help="PH kernels of the fast path (the eager path runs numpy)")
     parser.add_argument("--out", default="benchmarks/scale/results")
     args = parser.parse_args()
     out = Path(args.out)
@@ -156,7 +160,8 @@ def main() -> None:
         instance = generate(out, n, m)
         for path in ("fast", "eager") if size in eager else ("fast",):
             row = {"size": size, "nm": n * m, "path": path,
-                   **run_child(instance, path == "fast", path == "fast" and size in compare)}
+                   **run_child(instance, path == "fast", path == "fast" and size in compare,
+                               args.backend)}
             rows.append(row)
             print(json.dumps(row), flush=True)
             (out / "results.json").write_text(json.dumps(rows, indent=1) + "\n")
