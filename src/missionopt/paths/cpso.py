@@ -97,14 +97,17 @@ class _Leg:
 @dataclass
 class CPSOPlanner:
     """Options: sub-swarm ``population`` and ``iterations`` of the cooperative phase,
-    ``natural_iterations`` for the natural paths, ``sync_tolerance`` (seconds) and
-    ``samples_per_segment`` of the clearance rule."""
+    ``natural_iterations`` for the natural paths, ``sync_tolerance`` (seconds),
+    ``samples_per_segment`` of the clearance rule and ``freespace`` (natural paths from the
+    free-space table of :mod:`.freespace` where it answers; the pipeline sets it with the
+    fast legs)."""
 
     population: int = 50
     iterations: int = 150
     natural_iterations: int = 100
     sync_tolerance: float = 0.02
     samples_per_segment: int = 32
+    freespace: bool = False
     name: str = "cpso"
 
     def plan(self, target: int, goal: tuple[float, float], members: Sequence[MemberState],
@@ -124,7 +127,7 @@ class CPSOPlanner:
                               PSOOptions(population=self.population,
                                          iterations=self.natural_iterations,
                                          stall_iterations=15),
-                              self.samples_per_segment)
+                              self.samples_per_segment, freespace=self.freespace)
         legs = [_Leg(LegGroup([e.info["spec"]], world, self.samples_per_segment),
                      e.info["x"], "natural", True, e.length) for e in natural]
         if not all(e.feasible for e in natural):
@@ -463,7 +466,7 @@ def _failed(target: int, message: str) -> CoalitionPlan:
     SizeLimit("UAVs", uavs, 100, "use --planner none")))
 def make_cpso(**options: Any) -> CPSOPlanner:
     known = {"population", "iterations", "natural_iterations", "sync_tolerance",
-             "samples_per_segment"}
+             "samples_per_segment", "freespace"}
     unknown = set(options) - known
     if unknown:
         raise ValueError(f"unknown cpso options {sorted(unknown)} (known: {sorted(known)})")

@@ -159,9 +159,18 @@ def leg_specs(queries: Sequence[LegQuery], world: World) -> list[LegSpec | None]
 
 def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
                 options: PSOOptions, samples_per_segment: int = 32,
-                batch_size: int = 128) -> list[LegEstimate]:
+                batch_size: int = 128, freespace: bool = False) -> list[LegEstimate]:
     """PSO for each leg spec (batched by layout); one LegEstimate per spec, in order.
-    Infeasible legs without an excursion node are retried with one (module notes)."""
+    Infeasible legs without an excursion node are retried with one (module notes). With
+    ``freespace`` the free-space table answers the specs it covers (:mod:`.freespace`)."""
+    if freespace:
+        from .freespace import spec_answers
+
+        table = spec_answers(specs, world)
+        rest = [k for k, a in enumerate(table) if a is None]
+        solved = iter(solve_specs([specs[k] for k in rest], world, [seeds[k] for k in rest],
+                                  options, samples_per_segment, batch_size))
+        return [a if a is not None else next(solved) for a in table]
     out = _solve_batched(specs, world, seeds, options, samples_per_segment, batch_size)
     retry = [k for k, e in enumerate(out) if not e.feasible and specs[k].excursion_reach == 0.0]
     if retry:

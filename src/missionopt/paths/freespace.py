@@ -170,6 +170,26 @@ def table_answers(queries: Sequence[LegQuery], world: World,
     return out
 
 
+def spec_answers(specs: Sequence[LegSpec], world: World) -> list[LegEstimate | None]:
+    """``table_answers`` for leg specs without an excursion node (a planner's legs, whose
+    L_before only shifts the cost), each with the spec and its decision vector in the spec's
+    own layout (``info["spec"]``, ``info["x"]``), as the full estimator's answers carry."""
+    queries = [LegQuery(s.start, s.start_heading, s.goal, s.min_turn_radius, s.goal_sector,
+                        s.smooth_weight) for s in specs]
+    answers = table_answers(queries, world, [s if s.excursion_reach == 0.0 else None
+                                             for s in specs])
+    for spec, answer in zip(specs, answers, strict=True):
+        if answer is None:
+            continue
+        x = answer.info["x"].copy()
+        if spec.goal_sector is not None:  # the arrival as a fraction of the sector
+            lo, hi = spec.goal_sector
+            assert answer.arrival_heading is not None
+            x[2] = (answer.arrival_heading - lo) % (2.0 * math.pi) / (hi - lo) if hi > lo else 0.0
+        answer.info.update(x=x, spec=spec)
+    return answers
+
+
 def normalised_query(d: float, phi: float, radius: float = 50.0,
                      smooth_weight: float = 0.8) -> LegQuery:
     """The leg from the origin, heading ``phi``, to (d R_min, 0)."""
