@@ -161,8 +161,9 @@ def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
                 options: PSOOptions, samples_per_segment: int = 32,
                 batch_size: int = 128, freespace: bool = False) -> list[LegEstimate]:
     """PSO for each leg spec (batched by layout); one LegEstimate per spec, in order.
-    Infeasible legs without an excursion node are retried with one (module notes). With
-    ``freespace`` the free-space table answers the specs it covers (:mod:`.freespace`)."""
+    Infeasible legs without an excursion node are retried with one (module notes), and legs
+    still infeasible with ``RESEEDS`` fresh seeds. With ``freespace`` the free-space table
+    answers the specs it covers (:mod:`.freespace`)."""
     if freespace:
         from .freespace import spec_answers
 
@@ -171,6 +172,33 @@ def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
         solved = iter(solve_specs([specs[k] for k in rest], world, [seeds[k] for k in rest],
                                   options, samples_per_segment, batch_size))
         return [a if a is not None else next(solved) for a in table]
+    out = _solve_looping(specs, world, seeds, options, samples_per_segment, batch_size)
+    # A swarm can miss a tight flyable leg (a turn back near a wall): fresh streams, twice.
+    for attempt in range(1, RESEEDS + 1):
+        bad = [k for k, e in enumerate(out) if not e.feasible]
+        if not bad:
+            break
+        again = _solve_looping([specs[k] for k in bad], world,
+                               [reseed(seeds[k], attempt) for k in bad], options,
+                               samples_per_segment, batch_size)
+        for k, est in zip(bad, again, strict=True):
+            if est.feasible or est.info["violation"] < out[k].info["violation"]:
+                out[k] = est
+    return out
+
+
+RESEEDS = 2
+
+
+def reseed(seed: int, attempt: int) -> int:
+    """The seed of a leg's ``attempt``-th retry, derived from its own seed."""
+    return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
+
+
+def _solve_looping(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
+                   options: PSOOptions, samples_per_segment: int,
+                   batch_size: int) -> list[LegEstimate]:
+    """PSO for each spec; infeasible ones without an excursion node are tried with one."""
     out = _solve_batched(specs, world, seeds, options, samples_per_segment, batch_size)
     retry = [k for k, e in enumerate(out) if not e.feasible and specs[k].excursion_reach == 0.0]
     if retry:
