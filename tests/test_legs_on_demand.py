@@ -135,7 +135,6 @@ def test_shipped_models_give_the_same_coalitions_with_fast_legs_on_and_off(model
     assert fast.legs_estimated is not None and eager.legs_estimated is None
     assert fast.allocation.coalitions == eager.allocation.coalitions
     assert fast.allocation.sequences == eager.allocation.sequences
-    # Not lower by more than the 0.5%; higher where the table's natural paths (the
-    # best of two runs) beat one natural PSO (paper_5_1: +1.0%).
+    # Not lower by more than the 0.5%, nor much higher.
     assert fast.planned.utility >= eager.planned.utility - 0.005 * abs(eager.planned.utility)
     assert fast.planned.utility <= eager.planned.utility + 0.02 * abs(eager.planned.utility)

@@ -99,8 +99,7 @@ class CPSOPlanner:
     """Options: sub-swarm ``population`` and ``iterations`` of the cooperative phase,
     ``natural_iterations`` for the natural paths, ``sync_tolerance`` (seconds),
     ``samples_per_segment`` of the clearance rule and ``freespace`` (natural paths from the
-    free-space table of :mod:`.freespace` where it answers; the pipeline sets it with the
-    fast legs)."""
+    free-space table of :mod:`.freespace` where it answers; off by default, docs/paths.md)."""
 
     population: int = 50
     iterations: int = 150

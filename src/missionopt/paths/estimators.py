@@ -11,8 +11,10 @@
   does not depend on which other legs share its batch. After the PSO the personal bests are
   re-checked with the exact curvature maximum and the best feasible one is returned. A leg with
   no feasible particle (typically a goal close behind the start pose, which needs a loop) is
-  solved again with an excursion node (reach ``4 R_min + 2 chord``); if that fails too the
-  least-violating answer is returned with ``feasible=False`` and its violation.
+  solved again with an excursion node (reach ``4 R_min + 2 chord``), and one that is still
+  infeasible twice more with fresh seeds derived from its own; if all fail the
+  least-violating answer is returned with ``feasible=False`` and its violation. With
+  ``freespace`` the free-space table (:mod:`.freespace`) answers the legs it covers first.
 """
 
 from __future__ import annotations

@@ -463,19 +463,10 @@ class _CoalitionPlanning:
 
         self.scenario = scenario
         self.world = World.from_scenario(scenario) if world is None else world
-        fast = fast_legs_enabled(options)
-
-        def planner(name: str, **chosen: Any) -> Any:
-            # A planner with a ``freespace`` option (cpso) takes natural paths from the
-            # free-space table with the fast legs, unless the options set it.
-            if fast and planner_registration(name).option("freespace") is not None:  # type: ignore[union-attr]
-                chosen.setdefault("freespace", True)
-            return get_planner(name, **chosen)
-
-        self.planner = planner(options.planner, **options.planner_options)
+        self.planner = get_planner(options.planner, **options.planner_options)
         backup = planner_registration(options.planner).backup  # type: ignore[union-attr]
         # The planner tried when this one finds no flyable paths (the paper's backs up others).
-        self.backup = None if backup in (None, options.planner) else planner(backup)
+        self.backup = None if backup in (None, options.planner) else get_planner(backup)
         self.seed = seed
         self.clock = clock
         self.pose = {i: (u.position, u.heading) for i, u in enumerate(scenario.uavs)}
