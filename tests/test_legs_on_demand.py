@@ -138,3 +138,15 @@ def test_shipped_models_give_the_same_coalitions_with_fast_legs_on_and_off(model
     # Not lower by more than the 0.5%, nor much higher.
     assert fast.planned.utility >= eager.planned.utility - 0.005 * abs(eager.planned.utility)
     assert fast.planned.utility <= eager.planned.utility + 0.02 * abs(eager.planned.utility)
+
+
+@pytest.mark.parametrize("tight", [False, True])
+def test_within_range_skips_the_chains_only_when_every_direct_leg_is_within(tight: bool) -> None:
+    from missionopt.allocation.problem import RANGE_TOLERANCE, shortest_chain_lengths, within_range
+
+    for seed in range(4):
+        problem = random_problem(seed, 5, 8, tight_range=tight)
+        chains = shortest_chain_lengths(problem)
+        assert np.all(chains <= problem.start_leg + 1e-9)
+        expected = chains <= problem.max_range[:, None] * (1 + RANGE_TOLERANCE)
+        np.testing.assert_array_equal(within_range(problem), expected)

@@ -146,7 +146,11 @@ def shortest_chain_lengths(problem: AllocationProblem) -> np.ndarray:
 
 def within_range(problem: AllocationProblem) -> np.ndarray:
     """``reach[i, j]``: UAV i can reach target j within its range by its shortest chain."""
-    return shortest_chain_lengths(problem) <= problem.max_range[:, None] * (1 + RANGE_TOLERANCE)
+    limit = problem.max_range[:, None] * (1 + RANGE_TOLERANCE)
+    direct = problem.start_leg <= limit
+    if direct.all():  # no chain is longer than the direct leg: nothing more to find
+        return direct
+    return shortest_chain_lengths(problem) <= limit
 
 
 @dataclass(frozen=True)
