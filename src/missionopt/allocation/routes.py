@@ -47,6 +47,9 @@ from .problem import (
 # rounding step overstates a reward by at most w1 Value_j times it; no wider than the shortest
 # leg (every move then lands on a later grid point) nor than _MAX_STEP seconds.
 REWARD_STEP = 1e-4
+# Column generation converges on that grid first, then goes on over one this much finer (its
+# bound is tighter by most of the rounding).
+FINE_FACTOR = 5
 _MAX_STEP = 1.0
 _MAX_POINTS = 400_000
 # Legs shorter than this (seconds) would need a finer grid than _MAX_POINTS allows.
@@ -190,8 +193,9 @@ class _Relaxation:
     """The instance data the pricing reads: per UAV its allowed targets, flight times and
     latest allowed arrivals; the grid."""
 
-    def __init__(self, problem: AllocationProblem) -> None:
+    def __init__(self, problem: AllocationProblem, step: float = REWARD_STEP) -> None:
         p = self.problem = problem
+        self.step = step
         check_objective_signs(p)
         self.cand = candidate_members(p)
         self.servable = self.cand.any(axis=0)
@@ -228,7 +232,7 @@ class _Relaxation:
         points, t = [], 0.0
         while t <= horizon:
             points.append(t)
-            step = widest if p.beta <= 0 else min(widest, REWARD_STEP * math.exp(
+            step = widest if p.beta <= 0 else min(widest, self.step * math.exp(
                 p.beta * t) / p.beta)
             t += step
             if len(points) > _MAX_POINTS:
@@ -285,7 +289,9 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
     Multipliers are smoothed (Wentges): routes are priced at ``smoothing`` times the best
     multipliers so far plus the rest times the master's duals; when that finds no route worth
     adding for the master, the master's own duals are priced, and no route there means the
-    master LP is optimal (its value is then the bound, up to the grid's rounding)."""
+    master LP is optimal (its value is then the bound, up to the grid's rounding). Converged on
+    the grid of :data:`REWARD_STEP`, it goes on over a :data:`FINE_FACTOR` times finer one
+    while time remains; ``relaxation`` is the grid of the best bound."""
     started = time.perf_counter()
     deadline = math.inf if time_limit is None else started + max(0.0, time_limit)
     if problem.n_uavs == 0 or problem.n_targets == 0:
@@ -306,47 +312,55 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
             master.add(i, [row_of[j] for j, credited in visits if credited],
                        _route_value(relax, i, visits))
     result = RouteBound(None, grid_points=len(relax.grid), relaxation=relax)
-    best, center = math.inf, None
-    while True:
-        objective, lam_rows, mu = master.solve()
-        if not p.serve_all:
-            lam_rows = np.maximum(lam_rows, 0.0)  # "at most once" rows: L needs lambda >= 0
-        result.master = objective
-        alpha = smoothing if center is not None else 0.0
-        while True:
-            point = lam_rows if center is None else alpha * center + (1 - alpha) * lam_rows
-            lam = np.zeros(m_count)
-            lam[targets] = point
-            total, found = float(point.sum()), []
-            for i in range(n):
-                priced = relax.price(i, lam)
-                start_value = priced[4]
-                total += max(0.0, float(np.max(start_value, initial=-np.inf)))
-                for first in np.argsort(-start_value)[:columns_per_uav]:
-                    if not math.isfinite(start_value[first]) or start_value[first] <= 0:
-                        break
-                    found.append((i, *relax.route(i, int(first), lam, priced)))
-            if total < best:
-                best, center = total, point.copy()
-            result.iterations += 1
-            result.history.append((time.perf_counter() - started, best))
-            added = 0
-            scale = tolerance * max(1.0, abs(objective))
-            for i, visits, value in found:
-                rows = [row_of[j] for j, credited in visits if credited]
-                reduced = value - float(lam_rows[rows].sum()) - mu[i]
-                if reduced > scale:
-                    master.add(i, rows, value)
-                    added += 1
-            if added or alpha == 0.0 or time.perf_counter() >= deadline:
+    best, center, scale = math.inf, None, tolerance
+    for phase in range(2):
+        if phase == 1:
+            if time.perf_counter() >= deadline:
                 break
-            alpha = 0.0  # mispricing: price the master's duals themselves
-        if added == 0 and alpha == 0.0:
-            result.converged = True
-            break
-        if best - objective <= scale or time.perf_counter() >= deadline:
-            result.converged = best - objective <= scale
-            break
+            relax = _Relaxation(problem, REWARD_STEP / FINE_FACTOR)
+            if relax.reason:
+                break
+            result.grid_points = len(relax.grid)
+        result.converged = False
+        while True:
+            objective, lam_rows, mu = master.solve()
+            if not p.serve_all:
+                lam_rows = np.maximum(lam_rows, 0.0)  # "at most once" rows: L needs lambda >= 0
+            result.master = objective
+            scale = tolerance * max(1.0, abs(objective))
+            alpha = smoothing if center is not None else 0.0
+            while True:
+                point = lam_rows if center is None else alpha * center + (1 - alpha) * lam_rows
+                lam = np.zeros(m_count)
+                lam[targets] = point
+                total, found = float(point.sum()), []
+                for i in range(n):
+                    priced = relax.price(i, lam)
+                    start_value = priced[4]
+                    total += max(0.0, float(np.max(start_value, initial=-np.inf)))
+                    for first in np.argsort(-start_value)[:columns_per_uav]:
+                        if not math.isfinite(start_value[first]) or start_value[first] <= 0:
+                            break
+                        found.append((i, *relax.route(i, int(first), lam, priced)))
+                if total < best:
+                    best, center, result.relaxation = total, point.copy(), relax
+                result.iterations += 1
+                result.history.append((time.perf_counter() - started, best))
+                added = 0
+                for i, visits, value in found:
+                    rows = [row_of[j] for j, credited in visits if credited]
+                    if value - float(lam_rows[rows].sum()) - mu[i] > scale:
+                        master.add(i, rows, value)
+                        added += 1
+                if added or alpha == 0.0 or time.perf_counter() >= deadline:
+                    break
+                alpha = 0.0  # mispricing: price the master's duals themselves
+            if added == 0 and alpha == 0.0:
+                result.converged = True
+                break
+            if best - objective <= scale or time.perf_counter() >= deadline:
+                result.converged = best - objective <= scale
+                break
     result.bound = best if math.isfinite(best) else None
     if center is not None:
         result.multipliers = np.zeros(m_count)
