@@ -73,12 +73,15 @@ class RouteBound:
     # The multipliers of ``bound`` (per target) and the relaxation they price.
     multipliers: np.ndarray | None = field(default=None, repr=False)
     relaxation: _Relaxation | None = field(default=None, repr=False)
+    # The restricted master's integer solution as a plan, when asked for and feasible.
+    plan: Allocation | None = field(default=None, repr=False)
+    plan_value: float | None = None
 
     def info(self) -> dict[str, Any]:
         return {"bound": self.bound, "reason": self.reason, "master": self.master,
                 "iterations": self.iterations, "columns": self.columns,
                 "seconds": self.seconds, "grid_points": self.grid_points,
-                "converged": self.converged}
+                "converged": self.converged, "plan_value": self.plan_value}
 
 
 @numba.njit(cache=True)
@@ -281,7 +284,7 @@ class _Relaxation:
 def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                 plans: list[Allocation] | tuple[Allocation, ...] = (),
                 columns_per_uav: int = 4, smoothing: float = 0.7,
-                tolerance: float = 1e-7) -> RouteBound:
+                tolerance: float = 1e-7, plan_time: float = 0.0) -> RouteBound:
     """The best Lagrangian bound of the route relaxation (module docstring) within
     ``time_limit`` seconds; ``plans`` (feasible plans, e.g. a heuristic's) seed the master
     with their routes. The bound is valid whenever it is returned, converged or not.
@@ -291,7 +294,9 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
     adding for the master, the master's own duals are priced, and no route there means the
     master LP is optimal (its value is then the bound, up to the grid's rounding). Converged on
     the grid of :data:`REWARD_STEP`, it goes on over a :data:`FINE_FACTOR` times finer one
-    while time remains; ``relaxation`` is the grid of the best bound."""
+    while time remains; ``relaxation`` is the grid of the best bound. With ``plan_time`` > 0
+    the master is then solved in integers over the routes found (at most that many seconds)
+    and, when its routes make a feasible plan, ``plan`` and ``plan_value`` (J) hold it."""
     started = time.perf_counter()
     deadline = math.inf if time_limit is None else started + max(0.0, time_limit)
     if problem.n_uavs == 0 or problem.n_targets == 0:
@@ -306,11 +311,12 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
     master = _Master(len(targets), n, p.serve_all,
                      big=10.0 * (float(relax.reward.sum()) + 1.0))
     for i, j in zip(*np.nonzero(relax.cand), strict=True):
-        master.add(int(i), [row_of[int(j)]], _route_value(relax, int(i), [(int(j), True)]))
+        master.add(int(i), [row_of[int(j)]], _route_value(relax, int(i), [(int(j), True)]),
+                   (int(j),))
     for plan in plans:
         for i, visits in _plan_routes(p, plan):
             master.add(i, [row_of[j] for j, credited in visits if credited],
-                       _route_value(relax, i, visits))
+                       _route_value(relax, i, visits), tuple(j for j, _ in visits))
     result = RouteBound(None, grid_points=len(relax.grid), relaxation=relax)
     best, center, scale = math.inf, None, tolerance
     for phase in range(2):
@@ -350,7 +356,7 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                 for i, visits, value in found:
                     rows = [row_of[j] for j, credited in visits if credited]
                     if value - float(lam_rows[rows].sum()) - mu[i] > scale:
-                        master.add(i, rows, value)
+                        master.add(i, rows, value, tuple(j for j, _ in visits))
                         added += 1
                 if added or alpha == 0.0 or time.perf_counter() >= deadline:
                     break
@@ -365,6 +371,13 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
     if center is not None:
         result.multipliers = np.zeros(m_count)
         result.multipliers[targets] = center
+    if plan_time > 0:
+        routes = master.integer_routes(n, plan_time)
+        if routes is not None:
+            plan = Allocation.from_sequences(p, routes)
+            verdict = evaluate(p, plan)
+            if verdict.feasible and verdict.utility is not None:
+                result.plan, result.plan_value = plan, float(verdict.utility)
     result.columns = master.columns
     result.seconds = time.perf_counter() - started
     return result
@@ -447,6 +460,8 @@ class _Master:
         for _ in range(uavs):
             self.highs.addRow(-inf, 1.0, 0, np.array([], dtype=np.int32), np.array([]))
         self.columns = 0
+        self.routes: list[tuple[int, tuple[int, ...]]] = []
+        self.slacks = rows if serve_all else 0
         if serve_all:
             # Coverage slacks at a prohibitive price keep the master feasible before routes
             # cover every target (they never enter the bound: L is computed from lambda).
@@ -454,7 +469,9 @@ class _Master:
                 self.highs.addCol(big, 0.0, inf, 1, np.array([r], dtype=np.int32),
                                   np.array([1.0]))
 
-    def add(self, i: int, rows: list[int], value: float) -> None:
+    def add(self, i: int, rows: list[int], value: float,
+            targets: tuple[int, ...] = ()) -> None:
+        self.routes.append((i, targets))
         counts: dict[int, float] = {}
         for r in rows:
             counts[r] = counts.get(r, 0.0) + 1.0
@@ -462,6 +479,30 @@ class _Master:
         coef = np.array([*counts.values(), 1.0])
         self.highs.addCol(-value, 0.0, highspy.kHighsInf, len(index), index, coef)
         self.columns += 1
+
+    def integer_routes(self, uavs: int, time_limit: float) -> list[tuple[int, ...]] | None:
+        """Per UAV its route's targets in the master's integer optimum over the routes found
+        (coverage slacks off), or None (none found in time, or a route revisits a target)."""
+        h, count = self.highs, len(self.routes)
+        if count == 0:
+            return None
+        index = np.arange(self.slacks, self.slacks + count, dtype=np.int32)
+        h.changeColsIntegrality(count, index, np.full(count, highspy.HighsVarType.kInteger))
+        if self.slacks:
+            zeros = np.zeros(self.slacks)
+            h.changeColsBounds(self.slacks, np.arange(self.slacks, dtype=np.int32), zeros, zeros)
+        h.setOptionValue("time_limit", max(1e-3, time_limit))
+        h.run()
+        if h.getInfo().primal_solution_status != 2:  # kSolutionStatusFeasible
+            return None
+        values = np.asarray(h.getSolution().col_value)[self.slacks:]
+        chosen: list[tuple[int, ...]] = [() for _ in range(uavs)]
+        for (i, targets), z in zip(self.routes, values, strict=True):
+            if z > 0.5:
+                chosen[i] = targets
+        if any(len(set(route)) != len(route) for route in chosen):
+            return None
+        return chosen
 
     def solve(self) -> tuple[float, np.ndarray, np.ndarray]:
         """The master's value and the multipliers (lambda per target row, mu per UAV)."""
@@ -474,19 +515,23 @@ class _Master:
 @register_allocator("milp-cg", exact=True, anytime=True)
 def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             time_limit: float | None = None, feedback: Any = None, lns_share: float = 0.1,
-            bound_share: float = 0.35, milp_max_cells: int = 20_000,
+            bound_share: float = 0.35, plan_share: float = 0.1,
+            milp_max_cells: int = 20_000,
             gap_tolerance: float = GAP_TOLERANCE, start: Allocation | None = None
             ) -> AllocatorResult:
     """The exact method at the paper's sizes (``docs/milp.md``): lns's plan as the incumbent
     (its default budget, at most ``lns_share`` of ``time_limit``), the route bound by column
-    generation seeded with it (up to ``bound_share``), then, while the gap is open and the
+    generation seeded with it (up to ``bound_share``) and the master solved in integers over
+    its routes (up to ``plan_share``, 60 s without a limit: often a better plan than lns's at
+    20 targets and more), then, while the gap is open and the
     model has at most ``milp_max_cells`` sequencing arcs, the ``milp`` refinement from that
     plan for the rest. Before the MILP, every membership, arc and first target that the route
     bound shows cannot beat the incumbent is fixed to 0 (reduced-cost fixing). The bound is
     the lower of the two certified ones; the plan the best found. ``start``: a further plan to
     start from. ``feedback`` is accepted for the common signature and unused."""
     del feedback
-    for name, share in (("lns_share", lns_share), ("bound_share", bound_share)):
+    for name, share in (("lns_share", lns_share), ("bound_share", bound_share),
+                        ("plan_share", plan_share)):
         if not 0.0 <= share <= 1.0:
             raise ValueError(f"milp-cg: {name} must be in [0, 1], got {share}")
     check_objective_signs(problem)
@@ -510,9 +555,14 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
                 best is None or verdict.utility > best[0]):
             best = (verdict.utility, plan)
     tick = time.perf_counter()
+    plan_time = remaining(plan_share)
     routes = route_bound(problem, time_limit=remaining(bound_share),
-                         plans=[] if best is None else [best[1]])
+                         plans=[] if best is None else [best[1]],
+                         plan_time=60.0 if plan_time is None else plan_time)
     timings["bound"] = time.perf_counter() - tick
+    if routes.plan is not None and routes.plan_value is not None and (
+            best is None or routes.plan_value > best[0]):
+        best = (routes.plan_value, routes.plan)
     upper = math.inf if routes.bound is None else routes.bound
     info: dict[str, Any] = {"lns_utility": None if best is None else best[0],
                             "route_bound": routes.info()}
