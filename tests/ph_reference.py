@@ -458,3 +458,95 @@ def sample_segments(w, z0, samples, keep_outs, boxes, region, exact=False):
     with np.errstate(divide="ignore", invalid="ignore"):
         ends = _end_curvatures(w)
     return arc[:, -1], kmax, deficit.sum(axis=1), walls.sum(axis=1), ends
+
+
+# ----------------------------------------------------------------------------------------------
+# shape.LegGroup.evaluate as it was before the fused compiled kernel (commit 96b39d5)
+# ----------------------------------------------------------------------------------------------
+
+_MIN_CHORD = 1e-3
+
+
+def _unit(z: ComplexArray) -> ComplexArray:
+    mag = np.abs(z)
+    return np.where(mag > 0.0, z / np.where(mag > 0.0, mag, 1.0), 1.0 + 0j)
+
+
+def leg_hermite_data(group, x, index):
+    """LegGroup.hermite_data: (p0, p1, theta0, theta1, h0, h1), each (P', S_, n_segments)."""
+    start = group.start[index][:, None]
+    goal = group.goal[index][:, None]
+    offsets = x[..., group.offset_slice]
+    wp = group.waypoints[index][:, None, :] + offsets * group.outward[index][:, None, :]
+    parts = [np.broadcast_to(start, x.shape[:2])[..., None]]
+    if group.n_excursion:
+        first = wp[..., 0] if group.n_waypoints else np.broadcast_to(goal, x.shape[:2])
+        u = x[..., group.excursion_slice.start]
+        d = x[..., group.excursion_slice.start + 1]
+        chord = first - start
+        parts.append((start + u * chord + d * (1j * _unit(chord)))[..., None])
+    parts.append(wp)
+    parts.append(np.broadcast_to(goal, x.shape[:2])[..., None])
+    nodes = np.concatenate(parts, axis=-1)
+    chords = np.diff(nodes, axis=-1)
+    chord_len = np.maximum(np.abs(chords), _MIN_CHORD * group.r_min[index][:, None, None])
+    direction = _unit(chords)
+    headings = np.empty(nodes.shape)
+    headings[..., 0] = group.theta0[index][:, None]
+    if group.n_interior:
+        u_in, u_out = direction[..., :-1], direction[..., 1:]
+        s = u_in + u_out
+        bisector = np.angle(np.where(np.abs(s) > 1e-9, s, 1j * u_in))
+        headings[..., 1:-1] = bisector + x[..., group.heading_slice]
+    a = x[..., group.arrival_index]
+    if group.has_sector:
+        lo, hi = group.sector[index, 0][:, None], group.sector[index, 1][:, None]
+        headings[..., -1] = lo + a * (hi - lo)
+    else:
+        headings[..., -1] = np.angle(direction[..., -1]) + a
+    ratios = x[..., group.ratio_slice]
+    return (nodes[..., :-1], nodes[..., 1:], headings[..., :-1], headings[..., 1:],
+            ratios[..., 0::2] * chord_len, ratios[..., 1::2] * chord_len)
+
+
+def leg_fitness(group, x, index, keep_outs, boxes, region, exact=False,
+                penalty=100.0, join_weight=1.0):
+    """LegGroup.evaluate's numbers as a dict of (P', S_) arrays."""
+    p0, p1, th0, th1, h0, h1 = leg_hermite_data(group, x, index)
+    shape = p0.shape
+    w, energy_seg = least_energy_hermite(p0.ravel(), p1.ravel(), th0.ravel(), h0.ravel(),
+                                         th1.ravel(), h1.ravel())
+    seg = sample_segments(w, p0.ravel(), group.samples, keep_outs, boxes, region, exact)
+    n_seg = shape[-1]
+    length = seg[0].reshape(shape).sum(axis=2)
+    energy = energy_seg.reshape(shape).sum(axis=2)
+    kmax_curve = seg[1].reshape(shape).max(axis=2)
+    kref = group.kmax[index][:, None]
+    rref = group.r_min[index][:, None]
+    ref = group.ref_length[index][:, None]
+    weight = group.weight[index][:, None]
+    cost = (weight * (group.length_before[index][:, None] + length) / ref
+            + (1.0 - weight) * rref * energy)
+    curvature_violation = np.maximum(kmax_curve / kref - 1.0, 0.0)
+    clearance_violation = seg[2].reshape(shape).sum(axis=2) / ref
+    region_violation = seg[3].reshape(shape).sum(axis=2) / ref
+    if n_seg > 1:
+        ends = seg[4].reshape(*shape, 2)
+        jumps = np.abs(ends[..., 1:, 0] - ends[..., :-1, 1]) / kref[..., None]
+        jumps = np.where(np.isfinite(jumps), jumps, 1e6)
+        join_jump = jumps.max(axis=2)
+        join_penalty = join_weight * np.sum(jumps**2, axis=2)
+    else:
+        join_jump = np.zeros(shape[:2])
+        join_penalty = np.zeros(shape[:2])
+    violation = curvature_violation + clearance_violation + region_violation
+    violation = np.where(np.isfinite(violation), violation, 1e12)
+    feasible = violation <= 0.0
+    base = np.where(np.isfinite(cost), cost, 1e12) + join_penalty
+    fitness = np.where(feasible, base, penalty * (base + violation))
+    arrival = np.angle(w.reshape(*shape, 3)[:, :, -1, 2] ** 2)
+    return {"length": length, "energy": energy, "cost": cost, "curvature": kmax_curve,
+            "curvature_violation": curvature_violation,
+            "clearance_violation": clearance_violation, "region_violation": region_violation,
+            "join_jump": join_jump, "join_penalty": join_penalty, "violation": violation,
+            "feasible": feasible, "fitness": fitness, "arrival_heading": arrival}

@@ -131,29 +131,78 @@ def test_swarm_kernels_match_reference(backend, world):
     assert (want[2] > 0).mean() > 0.2 and (want[3] > 0).mean() > 0.05
 
 
-def test_leg_fitness_same_on_both_backends(world):
-    """LegGroup.evaluate (what ph-pso and CPSO minimise) gives the same numbers either way."""
-    queries = [LegQuery((300.0, 200.0), 0.3, (3000.0, 3000.0), 80.0),
-               LegQuery((350.0, 150.0), 2.5, (3050.0, 3050.0), 60.0)]
-    specs = [leg_spec(q, world) for q in queries]
-    assert specs[0].layout == specs[1].layout and specs[0].layout[0] > 0
+# Legs of every layout the estimators and CPSO build: waypoints around the circle and the
+# polygon (K = 2), a clear corridor (K = 0), an excursion node (CPSO's detours and ph-pso's
+# loops), an entry sector, and a goal behind the start.
+LAYOUT_CASES = {
+    "waypoints": ([((300.0, 200.0), 0.3, (3000.0, 3000.0), 80.0, None),
+                   ((350.0, 150.0), 2.5, (3050.0, 3050.0), 60.0, None)], 0.0),
+    "clear": ([((200.0, 2000.0), 0.0, (1500.0, 2600.0), 50.0, None),
+               ((300.0, 2200.0), -2.0, (1200.0, 2500.0), 80.0, None)], 0.0),
+    "excursion": ([((300.0, 200.0), 1.0, (3000.0, 3000.0), 80.0, None),
+                   ((400.0, 300.0), -1.0, (3100.0, 3000.0), 80.0, None)], 600.0),
+    "sector": ([((200.0, 2000.0), 0.5, (1500.0, 2600.0), 50.0, (0.5, 1.5)),
+                ((300.0, 2200.0), 3.0, (1000.0, 2300.0), 60.0, (-1.0, 0.0))], 0.0),
+    "behind": ([((1500.0, 2600.0), 0.0, (1400.0, 2600.0), 80.0, None)], 400.0),
+}
+
+
+@pytest.mark.parametrize("case", sorted(LAYOUT_CASES))
+def test_leg_fitness_matches_reference(backend, world, case):
+    """LegGroup.evaluate (what ph-pso and CPSO minimise; one fused compiled call on the numba
+    backend) against the frozen numpy evaluate: same feasibility, numbers to 1e-12."""
+    rows, reach = LAYOUT_CASES[case]
+    specs = [leg_spec(LegQuery(a, h, b, r, goal_sector=sector), world, excursion_reach=reach,
+                      length_before=150.0 * k)
+             for k, (a, h, b, r, sector) in enumerate(rows)]
     group = LegGroup(specs, world)
     lo, hi = group.bounds()
-    x = lo[:, None] + np.random.default_rng(14).random((2, 300, group.dim)) * (hi - lo)[:, None]
-    results = {}
-    for name in ph.BACKENDS:
-        with ph.use_backend(name):
-            results[name] = (group.evaluate(x), group.evaluate(x, exact=True))
-    for a, b in zip(results["numba"], results["numpy"], strict=True):
-        np.testing.assert_array_equal(a.feasible, b.feasible)
-        for field in ("length", "energy", "cost", "curvature", "fitness", "arrival_heading"):
-            assert close(getattr(a, field), getattr(b, field)) <= RTOL, field
-    assert 0 < results["numpy"][0].feasible.sum() < x.shape[1]
+    rng = np.random.default_rng(14)
+    x = lo[:, None] + rng.random((len(specs), 300, group.dim)) * (hi - lo)[:, None]
+    x[:, :3] = group.seeds()[:, :3]
+    x[:, 3] = lo  # on the bounds, as the PSO's absorbing walls leave many particles
+    keep, boxes = world.keep_out_constraints(), KeepOuts.from_world(world).boxes
+    index = np.arange(len(specs))[::-1]  # a leg subset in any order, as minimize passes it
+    for exact in (False, True):
+        got = group.evaluate(x[index], index, exact=exact)
+        want = ref.leg_fitness(group, x[index], index, keep, boxes, world.region, exact)
+        np.testing.assert_array_equal(got.feasible, want["feasible"])
+        for name in ("length", "energy", "cost", "curvature", "fitness", "arrival_heading",
+                     "join_jump", "join_penalty"):
+            assert close(getattr(got, name), want[name]) <= RTOL, name
+        # Violations are sums of deficits (often exactly 0): relative to their scale.
+        for name in ("curvature_violation", "clearance_violation", "region_violation",
+                     "violation"):
+            scale = np.maximum(np.abs(want[name]), 1.0)
+            assert close(getattr(got, name), want[name], scale) <= RTOL, name
+    assert 0 < want["feasible"].sum() < want["feasible"].size
+    if case in ("waypoints", "excursion"):
+        assert (want["clearance_violation"] > 0).any()
+    # decode gives exactly the curves evaluate scored.
+    best = int(np.argmin(got.fitness[0]))
+    path = group.decode(x[index][0, best], int(index[0]))
+    assert close(path.length(), got.length[0, best]) <= RTOL
+
+
+def test_fused_fitness_parallel_equals_serial(world):
+    """Large particle batches run in parallel chunks, small ones in the calling thread."""
+    from missionopt.geometry import _kernels
+
+    rows, _ = LAYOUT_CASES["waypoints"]
+    group = LegGroup([leg_spec(LegQuery(a, h, b, r), world) for a, h, b, r, _ in rows], world)
+    lo, hi = group.bounds()
+    n = _kernels.PARALLEL_MIN // group.n_segments + 1
+    x = lo[:, None] + np.random.default_rng(16).random((2, n, group.dim)) * (hi - lo)[:, None]
+    with ph.use_backend("numba"):
+        many = group.evaluate(x)
+        few = group.evaluate(x[:1, :7], np.array([0]))
+    for name in ("fitness", "length", "violation", "feasible", "curvature"):
+        np.testing.assert_array_equal(getattr(many, name)[:1, :7], getattr(few, name))
 
 
 def test_backend_selection(monkeypatch):
     monkeypatch.delenv("MISSIONOPT_PH_BACKEND", raising=False)
-    assert ph.backend() == "numpy"  # the compiled backend can move ties (docs/paths.md)
+    assert ph.backend() == "numba"
     monkeypatch.setenv("MISSIONOPT_PH_BACKEND", "numpy")
     assert ph.backend() == "numpy"
     with ph.use_backend("numba"):

@@ -25,11 +25,12 @@ bending energy is chosen (both w1 roots give the same length, so length cannot d
 Every kernel works on arrays of w coefficients with shape (B, 3); `PHQuintic` is the B = 1 view and
 `PHBatch` the swarm-sized one, so scalar and batched results come from the same code.
 
-Backends: the kernels below are plain numpy and the default; `geometry/_kernels.py` holds
-compiled (numba) twins that agree with them to rounding, selected by `MISSIONOPT_PH_BACKEND=numba`
-or `with use_backend("numba"):`. Rounding-level differences can flip ties (a segment ending on an
-obstacle's corner, docs/paths.md), so the compiled backend can change solve results beyond
-1e-12 and is not the default. The compiled module is imported on its first call only.
+Backends: `geometry/_kernels.py` holds compiled (numba) twins of the kernels below that agree
+with them to rounding, and the default; the plain numpy kernels stay selectable
+(`MISSIONOPT_PH_BACKEND=numpy` or `with use_backend("numpy"):`) as the reference code path. The
+one rounding-sensitive test, whether a segment ending on an obstacle's corner meets the
+obstacle's bounding box, is made robust by growing the boxes (`KeepOuts`), so both backends give
+the same solve results. The compiled module is imported on its first call only.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ __all__ = [
     "PHQuintic",
     "SegmentSamples",
     "backend",
+    "compiled_kernels",
     "hermite",
     "hermite_all",
     "hermite_batch",
@@ -87,8 +89,8 @@ _chosen: list[str] = []
 
 def backend() -> str:
     """The kernel backend in use: the innermost `use_backend`, else $MISSIONOPT_PH_BACKEND,
-    else numpy."""
-    name = _chosen[-1] if _chosen else os.environ.get(_BACKEND_ENV, "numpy")
+    else numba."""
+    name = _chosen[-1] if _chosen else os.environ.get(_BACKEND_ENV, "numba")
     if name not in BACKENDS:
         raise ValueError(f"{_BACKEND_ENV}={name!r}: expected one of {', '.join(BACKENDS)}")
     return name
@@ -106,7 +108,7 @@ def use_backend(name: str) -> Iterator[None]:
         _chosen.pop()
 
 
-def _compiled() -> ModuleType | None:
+def compiled_kernels() -> ModuleType | None:
     """The compiled kernels when the numba backend is selected (imported on first use)."""
     if backend() == "numpy":
         return None
@@ -223,7 +225,7 @@ def _points_at(w: ComplexArray, p0: ComplexArray, t: FloatArray) -> FloatArray:
 
 def _lengths(w: ComplexArray) -> FloatArray:
     # Integral of the Bernstein quartic sigma = mean of its coefficients.
-    kernels = _compiled()
+    kernels = compiled_kernels()
     if kernels is not None:
         return kernels.lengths(_c(w))
     w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
@@ -271,7 +273,7 @@ def _graded_energy(
 
 def _bending_energy(w: ComplexArray) -> FloatArray:
     """Integral of kappa^2 ds = integral of N^2 / sigma^3 dt (graded Gauss-Legendre)."""
-    kernels = _compiled()
+    kernels = compiled_kernels()
     if kernels is not None:
         return kernels.bending_energy(_c(w))
     zeros = _w_zeros(w)
@@ -331,7 +333,7 @@ def _curvature_extremum_candidates(w: ComplexArray) -> FloatArray:
 
 def _max_abs_curvature(w: ComplexArray) -> tuple[FloatArray, FloatArray]:
     """Maximum |kappa| over [0, 1] and the parameter where it occurs, each (B,)."""
-    kernels = _compiled()
+    kernels = compiled_kernels()
     if kernels is not None:
         return kernels.max_abs_curvature(_c(w))
     cand = _curvature_extremum_candidates(w)
@@ -422,7 +424,7 @@ def _branches_of(
     m1: FloatArray,
 ) -> ComplexArray:
     """The four Hermite solutions (B, 4, 3) of validated data (module doc)."""
-    kernels = _compiled()
+    kernels = compiled_kernels()
     if kernels is not None:
         return kernels.hermite_branches(z0, z1, th0, th1, m0, m1)
     # Chord frame: p0 at the origin, chord along +x, unit chord length (well scaled in metres).
@@ -767,7 +769,7 @@ def hermite_batch(
     if branch is not None and branch not in (0, 1, 2, 3):
         raise ValueError(f"branch must be None or 0..3, got {branch!r}")
     z0, z1, th0, th1, m0, m1 = _hermite_inputs(p0, theta0, h0, p1, theta1, h1)
-    kernels = _compiled()
+    kernels = compiled_kernels()
     if kernels is not None and branch is None:
         w, chosen, energy = kernels.hermite_least_energy(z0, z1, th0, th1, m0, m1, True)
         batch = PHBatch(w, z0, chosen)
@@ -802,7 +804,7 @@ def least_energy_hermite(
     """Per segment (complex end points z0, z1, headings, moduli, each (B,); moduli > 0) the
     Hermite solution of least bending energy by 16-node Gauss-Legendre - enough to rank the
     four branches, and cheap enough for a swarm: w (B, 3) and that energy (B,)."""
-    kernels = _compiled()
+    kernels = compiled_kernels()
     if kernels is not None:
         w, _, energy = kernels.hermite_least_energy(
             _c(z0), _c(z1), _f(theta0), _f(theta1), _f(h0), _f(h1), False
@@ -833,12 +835,17 @@ def _quick_energy(w: ComplexArray) -> FloatArray:
     return np.where(np.isfinite(energy), energy, np.inf)
 
 
+# Relative growth of the keep-outs' bounding boxes in the clearance kernel (KeepOuts).
+BOX_GROWTH = 1e-9
+
+
 @dataclass(frozen=True)
 class KeepOuts:
     """Keep-out regions as flat arrays for the clearance kernel.
 
-    Per keep-out k: its bounding box ``boxes[k]`` (xmin, ymin, xmax, ymax) and either a disc
-    (``kinds[k] == 0``, ``circles[k]`` = cx, cy, r; exact signed distance) or a convex piece
+    Per keep-out k: its bounding box ``boxes[k]`` (xmin, ymin, xmax, ymax; grown by a relative
+    BOX_GROWTH, so a segment ending on its edge meets it whatever the rounding) and either a
+    disc (``kinds[k] == 0``, ``circles[k]`` = cx, cy, r; exact signed distance) or a convex piece
     (``kinds[k] == 1``, rows ``planes[plane_start[k]:plane_start[k + 1]]`` = ax, ay, b of
     A x <= b with unit normals; max(A x - b) is a lower bound on the distance outside).
     """
@@ -867,7 +874,14 @@ class KeepOuts:
                 circles.append((0.0, 0.0, 0.0))
                 planes.append(np.column_stack([k.A, k.b]))
                 start.append(start[-1] + len(k.b))
-        return cls(np.array(boxes, dtype=float).reshape(-1, 4), np.array(kinds, dtype=np.int64),
+        box = np.array(boxes, dtype=float).reshape(-1, 4)
+        # Waypoints lie on inflated obstacles' corners, so segments end on box edges: whether
+        # the boxes touch would be decided by the last bit of the end control point (which
+        # differs between the backends, and between CPUs for numpy). Grown boxes include the
+        # obstacle at such ties whatever the rounding; an extra box hit costs only a check.
+        pad = BOX_GROWTH * np.abs(box).max(axis=1, initial=1.0)
+        box += pad[:, None] * np.array([-1.0, -1.0, 1.0, 1.0])
+        return cls(box, np.array(kinds, dtype=np.int64),
                    np.array(circles, dtype=float).reshape(-1, 3),
                    np.ascontiguousarray(np.concatenate(planes)), np.array(start, dtype=np.int64))
 
@@ -899,7 +913,7 @@ def sample_segments(
     checked only for segments whose control-point box leaves the region.
     """
     t = np.linspace(0.0, 1.0, samples + 1)
-    kernels = _compiled()
+    kernels = compiled_kernels()
     if kernels is not None:
         out = kernels.sample_segments(
             _c(w), _c(z0), t, exact, keep_outs.boxes, keep_outs.kinds, keep_outs.circles,

@@ -74,7 +74,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..geometry import PHPath, PHQuintic, World
-from ..geometry.ph import KeepOuts, least_energy_hermite, sample_segments
+from ..geometry.ph import KeepOuts, compiled_kernels, least_energy_hermite, sample_segments
 from .base import LegQuery
 
 FloatArray = NDArray[np.float64]
@@ -220,6 +220,9 @@ class LegGroup:
         self.waypoints = wp[..., 0] + 1j * wp[..., 1]
         self.outward = self._outward_bisectors()
         self._keep_outs = KeepOuts.from_world(world)
+        self._layout = np.array([k, e, int(self.has_sector)], dtype=np.int64)
+        self._samples_t = np.linspace(0.0, 1.0, self.samples + 1)
+        self._region = np.array(world.region if world.region is not None else (), dtype=float)
 
     def __len__(self) -> int:
         return len(self.specs)
@@ -318,12 +321,25 @@ class LegGroup:
     def _curves(self, x: FloatArray, index: NDArray[np.intp]) -> tuple[ComplexArray,
                                                                        ComplexArray, FloatArray]:
         """Least-energy Hermite w (P', S_, n_seg, 3), start points and cheap energies."""
+        kernels = compiled_kernels()
+        if kernels is not None:
+            rows = np.ascontiguousarray(x, dtype=float).reshape(-1, self.dim)
+            w, z0, energy = kernels.leg_curves(rows, np.repeat(index, x.shape[1]),
+                                               *self._leg_arrays())
+            shape = (*x.shape[:2], self.n_segments)
+            return w.reshape(*shape, 3), z0.reshape(shape), energy.reshape(shape)
         data = self.hermite_data(x, index)
         shape = data["p0"].shape
         flat = {k: np.asarray(v).reshape(-1) for k, v in data.items()}
         w, energy = least_energy_hermite(flat["p0"], flat["p1"], flat["theta0"], flat["h0"],
                                          flat["theta1"], flat["h1"])
         return w.reshape(*shape, 3), flat["p0"].reshape(shape), energy.reshape(shape)
+
+    def _leg_arrays(self) -> tuple[Any, ...]:
+        """The fixed per-leg arrays of the compiled kernels, in their argument order."""
+        return (self._layout, self.start, self.theta0, self.goal,
+                np.ascontiguousarray(self.waypoints), np.ascontiguousarray(self.outward),
+                self.r_min, np.ascontiguousarray(self.sector))
 
     def decode(self, x: FloatArray, p: int = 0) -> PHPath:
         """The PHPath of one decision vector ``x`` (dim,) for leg ``p``."""
@@ -338,6 +354,9 @@ class LegGroup:
         """Evaluate particles ``x`` (P', S_, dim) of legs ``index`` (default: all legs)."""
         x = np.asarray(x, dtype=float)
         index = np.arange(len(self)) if index is None else np.asarray(index)
+        kernels = compiled_kernels()
+        if kernels is not None:
+            return self._evaluate_compiled(kernels, x, index, exact)
         w, z0, energy_seg = self._curves(x, index)
         shape = w.shape[:2]
         seg = sample_segments(w.reshape(-1, 3), z0.reshape(-1), self.samples, self._keep_outs,
@@ -379,6 +398,20 @@ class LegGroup:
         return Evaluation(length, energy, cost, kmax_curve, curvature_violation,
                           clearance_violation, region_violation, join_jump, join_penalty,
                           violation, feasible, fitness, arrival)
+
+    def _evaluate_compiled(self, kernels: Any, x: FloatArray, index: NDArray[np.intp],
+                           exact: bool) -> Evaluation:
+        """``evaluate`` in one fused compiled call (geometry._kernels.leg_fitness)."""
+        keep = self._keep_outs
+        rows = np.ascontiguousarray(x).reshape(-1, self.dim)
+        out = kernels.leg_fitness(
+            rows, np.repeat(index, x.shape[1]), *self._leg_arrays(), self.ref_length,
+            self.length_before, self.weight, PENALTY, JOIN_WEIGHT, self._samples_t, exact,
+            keep.boxes, keep.kinds, keep.circles, keep.planes, keep.plane_start, self._region,
+        ).reshape(*x.shape[:2], -1)
+        columns = [out[..., k] for k in range(out.shape[-1])]
+        columns[10] = columns[10] > 0.0
+        return Evaluation(*columns)
 
 
 def _unit(z: ComplexArray) -> ComplexArray:
