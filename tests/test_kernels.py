@@ -234,3 +234,32 @@ def test_parallel_and_serial_rows_agree_exactly(world):
     for name in ("length", "max_curvature", "clearance_deficit", "region_deficit",
                  "end_curvatures"):
         np.testing.assert_array_equal(getattr(many, name)[:7], getattr(few, name))
+
+
+@pytest.mark.parametrize("shared_rng", [False, True])
+def test_swarm_loops_bit_identical(shared_rng):
+    """PSO (paths.pso) gives the same positions and bests on both backends, to the bit: the
+    compiled update and bests repeat numpy's operations element by element."""
+    from missionopt.paths.pso import PSOOptions, minimize
+
+    def rosenbrock(x, index):  # shifted per problem; problem 1's optimum lies off its box
+        y = x - index[:, None, None] * 0.5
+        return np.sum(100.0 * (y[..., 1:] - y[..., :-1] ** 2) ** 2 + (1.0 - y[..., :-1]) ** 2,
+                      axis=-1)
+
+    lower, upper = np.full((3, 4), -2.0), np.full((3, 4), 2.0)
+    upper[1] = 0.5  # so the bests of problem 1 sit on its bounds: clipping is exercised
+    seeds = np.zeros((3, 2, 4))
+    results = {}
+    for name in ph.BACKENDS:
+        rng = (np.random.default_rng(3) if shared_rng
+               else [np.random.default_rng(k) for k in range(3)])
+        with ph.use_backend(name):
+            results[name] = minimize(rosenbrock, lower, upper, rng,
+                                     PSOOptions(population=20, iterations=60,
+                                                stall_iterations=15), seeds)
+    fast, slow = results["numba"], results["numpy"]
+    for field in ("best_x", "best_f", "pbest_x", "pbest_f", "iterations"):
+        np.testing.assert_array_equal(getattr(fast, field), getattr(slow, field))
+    assert fast.status == slow.status and "stalled" in fast.status
+    assert np.any(fast.pbest_x[1] == 0.5)

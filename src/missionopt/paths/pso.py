@@ -12,6 +12,11 @@ positions are clipped to the bounds with the offending velocity component zeroed
 walls), so no particle leaves the box. A problem stops when its global best has not improved by
 more than ``stall_tolerance`` (relative) for ``stall_iterations`` iterations; the batch stops at
 ``iterations`` or ``time_limit`` seconds. Stopped problems are no longer evaluated.
+
+With the compiled PH backend (the default; ``geometry.ph.backend()``) the update and the
+bests run as compiled loops (``_swarm_kernels``) that give bit-identical numbers: a batch of
+a few legs spends more time in a dozen small numpy operations per iteration than in its
+fitness kernel.
 """
 
 from __future__ import annotations
@@ -19,9 +24,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 from numpy.typing import NDArray
+
+from ..geometry.ph import backend
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -96,8 +104,21 @@ class Swarm:
             return self.rng.random((len(index), *shape))
         return np.stack([self.rng[i].random(shape) for i in index])
 
+    def _random_pair(self, index: IntArray) -> FloatArray:
+        """r1 and r2 of Eq. 27, (len(index), 2, S, D): the numbers two ``_random`` calls
+        would draw, in one draw per generator."""
+        shape = self.x.shape[1:]
+        if isinstance(self.rng, np.random.Generator):
+            return np.ascontiguousarray(self.rng.random((2, len(index), *shape)).swapaxes(0, 1))
+        return np.stack([self.rng[i].random((2, *shape)) for i in index])
+
     def tell(self, fitness: FloatArray, index: IntArray) -> None:
         """Record fitness (P', S) of the current positions of problems ``index``."""
+        kernels = _compiled()
+        if kernels is not None:
+            kernels.swarm_tell(self.x, np.ascontiguousarray(fitness, dtype=float), self.pbest_x,
+                               self.pbest_f, self.gbest_x, self.gbest_f, index)
+            return
         better = fitness < self.pbest_f[index]
         self.pbest_f[index] = np.where(better, fitness, self.pbest_f[index])
         self.pbest_x[index] = np.where(better[..., None], self.x[index], self.pbest_x[index])
@@ -112,9 +133,16 @@ class Swarm:
     def step(self, index: IntArray) -> None:
         """Move the particles of problems ``index`` by Eq. 27."""
         o = self.options
+        r = self._random_pair(index)
+        kernels = _compiled()
+        if kernels is not None:
+            kernels.swarm_step(self.x, self.v, self.pbest_x, self.gbest_x, self.vmax,
+                               self.lower, self.upper, r, index, o.inertia(self.iteration),
+                               o.c1, o.c2)
+            self.iteration += 1
+            return
         x, v = self.x[index], self.v[index]
-        r1 = self._random(index, x.shape[1:])
-        r2 = self._random(index, x.shape[1:])
+        r1, r2 = r[:, 0], r[:, 1]
         v = (o.inertia(self.iteration) * v + o.c1 * r1 * (self.pbest_x[index] - x)
              + o.c2 * r2 * (self.gbest_x[index][:, None, :] - x))
         vmax = self.vmax[index]
@@ -125,6 +153,15 @@ class Swarm:
         self.x[index] = np.clip(x, lo, hi)
         self.v[index] = np.where(hit, 0.0, v)
         self.iteration += 1
+
+
+def _compiled() -> ModuleType | None:
+    """The compiled swarm loops with the compiled PH backend (imported on first use)."""
+    if backend() == "numpy":
+        return None
+    from . import _swarm_kernels
+
+    return _swarm_kernels
 
 
 @dataclass
