@@ -11,7 +11,14 @@ Kernels (random Hermite data in the paper's Section 5.1 world, moduli 0.2-3 chor
   16-node Gauss-Legendre, then 33 samples: length, max |curvature| at the samples and the
   clearance rule against the world's circles, polygons and region walls;
 * ``swarm-exact``: the same with the exact curvature maximum (the re-check of the bests and
-  CPSO's length matching).
+  CPSO's length matching);
+* ``leg-fitness``: ``LegGroup.evaluate`` on real legs (two legs around the world's circle and
+  polygon, three segments each, random particles in the bounds): decision vectors to Hermite
+  data, the least-energy branches, the clearance rule and the per-leg sums, feasibility and
+  fitness - on numba one fused compiled call. A curve is one segment of one particle.
+
+The numba kernels are timed on one thread and on two (``numba.set_num_threads``), and as two
+single-threaded processes running at once (``2 procs``: curves of both per wall second).
 
 The numpy backend is timed on ``--numpy-count`` curves (its per-curve cost does not depend on
 the batch size at these sizes). The first numba call (compiling, or loading the on-disk cache)
@@ -25,6 +32,8 @@ import argparse
 import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import numba
@@ -32,6 +41,8 @@ import numpy as np
 
 from missionopt.geometry import World, ph
 from missionopt.geometry.ph import KeepOuts
+from missionopt.paths.base import LegQuery
+from missionopt.paths.shape import LegGroup, leg_spec
 from missionopt.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -68,6 +79,28 @@ def kernels(world: World) -> dict[str, Callable[..., object]]:
     }
 
 
+def leg_particles(world: World, count: int, rng: np.random.Generator
+                  ) -> tuple[LegGroup, np.ndarray]:
+    """Two legs around the circle and the polygon and ``count`` curves' worth of particles."""
+    queries = [LegQuery((300.0, 200.0), 0.3, (3000.0, 3000.0), 80.0),
+               LegQuery((350.0, 150.0), 2.5, (3050.0, 3050.0), 60.0)]
+    group = LegGroup([leg_spec(q, world) for q in queries], world)
+    lo, hi = group.bounds()
+    per_leg = max(1, count // (2 * group.n_segments))
+    return group, lo[:, None] + rng.random((2, per_leg, group.dim)) * (hi - lo)[:, None]
+
+
+def _two_process_rate(args: tuple[int, int]) -> float:
+    """Curves per second of one single-threaded worker (run two at once)."""
+    count, repeats = args
+    numba.set_num_threads(1)
+    world = World.from_scenario(load_scenario(ROOT / "models/paper_5_1.toml"))
+    fn = kernels(world)["swarm"]
+    data = random_data(np.random.default_rng(2024), count, world.region)
+    fn(data)
+    return count / best_time(lambda: fn(data), repeats)[0]
+
+
 def best_time(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
     """Best wall and best CPU seconds (all threads) of ``repeats`` calls."""
     wall, cpu = [], []
@@ -91,33 +124,50 @@ def main() -> None:
     rng = np.random.default_rng(2024)
     data = random_data(rng, args.count, world.region)
     small = tuple(a[: args.numpy_count] for a in data)
+    group, x = leg_particles(world, args.count, rng)
+    x_small = x[:, : max(1, args.numpy_count // (2 * group.n_segments))]
+    fns = {name: (lambda fn=fn: fn(data), lambda fn=fn: fn(small), args.count,
+                  len(small[0]))
+           for name, fn in kernels(world).items()}
+    fns["leg-fitness"] = (lambda: group.evaluate(x), lambda: group.evaluate(x_small),
+                          x.shape[0] * x.shape[1] * group.n_segments,
+                          x_small.shape[0] * x_small.shape[1] * group.n_segments)
+    threads = numba.get_num_threads()
     rows = []
-    for name, fn in kernels(world).items():
+    for name, (fast_fn, slow_fn, n_fast, n_slow) in fns.items():
         with ph.use_backend("numba"):
             t0 = time.perf_counter()
-            fn(tuple(a[:10] for a in data))
+            fast_fn()
             first = time.perf_counter() - t0
-            fast, fast_cpu = best_time(lambda fn=fn: fn(data), args.repeats)
+            numba.set_num_threads(1)
+            one, one_cpu = best_time(fast_fn, args.repeats)
+            numba.set_num_threads(threads)
+            many, _ = best_time(fast_fn, args.repeats)
         with ph.use_backend("numpy"):
-            slow, slow_cpu = best_time(lambda fn=fn: fn(small), args.repeats)
-        n, m = args.count / 1e6, len(small[0]) / 1e6
-        rows.append((name, n / fast, m / slow, n / fast_cpu, m / slow_cpu, first))
-        print(f"{name}: numba {n / fast:.3f} M/s, numpy {m / slow:.4f} M/s, "
-              f"first call {first:.2f} s", flush=True)
+            slow, slow_cpu = best_time(slow_fn, args.repeats)
+        n, m = n_fast / 1e6, n_slow / 1e6
+        rows.append((name, n / one, n / many, n / one_cpu, m / slow, m / slow_cpu, first))
+        print(f"{name}: numba {n / one:.3f} M/s (1 thread), {n / many:.3f} M/s ({threads}), "
+              f"numpy {m / slow:.4f} M/s, first call {first:.2f} s", flush=True)
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
+        procs = sum(pool.map(_two_process_rate, [(args.count, args.repeats)] * 2)) / 1e6
 
     load = os.getloadavg()[0]
     lines = [
-        f"PH kernel throughput, {args.count:,} random curves (numpy on {len(small[0]):,}), "
-        f"best of {args.repeats}; numba {numba.__version__} with {numba.get_num_threads()} "
-        f"threads, {os.cpu_count()} cores, load average {load:.1f} at the end",
+        f"PH kernel throughput, {args.count:,} curves (numpy on {len(small[0]):,}), best of "
+        f"{args.repeats}; numba {numba.__version__}, {os.cpu_count()} cores, load average "
+        f"{load:.1f} at the end",
         "",
-        "| kernel | numba (M curves/s) | numpy (M curves/s) | speed-up | numba (M curves per "
-        "CPU-s) | numpy (M curves per CPU-s) | first numba call (s) |",
-        "|---|---|---|---|---|---|---|",
+        f"| kernel | numba 1 thread (M curves/s) | numba {threads} threads (M curves/s) | "
+        "numba (M curves per CPU-s) | numpy (M curves/s) | numpy (M curves per CPU-s) | "
+        "speed-up, 1 thread | first numba call (s) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, fast, slow, fast_cpu, slow_cpu, first in rows:
-        lines.append(f"| {name} | {fast:.3f} | {slow:.4f} | {fast / slow:.0f}x | "
-                     f"{fast_cpu:.3f} | {slow_cpu:.4f} | {first:.2f} |")
+    for name, one, many, one_cpu, slow, slow_cpu, first in rows:
+        lines.append(f"| {name} | {one:.3f} | {many:.3f} | {one_cpu:.3f} | {slow:.4f} | "
+                     f"{slow_cpu:.4f} | {one / slow:.0f}x | {first:.2f} |")
+    lines += ["", f"swarm kernel, two single-threaded processes at once: {procs:.3f} M curves/s "
+              "together"]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -66,7 +66,8 @@ class Swarm:
 
     ``seeds`` (P, k, D) become the first k particles; the rest are uniform in the bounds.
     ``rng`` is one Generator for all problems, or one per problem: then every problem's
-    trajectory is independent of which other problems share the batch.
+    trajectory is independent of which other problems share the batch. The backend (compiled
+    loops or numpy) is the one selected when the swarm is made.
     """
 
     def __init__(self, lower: FloatArray, upper: FloatArray,
@@ -79,6 +80,7 @@ class Swarm:
         if np.any(self.upper < self.lower):
             raise ValueError("PSO upper bounds must be >= lower bounds")
         self.options = options
+        self._kernels = _compiled()
         p, d = self.lower.shape
         if not isinstance(rng, np.random.Generator) and len(rng) != p:
             raise ValueError(f"PSO got {len(rng)} generators for {p} problems")
@@ -114,7 +116,7 @@ class Swarm:
 
     def tell(self, fitness: FloatArray, index: IntArray) -> None:
         """Record fitness (P', S) of the current positions of problems ``index``."""
-        kernels = _compiled()
+        kernels = self._kernels
         if kernels is not None:
             kernels.swarm_tell(self.x, np.ascontiguousarray(fitness, dtype=float), self.pbest_x,
                                self.pbest_f, self.gbest_x, self.gbest_f, index)
@@ -134,7 +136,7 @@ class Swarm:
         """Move the particles of problems ``index`` by Eq. 27."""
         o = self.options
         r = self._random_pair(index)
-        kernels = _compiled()
+        kernels = self._kernels
         if kernels is not None:
             kernels.swarm_step(self.x, self.v, self.pbest_x, self.gbest_x, self.vmax,
                                self.lower, self.upper, r, index, o.inertia(self.iteration),
