@@ -6,6 +6,9 @@ and the swarm fitness of real legs must be the same on both backends.
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import ph_reference as ref
 import pytest
@@ -263,3 +266,24 @@ def test_swarm_loops_bit_identical(shared_rng):
         np.testing.assert_array_equal(getattr(fast, field), getattr(slow, field))
     assert fast.status == slow.status and "stalled" in fast.status
     assert np.any(fast.pbest_x[1] == 0.5)
+
+
+def test_paths_without_ph_legs_never_import_numba():
+    """The compiled backend is the default, but numba loads (and compiles, on a cold cache)
+    only when a PH kernel runs: a solve with straight legs and no planner does not."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from missionopt.pipeline import SolveOptions, plan\n"
+            "from missionopt.scenario import load_scenario\n"
+            "plan(load_scenario('models/paper_5_1.toml'), SolveOptions(estimator='straight',"
+            " planner='none', seed=0))\n"
+            "print('numba' in sys.modules)\n"
+            "from missionopt.geometry import ph\n"
+            "ph.PHQuintic(1 + 0j, 1 + 0j, 1 + 0j, 0j).length()\n"
+            "print('numba' in sys.modules)\n")
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True,
+                         check=True, env={**os.environ, "MISSIONOPT_PH_BACKEND": "numba"})
+    assert out.stdout.split() == ["False", "True"]

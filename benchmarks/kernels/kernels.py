@@ -23,7 +23,9 @@ single-threaded processes running at once (``2 procs``: curves of both per wall 
 The numpy backend is timed on ``--numpy-count`` curves (its per-curve cost does not depend on
 the batch size at these sizes). The first numba call (compiling, or loading the on-disk cache)
 is timed separately and excluded from the throughput. Throughput per CPU-second (all threads)
-is printed too: on a machine shared with other work it is the steadier figure.
+is printed too: on a machine shared with other work it is the steadier figure, and the same
+rate on two threads as on one says the parallel chunks add no work (two free cores then give
+twice the one-thread rate).
 """
 
 from __future__ import annotations
@@ -142,11 +144,12 @@ def main() -> None:
             numba.set_num_threads(1)
             one, one_cpu = best_time(fast_fn, args.repeats)
             numba.set_num_threads(threads)
-            many, _ = best_time(fast_fn, args.repeats)
+            many, many_cpu = best_time(fast_fn, args.repeats)
         with ph.use_backend("numpy"):
             slow, slow_cpu = best_time(slow_fn, args.repeats)
         n, m = n_fast / 1e6, n_slow / 1e6
-        rows.append((name, n / one, n / many, n / one_cpu, m / slow, m / slow_cpu, first))
+        rows.append((name, n / one, n / many, n / one_cpu, n / many_cpu, m / slow, m / slow_cpu,
+                     first))
         print(f"{name}: numba {n / one:.3f} M/s (1 thread), {n / many:.3f} M/s ({threads}), "
               f"numpy {m / slow:.4f} M/s, first call {first:.2f} s", flush=True)
     with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
@@ -159,13 +162,14 @@ def main() -> None:
         f"{load:.1f} at the end",
         "",
         f"| kernel | numba 1 thread (M curves/s) | numba {threads} threads (M curves/s) | "
-        "numba (M curves per CPU-s) | numpy (M curves/s) | numpy (M curves per CPU-s) | "
-        "speed-up, 1 thread | first numba call (s) |",
-        "|---|---|---|---|---|---|---|---|",
+        f"numba 1 thread (M curves per CPU-s) | numba {threads} threads (M curves per CPU-s) | "
+        "numpy (M curves/s) | numpy (M curves per CPU-s) | speed-up, 1 thread | "
+        "first numba call (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, one, many, one_cpu, slow, slow_cpu, first in rows:
-        lines.append(f"| {name} | {one:.3f} | {many:.3f} | {one_cpu:.3f} | {slow:.4f} | "
-                     f"{slow_cpu:.4f} | {one / slow:.0f}x | {first:.2f} |")
+    for name, one, many, one_cpu, many_cpu, slow, slow_cpu, first in rows:
+        lines.append(f"| {name} | {one:.3f} | {many:.3f} | {one_cpu:.3f} | {many_cpu:.3f} | "
+                     f"{slow:.4f} | {slow_cpu:.4f} | {one / slow:.0f}x | {first:.2f} |")
     lines += ["", f"swarm kernel, two single-threaded processes at once: {procs:.3f} M curves/s "
               "together"]
     args.out.write_text("\n".join(lines) + "\n")
