@@ -33,13 +33,13 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import networkx as nx
 import numpy as np
 import shapely
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import shortest_path as csgraph_shortest_path
+from scipy.sparse.csgraph import dijkstra
 from shapely.geometry.polygon import orient
 
 if TYPE_CHECKING:
@@ -354,16 +354,15 @@ class World:
         p, q = self._check_endpoint(a, "start"), self._check_endpoint(b, "goal")
         if not self._segments_blocked(p[None, :], q[None, :])[0]:
             return float(np.linalg.norm(q - p)), np.vstack([p, q])
-        ia, da = self._links(p)
+        dist, pred = self._from_point(*self._links(p))
         ib, db = self._links(q)
-        dist, pred = self._all_pairs
-        total = da[:, None] + dist[np.ix_(ia, ib)] + db[None, :]
+        total = dist[ib] + db
         if not total.size or not np.isfinite(total.min()):
             raise NoPathError(_disconnected_message(p, q))
-        ka, kb = np.unravel_index(int(np.argmin(total)), total.shape)
-        chain = _reconstruct(pred, int(ia[ka]), int(ib[kb]))
+        kb = int(np.argmin(total))
+        chain = _reconstruct(pred, len(dist) - 1, int(ib[kb]))[1:]
         waypoints = np.vstack([p, self._graph_nodes[chain], q])
-        return float(total[ka, kb]), waypoints
+        return float(total[kb]), waypoints
 
     def pairwise_lengths(
         self, starts: np.ndarray, goals: np.ndarray, unreachable: str = "raise"
@@ -386,13 +385,13 @@ class World:
         out = np.where(direct, np.linalg.norm(sp[si] - gp[sj], axis=1), np.inf).reshape(m, k)
         if direct.all():
             return out
-        dist, _ = self._all_pairs
-        start_links = [self._links(p) for p in sp]
+        from_starts: dict[int, np.ndarray] = {}
         goal_links = [self._links(q) for q in gp]
         for r, c in zip(si[~direct].tolist(), sj[~direct].tolist(), strict=True):
-            ia, da = start_links[r]
+            if r not in from_starts:
+                from_starts[r] = self._from_point(*self._links(sp[r]))[0]
             ib, db = goal_links[c]
-            total = da[:, None] + dist[np.ix_(ia, ib)] + db[None, :]
+            total = from_starts[r][ib] + db
             out[r, c] = total.min() if total.size else np.inf
         if unreachable == "raise" and not np.isfinite(out).all():
             r, c = np.argwhere(~np.isfinite(out))[0]
@@ -521,17 +520,27 @@ class World:
         return nodes, before, after
 
     @cached_property
-    def _all_pairs(self) -> tuple[np.ndarray, np.ndarray]:
-        """All-pairs distances and predecessors on the static visibility graph."""
+    def _graph_matrix(self) -> Any:
+        """The visibility graph's edge lengths as a sparse matrix with one spare row and
+        column (for the point ``_from_point`` starts from)."""
         g = self.graph
         n = g.number_of_nodes()
-        if n == 0:
-            return np.zeros((0, 0)), np.zeros((0, 0), dtype=np.int64)
         edges = np.array([(u, v, w) for u, v, w in g.edges(data="weight")]).reshape(-1, 3)
-        matrix = coo_matrix(
-            (edges[:, 2], (edges[:, 0].astype(int), edges[:, 1].astype(int))), shape=(n, n)
-        ).tocsr()
-        dist, pred = csgraph_shortest_path(matrix, directed=False, return_predecessors=True)
+        return coo_matrix(
+            (edges[:, 2], (edges[:, 0].astype(int), edges[:, 1].astype(int))),
+            shape=(n + 1, n + 1)).tocsr()
+
+    def _from_point(self, links: np.ndarray, lengths: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Distances and predecessors from a free point, seeing graph nodes ``links`` at
+        ``lengths``, to every node; the point is the extra last node (one Dijkstra: all pairs
+        cost seconds on the thousands of nodes of 60 circles)."""
+        n = self.graph.number_of_nodes()
+        # Explicit zeros are not edges to csgraph: a point on a node reaches it at 1e-300.
+        spokes = coo_matrix((np.maximum(lengths, 1e-300), (np.full(len(links), n), links)),
+                            shape=(n + 1, n + 1))
+        dist, pred = dijkstra((self._graph_matrix + spokes).tocsr(), directed=False,
+                              indices=n, return_predecessors=True)
         return dist, pred
 
     def _links(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -670,27 +679,57 @@ def _is_convex(poly: shapely.Polygon) -> bool:
 
 
 def _convex_decomposition(poly: shapely.Polygon) -> list[shapely.Polygon]:
-    """Convex pieces of a polygon: triangulate, then merge neighbours while convex."""
+    """Convex pieces of a polygon (Hertel-Mehlhorn): triangulate (constrained Delaunay), then
+    remove each diagonal whose two pieces stay convex at both its ends once merged. Linear in
+    the triangles (the pairwise merging it replaces took minutes on 2,000 vertices)."""
     if _is_convex(poly) and not list(poly.interiors):
         return [poly]
-    pieces = list(shapely.get_parts(shapely.constrained_delaunay_triangles(poly)))
-    merged = True
-    while merged:
-        merged = False
-        for i in range(len(pieces)):
-            for j in range(i + 1, len(pieces)):
-                shared = shapely.intersection(pieces[i].boundary, pieces[j].boundary)
-                if shared.length <= 0.0:
-                    continue
-                union = shapely.union(pieces[i], pieces[j])
-                if union.geom_type == "Polygon" and _is_convex(union):
-                    pieces[i] = shapely.simplify(union, 0.0)
-                    del pieces[j]
-                    merged = True
-                    break
-            if merged:
-                break
-    return pieces
+    index: dict[tuple[float, float], int] = {}
+    rings: dict[int, list[int]] = {}
+    for k, triangle in enumerate(shapely.get_parts(shapely.constrained_delaunay_triangles(poly))):
+        (x0, y0), (x1, y1), (x2, y2) = np.asarray(triangle.exterior.coords)[:3]
+        corners = [index.setdefault((float(x), float(y)), len(index))
+                   for x, y in ((x0, y0), (x1, y1), (x2, y2))]
+        counter_clockwise = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0) > 0.0
+        rings[k] = corners if counter_clockwise else corners[::-1]
+    xy = np.array(list(index), dtype=float)
+    owner = {(ring[n - 1], ring[n]): k for k, ring in rings.items() for n in range(len(ring))}
+    for a, b in sorted(owner):  # each diagonal (both directions present) once, a < b
+        if a > b or (b, a) not in owner:
+            continue
+        first, second = owner[(a, b)], owner[(b, a)]
+        if first == second:
+            continue
+        merged = _merged_ring(rings[first], rings[second], a, b)
+        if merged is None or not (_turns_left(xy, merged, a) and _turns_left(xy, merged, b)):
+            continue
+        rings[first] = merged
+        del rings[second]
+        for n in range(len(merged)):
+            owner[(merged[n - 1], merged[n])] = first
+        del owner[(a, b)], owner[(b, a)]
+    return [shapely.simplify(shapely.Polygon(xy[ring]), 0.0) for ring in rings.values()]
+
+
+def _merged_ring(first: list[int], second: list[int], a: int, b: int) -> list[int] | None:
+    """The counter-clockwise ring of two pieces sharing the edge a -> b of ``first`` (b -> a
+    of ``second``): ``first`` from b round to a, then ``second`` from a round to b."""
+    i, j = first.index(b), second.index(a)
+    head = first[i:] + first[:i]  # b ... a
+    tail = second[j:] + second[:j]  # a ... b
+    if head[-1] != a or tail[-1] != b:
+        return None
+    return head + tail[1:-1]
+
+
+def _turns_left(xy: np.ndarray, ring: list[int], vertex: int) -> bool:
+    """The ring (counter-clockwise) is convex at ``vertex``: it turns left there, or goes
+    straight on."""
+    n = ring.index(vertex)
+    p, q, r = xy[ring[n - 1]], xy[vertex], xy[ring[(n + 1) % len(ring)]]
+    e1, e2 = q - p, r - q
+    cross = e1[0] * e2[1] - e1[1] * e2[0]
+    return bool(cross >= -1e-12 * float(np.linalg.norm(e1) * np.linalg.norm(e2)))
 
 
 def _half_planes(piece: shapely.Polygon) -> tuple[np.ndarray, np.ndarray]:
@@ -704,7 +743,8 @@ def _half_planes(piece: shapely.Polygon) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _reconstruct(pred: np.ndarray, i: int, j: int) -> list[int]:
+    """Nodes from i to j, ``pred`` being the predecessors from i (Dijkstra)."""
     chain = [j]
     while chain[-1] != i:
-        chain.append(int(pred[i, chain[-1]]))
+        chain.append(int(pred[chain[-1]]))
     return chain[::-1]

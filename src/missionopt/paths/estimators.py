@@ -12,7 +12,9 @@
   re-checked with the exact curvature maximum and the best feasible one is returned. A leg with
   no feasible particle (typically a goal close behind the start pose, which needs a loop) is
   solved again with an excursion node (reach ``4 R_min + 2 chord``); if that fails too the
-  least-violating answer is returned with ``feasible=False`` and its violation.
+  least-violating answer is returned with ``feasible=False`` and its violation. A batch that
+  would start after the solve's deadline (:mod:`missionopt.deadline`) is not optimised: its
+  legs get their visibility-graph length (a lower bound) with status ``time-limit``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import deadline
 from ..geometry import NoPathError, World
 from ..legs import straight_legs
 from ..limits import PH_PSO_LEGS, SizeLimit, distinct_legs, visgraph_legs
@@ -122,7 +125,8 @@ class PHPSOEstimator:
         todo = [k for k in range(len(queries)) if results[k] is None]
         solved = solve_specs([specs[k] for k in todo], world,  # type: ignore[misc]
                              [seeds[k] for k in todo], self.options(),
-                             self.samples_per_segment, self.batch_size)
+                             self.samples_per_segment, self.batch_size,
+                             lower_bound_when_late=True)
         for k, est in zip(todo, solved, strict=True):
             if self.verify and est.path is not None and not self._verified(est, queries[k],
                                                                             world):
@@ -159,16 +163,21 @@ def leg_specs(queries: Sequence[LegQuery], world: World) -> list[LegSpec | None]
 
 def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
                 options: PSOOptions, samples_per_segment: int = 32,
-                batch_size: int = 128) -> list[LegEstimate]:
+                batch_size: int = 128, lower_bound_when_late: bool = False
+                ) -> list[LegEstimate]:
     """PSO for each leg spec (batched by layout); one LegEstimate per spec, in order.
-    Infeasible legs without an excursion node are retried with one (module notes)."""
-    out = _solve_batched(specs, world, seeds, options, samples_per_segment, batch_size)
-    retry = [k for k, e in enumerate(out) if not e.feasible and specs[k].excursion_reach == 0.0]
-    if retry:
+    Infeasible legs without an excursion node are retried with one (module notes), unless the
+    deadline has passed. ``lower_bound_when_late``: batches after the deadline get the
+    visibility-graph length instead of a path (module notes)."""
+    out = _solve_batched(specs, world, seeds, options, samples_per_segment, batch_size,
+                         lower_bound_when_late)
+    retry = [k for k, e in enumerate(out) if not e.feasible and specs[k].excursion_reach == 0.0
+             and e.status != "time-limit"]
+    if retry and not deadline.passed():
         wider = [replace(specs[k], excursion_reach=4.0 * specs[k].min_turn_radius
                          + 2.0 * math.dist(specs[k].start, specs[k].goal)) for k in retry]
         again = _solve_batched(wider, world, [seeds[k] for k in retry], options,
-                               samples_per_segment, batch_size)
+                               samples_per_segment, batch_size, lower_bound_when_late)
         for k, est in zip(retry, again, strict=True):
             if est.feasible or est.info["violation"] < out[k].info["violation"]:
                 out[k] = est
@@ -177,7 +186,7 @@ def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
 
 def _solve_batched(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
                    options: PSOOptions, samples_per_segment: int,
-                   batch_size: int) -> list[LegEstimate]:
+                   batch_size: int, lower_bound_when_late: bool = False) -> list[LegEstimate]:
     out: list[LegEstimate | None] = [None] * len(specs)
     by_layout: dict[tuple[int, bool, bool], list[int]] = {}
     for k, spec in enumerate(specs):
@@ -185,6 +194,12 @@ def _solve_batched(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
     for members in by_layout.values():
         for start in range(0, len(members), batch_size):
             chunk = members[start : start + batch_size]
+            if lower_bound_when_late and deadline.passed():
+                for k in chunk:
+                    out[k] = LegEstimate(length=specs[k].ref_length, feasible=False,
+                                         status="time-limit",
+                                         info={"message": "not estimated: time limit"})
+                continue
             group = LegGroup([specs[k] for k in chunk], world, samples_per_segment)
             rngs = [np.random.default_rng(seeds[k]) for k in chunk]
             for k, est in zip(chunk, solve_group(group, rngs, options), strict=True):

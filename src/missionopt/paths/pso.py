@@ -11,7 +11,8 @@ budget. Velocities are clamped to ``velocity_clamp`` times the bound range per c
 positions are clipped to the bounds with the offending velocity component zeroed (absorbing
 walls), so no particle leaves the box. A problem stops when its global best has not improved by
 more than ``stall_tolerance`` (relative) for ``stall_iterations`` iterations; the batch stops at
-``iterations`` or ``time_limit`` seconds. Stopped problems are no longer evaluated.
+``iterations``, ``time_limit`` seconds or the solve's deadline (:mod:`missionopt.deadline`),
+checked before every iteration. Stopped problems are no longer evaluated.
 
 With the compiled PH backend (the default; ``geometry.ph.backend()``) the update and the
 bests run as compiled loops (``_swarm_kernels``) that give bit-identical numbers: a batch of
@@ -29,6 +30,7 @@ from types import ModuleType
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import deadline
 from ..geometry.ph import backend
 
 FloatArray = NDArray[np.float64]
@@ -196,7 +198,8 @@ def minimize(objective: Objective, lower: FloatArray, upper: FloatArray,
     iterations = np.zeros(p, dtype=np.int64)
     status = ["iterations"] * p
     for _ in range(options.iterations):
-        if options.time_limit is not None and time.perf_counter() - t0 > options.time_limit:
+        if deadline.passed() or (options.time_limit is not None
+                                 and time.perf_counter() - t0 > options.time_limit):
             for i in active:
                 status[i] = "time-limit"
             break

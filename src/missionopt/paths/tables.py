@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .. import deadline
 from ..geometry import NoPathError, World
 from ..legs import LegRequest, LegsOnDemand, LegTable
 from . import get_estimator
@@ -110,14 +111,16 @@ def _estimate_seeded(est: Estimator, world: World, queries: Sequence[LegQuery],
     return [est.estimate_many([q], world, seed=s)[0] for q, s in zip(queries, seeds, strict=True)]
 
 
-def _init_worker(est: Estimator, world: World) -> None:
+def _init_worker(est: Estimator, world: World, instant: float | None = None) -> None:
     global _WORKER
-    _WORKER = (est, world)
+    _WORKER = (est, world, instant)
 
 
 def _worker_chunk(chunk: tuple[list[LegQuery], list[int]]) -> list[LegEstimate]:
     assert _WORKER is not None
-    return _estimate_seeded(*_WORKER, *chunk)
+    est, world, instant = _WORKER
+    with deadline.deadline_at(instant):  # the parent solve's deadline holds here too
+        return _estimate_seeded(est, world, *chunk)
 
 
 def _estimate_parallel(est: Estimator, world: World, queries: list[LegQuery],
@@ -127,7 +130,8 @@ def _estimate_parallel(est: Estimator, world: World, queries: list[LegQuery],
     size = max(MIN_CHUNK, int(getattr(est, "batch_size", 0)),
                math.ceil(len(queries) / (CHUNKS_PER_JOB * jobs)))
     chunks = [(queries[a:a + size], seeds[a:a + size]) for a in range(0, len(queries), size)]
-    with spawn_pool(min(jobs, len(chunks)), _init_worker, (est, world)) as pool:
+    with spawn_pool(min(jobs, len(chunks)), _init_worker,
+                    (est, world, deadline.current())) as pool:
         return [answer for part in pool.map(_worker_chunk, chunks) for answer in part]
 
 
@@ -242,7 +246,9 @@ class LegsFromPoses:
     real arrival heading there, when ``arrivals[(i, origin)]`` holds one (the coalition
     planner's, Algorithm 1 line 12), else, or when that leg cannot be flown, the table's leg
     (bearing heading, module notes). Each answer is exactly what ``leg_table`` or a
-    re-estimation of the same query gives (seeds come from the query)."""
+    re-estimation of the same query gives (seeds come from the query). Once the solve's
+    deadline has passed, requests get their chord length (``late`` counts them and the legs
+    whose estimation the deadline cut short)."""
 
     def __init__(self, scenario: Scenario, estimator: str | Estimator, world: World,
                  seed: int | None, arrivals: Mapping[tuple[int, int], float] | None = None,
@@ -253,6 +259,7 @@ class LegsFromPoses:
         self.cache: LegCache = {} if cache is None else cache
         self._headings: dict[tuple[int, int, float], float] = {}
         self.seconds = 0.0  # spent estimating
+        self.late = 0  # legs whose estimation the solve's deadline cut short
 
     def on_demand(self) -> LegsOnDemand:
         """The LegsOnDemand this fills, with chord lengths as the lower bounds."""
@@ -276,9 +283,15 @@ class LegsFromPoses:
             return self._fill(requests)
         finally:
             self.seconds += time.perf_counter() - tic
+            if deadline.passed():
+                self.late += len(requests)
 
     def _fill(self, requests: list[LegRequest]) -> list[float]:
         scenario, world = self.scenario, self.world
+        if deadline.passed():  # out of time: the chords (lower bounds), at once
+            return [math.dist(scenario.targets[j].position, scenario.uavs[i].position
+                              if origin is None else scenario.targets[origin].position)
+                    for i, origin, j in requests]
         queries = []
         for i, origin, j in requests:
             if origin is None:

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import deadline
 from ..allocation import (
     Allocation,
     AllocationProblem,
@@ -205,6 +206,8 @@ class MissionPlan:
     # The legs fetched on demand (their fill holds the estimator and the arrival poses);
     # None when the solve estimated the eager table.
     on_demand: LegsOnDemand | None = None
+    # The stage the solve's deadline (--time-limit) cut short ("" when none did).
+    out_of_time: str = ""
 
     @property
     def allocation(self) -> Allocation:
@@ -225,7 +228,7 @@ class MissionPlan:
         stopped by its time limit before it held a feasible plan reports ``time_limit``
         (the mission itself may well be feasible)."""
         if self.feasible:
-            return self.result.status
+            return "time_limit" if self.out_of_time else self.result.status
         return "time_limit" if self.timed_out_without_plan else "infeasible"
 
     @property
@@ -377,10 +380,19 @@ def _infeasibility_reason(problem: AllocationProblem, evaluation: Evaluation,
 
 
 class _Clock:
-    def __init__(self, time_limit: float | None) -> None:
-        self.start = time.perf_counter()
-        self.cpu_start = time.process_time()
+    """The solve's budget, counted from ``started`` (:meth:`now` when ``plan`` was entered,
+    so that validation and solver imports are inside it)."""
+
+    def __init__(self, time_limit: float | None,
+                 started: tuple[float, float, float] | None = None) -> None:
+        self.start, self.cpu_start, monotonic = started or self.now()
         self.time_limit = time_limit
+        # The hard deadline (time.monotonic) every stage's loops check (missionopt.deadline).
+        self.deadline = None if time_limit is None else monotonic + time_limit
+
+    @staticmethod
+    def now() -> tuple[float, float, float]:
+        return time.perf_counter(), time.process_time(), time.monotonic()
 
     def remaining(self, share: float = 1.0) -> float | None:
         if self.time_limit is None:
@@ -511,7 +523,10 @@ class _CoalitionPlanning:
         tic = time.perf_counter()
         planners = [self.planner] + ([self.backup] if self.backup is not None else [])
         unflyable = None  # the first plan whose paths exist but break curvature or clearance
+        notes_before = len(self.notes)
         for planner in planners:
+            if planner is not self.planner and deadline.passed():
+                continue  # no time for the backup: the coalition counts as not planned
             try:
                 plan = planner.plan(j, target.position, members, self.world,
                                     goal_sector=arrival_sector(target, self.world, radius),
@@ -531,6 +546,12 @@ class _CoalitionPlanning:
                 self.notes.append(f"{target.id}: {planner.name}'s paths are not flyable"
                                   + (f" ({message})" if message else ""))
         else:
+            if deadline.passed():
+                # Cut short by the deadline, not shown unflyable: scored on estimated legs.
+                del self.notes[notes_before:]
+                self.elapsed += time.perf_counter() - tic
+                self.out_of_time = True
+                return None
             self.failed[j] = "; ".join(self.notes[-len(planners):])
             if unflyable is None:
                 self.elapsed += time.perf_counter() - tic
@@ -611,7 +632,8 @@ class _CoalitionPlanning:
             left = max(problem.n_targets - len(self.plans), 1)
             budget = self.clock.remaining(0.5 / left)
             plan = None
-            if self.out_of_time or (budget is not None and budget <= 0.05):
+            if self.out_of_time or (budget is not None and (budget <= 0.05
+                                                            or deadline.passed())):
                 self.out_of_time = True
             else:
                 plan = self.plan_target(target, tuple(coalition), budget)
@@ -753,6 +775,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, *,
     counted, in the plan's ``warnings``."""
     from dataclasses import replace
 
+    entered = _Clock.now()
     check_scenario(scenario)
     if options is not None and not isinstance(options, SolveOptions):
         raise TypeError(f"options must be a SolveOptions, got {type(options).__name__}")
@@ -760,7 +783,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, *,
     check_options(scenario, options)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        mission = _plan(scenario, options, start_lengths)
+        mission = _plan(scenario, options, start_lengths, entered)
     counts = Counter(f"{type(w.message).__name__}: {w.message}" for w in caught
                      if isinstance(w.message, Warning))
     mission.warnings.extend(f"python warning: {text}" + (f" ({n} times)" if n > 1 else "")
@@ -769,11 +792,20 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, *,
 
 
 def _plan(scenario: Scenario, options: SolveOptions,
-          start_lengths: Mapping[str, float] | None = None) -> MissionPlan:
+          start_lengths: Mapping[str, float] | None = None,
+          entered: tuple[float, float, float] | None = None) -> MissionPlan:
+    clock = _Clock(options.time_limit, entered)
+    with deadline.deadline_at(clock.deadline):
+        return _plan_within(scenario, options, clock, start_lengths)
+
+
+def _plan_within(scenario: Scenario, options: SolveOptions, clock: _Clock,
+                 start_lengths: Mapping[str, float] | None) -> MissionPlan:
+    """``_plan`` under the solve's deadline: a stage it cuts short is recorded in
+    ``out_of_time`` and its warning."""
     from ..paths import spawn_seeds
 
     stages = _Stages.of(options)
-    clock = _Clock(options.time_limit)
     seeds = spawn_seeds(options.seed, 3) if options.seed is not None else [None] * 3
     timings: dict[str, float] = {}
 
@@ -782,13 +814,20 @@ def _plan(scenario: Scenario, options: SolveOptions,
     if stages.planner is not None:
         rounds = _CoalitionPlanning(scenario, options, seeds[2], clock, start_lengths=own)
     problem, lazy = _estimate(scenario, options, stages, own, rounds, seeds[0], clock, timings)
+    cut_legs = deadline.passed()
     result, problem = _allocate(scenario, options, stages, problem, rounds, lazy, seeds, clock,
                                 timings)
+    cut_legs = cut_legs or (lazy is not None and lazy.fill.late > 0)  # type: ignore[attr-defined]
     tic = time.perf_counter()
     estimated = evaluate(problem, result.allocation)
     timings["evaluate"] = time.perf_counter() - tic
     mission = MissionPlan(scenario, options, problem, result, estimated, timings=timings,
                           on_demand=lazy)
+    if cut_legs:
+        mission.out_of_time = "estimate"
+        mission.warnings.append(
+            f"time limit: the {options.time_limit:g} s budget ran out while legs were "
+            "estimated: their lengths are the best the PSO held when it stopped")
     if rounds is not None:
         _plan_paths(mission, rounds, seeds[2], clock, own)
     if not mission.feasible:
@@ -903,7 +942,7 @@ def _plan_paths(mission: MissionPlan, rounds: _CoalitionPlanning, seed: int | No
         if planning.out_of_time or planning.reuse(rounds, j, coalition):
             continue
         budget = clock.remaining(0.9 / max(len(order) - n, 1))
-        if budget is not None and budget <= 0.05:
+        if budget is not None and (budget <= 0.05 or deadline.passed()):
             planning.out_of_time = True  # later legs start from this one's pose
             continue
         if planning.plan_target(j, coalition, budget) is None:
@@ -915,6 +954,7 @@ def _plan_paths(mission: MissionPlan, rounds: _CoalitionPlanning, seed: int | No
     mission.failed = dict(planning.failed)
     timed_out = [j for j in mission.unplanned if j not in planning.failed]
     if timed_out:
+        mission.out_of_time = mission.out_of_time or "plan"
         mission.warnings.append(
             "time limit: coalitions not planned (scored on estimated legs): "
             + ", ".join(problem.target_ids[j] for j in timed_out))
