@@ -302,3 +302,41 @@ def test_ctrl_c_of_a_two_job_solve_is_one_line_and_leaves_no_process(tmp_path):
     _wait_until(lambda: not _alive_in_session(process.pid), timeout=10)
     # Workers used to print a KeyboardInterrupt traceback each.
     assert code == 130 and err == "missionopt: interrupted\n"
+
+
+def _long_flight(path: Path, length: float = 40_000.0) -> Path:
+    """A result document of two UAVs flying one straight ``length`` m leg each (800 s of
+    flight: far longer to simulate than the tests below wait)."""
+    from missionopt.geometry import PHPath, hermite
+
+    paths = {}
+    for uav, y in (("A", 0.0), ("B", 300.0)):
+        leg = PHPath((hermite([0.0, y], 0.0, length, [length, 150.0], 0.0, length),))
+        paths[uav] = {"legs": [{"target": "T1", "segments": leg.to_list(),
+                                "length": leg.length(), "arrival_time": leg.length() / 50.0}],
+                      "length": leg.length()}
+    scenario = {"name": "long-flight",
+                "region": {"bounds": [-1000.0, -1000.0, length + 1000.0, 1000.0]},
+                "uavs": [{"id": uav, "position": [0.0, y], "heading": 0.0, "resources": [1],
+                          "speed": 50.0, "min_turn_radius": 50.0}
+                         for uav, y in (("A", 0.0), ("B", 300.0))],
+                "targets": [{"id": "T1", "position": [length, 150.0], "requirement": [2],
+                             "value": 1.0}]}
+    path.write_text(json.dumps({"coalitions": {"T1": ["A", "B"]},
+                                "sequences": {"A": ["T1"], "B": ["T1"]}, "paths": paths,
+                                "scenario": scenario}))
+    return path
+
+
+@needs_proc
+@pytest.mark.parametrize("how", ["sigterm", "sigkill"])
+def test_follow_jobs_workers_stop_with_their_parent(tmp_path, how):
+    process = _missionopt("follow", str(_long_flight(tmp_path / "long.json")), "--jobs", "2")
+    _wait_until(lambda: len(_alive_in_session(process.pid)) >= 3)  # both workers started
+    time.sleep(1.0)  # flying
+    os.kill(process.pid, signal.SIGTERM if how == "sigterm" else signal.SIGKILL)
+    # The flights take minutes: a parent that waited for them would not end within this.
+    code, err = _finish(process, timeout=20)
+    _wait_until(lambda: not _alive_in_session(process.pid), timeout=10)
+    if how == "sigterm":
+        assert code == 143 and err == "missionopt: terminated\n"

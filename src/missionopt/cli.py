@@ -333,7 +333,8 @@ def _cmd_follow(args: argparse.Namespace) -> int:
     if scenario is None:
         raise UsageError(f"{args.result}: scenario: no embedded scenario; pass --scenario")
     check_matches(result, scenario, args.result)
-    report = follow_result(result, scenario, controller=args.controller, source=args.result)
+    report = follow_result(result, scenario, controller=args.controller, source=args.result,
+                           jobs=args.jobs)
     print(follow_summary(report))
     if args.json:
         from .scenario import write_atomic
@@ -567,6 +568,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("result")
     p.add_argument("--scenario", help="scenario file (default: the one named in the result)")
     p.add_argument("--controller", default="nmpc", choices=["nmpc", "pure-pursuit"])
+    p.add_argument("--jobs", type=_positive_int, default=1,
+                   help="worker processes, one UAV's flight each at a time (same tracks)")
     p.add_argument("--json", metavar="OUT", type=_output_file,
                    help="write the result with tracks added")
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -302,7 +301,9 @@ def follow_legs(scenario: Scenario, legs: Mapping[str, Sequence[Leg]],
     """Fly every UAV of ``legs`` ({uav id: legs in flight order}) from its start pose at t = 0.
 
     The UAVs are independent: with ``jobs > 1`` they are flown in that many worker processes
-    (same results; the controller is pickled to each worker, an NMPC rebuilding its NLP there).
+    (same results; the controller is pickled to each worker, an NMPC rebuilding its NLP there),
+    spawned by :func:`missionopt.parallel.spawn_pool`: they never outlive this process, and an
+    interrupt stops them at once.
     """
     if jobs < 1:
         raise ValueError(f"jobs must be at least 1, got {jobs}")
@@ -316,7 +317,9 @@ def follow_legs(scenario: Scenario, legs: Mapping[str, Sequence[Leg]],
               [*uav.position, uav.heading], dt, tail) for uav, flight in flying]
     tic, cpu = time.perf_counter(), time.process_time()
     if jobs > 1 and len(tasks) > 1:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
+        from ..parallel import spawn_pool
+
+        with spawn_pool(min(jobs, len(tasks))) as pool:
             tracks = list(pool.map(_fly, tasks))
         worker_cpu = sum(track.cpu_time for track in tracks)
     else:
