@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from missionopt import deadline
-from missionopt.paths import CoalitionPlan, register_planner
+from missionopt.paths import CoalitionPlan, get_planner, register_planner
 from missionopt.paths.pso import PSOOptions, minimize
 from missionopt.pipeline import SolveOptions, plan
 from missionopt.scenario import load_scenario
@@ -104,7 +104,11 @@ class _LateFailure:
 
 def test_a_planner_cut_short_by_the_deadline_leaves_the_coalition_unplanned_not_failed():
     register_planner("late-failure", backup="cpso")(_LateFailure)
-    mission = plan(load_scenario(MODELS / "paper_5_1.toml"),
+    scenario = load_scenario(MODELS / "paper_5_1.toml")
+    # Imports done first, so that the 2 s pass while the planner runs, not before it starts.
+    plan(scenario, SolveOptions(estimator="straight", planner="none"))
+    get_planner("cpso")
+    mission = plan(scenario,
                    SolveOptions(estimator="straight", planner="late-failure", time_limit=2.0))
     assert mission.feasible and not mission.failed
     assert mission.status == "time_limit" and mission.out_of_time == "plan"
