@@ -4,11 +4,13 @@ tiny instances, deterministic for a seed and an iteration budget, anytime under 
 from __future__ import annotations
 
 from itertools import pairwise
+from pathlib import Path
 
 import pytest
 from instances import random_problem
 
-from missionopt.allocation import allocate, evaluate
+from missionopt.allocation import AllocationProblem, allocate, evaluate
+from missionopt.scenario import load_scenario
 
 
 def _utility(problem, result) -> float:
@@ -210,7 +212,7 @@ def test_options_are_validated_once_and_printable() -> None:
     with pytest.raises(ValueError, match="has no option 'colour'"):
         allocate(random_problem(1, 3, 2), "lns", colour="red")
     text = str(LnsOptions(iterations=7))
-    assert "iterations = 7" in text and "max_stall = 500" in text
+    assert "iterations = 7" in text and "max_stall = 20" in text and "stall_share = 0.5" in text
 
 
 def test_an_options_object_and_keywords_run_the_same_search() -> None:
@@ -225,3 +227,31 @@ def test_an_options_object_and_keywords_run_the_same_search() -> None:
     assert by_object.info["stopped"] == "iterations"
     stalled = allocate(problem, "lns", seed=3, max_stall=3, milp_repair=False, time_limit=600)
     assert stalled.info["stopped"] == "stall"
+
+
+SMALL = Path(__file__).resolve().parents[1] / "benchmarks" / "small"
+# Repairs without the MILP's time limit and short annealing: the iterations (and where the
+# stall criterion can stop them, never before max_stall quiet ones) depend on the seed alone.
+QUICK = {"milp_repair": False, "anneal_steps": 2000, "time_limit": 30}
+
+
+def test_lns_stops_early_where_the_negotiation_plan_is_already_optimal() -> None:
+    problem = AllocationProblem.from_scenario(load_scenario(SMALL / "cf-3x2-s32-000.toml"))
+    optimum = _utility(problem, allocate(problem, "brute"))
+    assert _utility(problem, allocate(problem, "negotiation")) == pytest.approx(optimum)
+    result = allocate(problem, "lns", seed=0, **QUICK)
+    # No new best ever: the quiet share is 1, so max_stall (20) quiet iterations end it (the
+    # criterion used to be 500 iterations: the whole budget).
+    assert result.info["stopped"] == "stall" and result.info["iterations"] == 20
+    assert result.termination == "optimal" and result.status == "feasible"
+    assert _utility(problem, result) == pytest.approx(optimum)
+
+
+@pytest.mark.parametrize("name", ["cf-3x3-s33-000", "cf-5x3-s53-000", "cf-4x3-s43-001"])
+def test_lns_stopped_by_its_stall_criterion_still_finds_its_improvements(name) -> None:
+    problem = AllocationProblem.from_scenario(load_scenario(SMALL / f"{name}.toml"))
+    optimum = _utility(problem, allocate(problem, "brute"))
+    start = _utility(problem, allocate(problem, "negotiation"))
+    result = allocate(problem, "lns", seed=0, **QUICK)
+    assert result.info["stopped"] == "stall"
+    assert start < optimum - 1.0 and _utility(problem, result) == pytest.approx(optimum)

@@ -503,11 +503,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="leg-length estimator: straight, visgraph, ph-pso, ph-ipopt")
     p.add_argument("--allocator", default="negotiation",
                    help="negotiation, negotiation-dist, cbba, milp, brute, pso, welfare, lns "
-                        "(or a registered one)")
+                        "(or a registered one); lns searches for --time-limit, or without it "
+                        "10 s + 10x the negotiation's runtime, and stops earlier once it "
+                        "stalls (20 iterations and half its time without a better plan)")
     p.add_argument("--planner", default="cpso", help="coalition path planner: none, cpso, ipopt")
     p.add_argument("--seed", type=_nonnegative_int, default=0)
     p.add_argument("--time-limit", type=_positive_float, default=None,
-                   help="wall-time budget in seconds for the whole solve (default: none)")
+                   help="wall-time budget in seconds for the whole solve, a hard deadline "
+                        "for every stage (default: none)")
     p.add_argument("--json", metavar="OUT", type=_output_file, help="write the result as JSON")
     p.add_argument("--plot", metavar="OUT.png", type=_figure_file,
                    help="write the mission figure")

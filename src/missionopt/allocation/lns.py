@@ -51,10 +51,13 @@ are worth sending to the evaluator.
 
 Budget: ``time_limit`` (seconds, wall, including the negotiation start) defaults to
 ``DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR x`` the negotiation's runtime;
-``iterations`` caps the destroy-repair iterations and ``max_stall`` stops after that many in a
-row without improvement. With an iteration budget (and a time limit that is not reached) the
-result depends only on the seed; when the wall budget stops the search, or a MILP repair hits
-``repair_time_limit``, the result can vary with machine speed.
+``iterations`` caps the destroy-repair iterations. The stall criterion stops the search early
+once it has gone ``max_stall`` iterations in a row without a new best plan *and* spent at least
+``stall_share`` of its time so far since the last one (so a search that found its best at t
+stops at about t / (1 - stall_share), and never before ``max_stall`` quiet iterations). With an
+iteration budget below ``max_stall`` (and a time limit that is not reached) the result depends
+only on the seed; when the wall budget or the stall criterion stops the search, or a MILP
+repair hits ``repair_time_limit``, the result can vary with machine speed.
 
 ``feedback`` (the pipeline's path-planning hook, Algorithm 1 line 12) goes to the negotiation
 start, which is then planned round by round; the pipeline replans after the search only the
@@ -663,8 +666,9 @@ class LnsOptions:
 
     * ``iterations``: destroy-repair iterations at most (None: until the time budget or the
       stall criterion).
-    * ``max_stall``: the stall criterion - stop after this many iterations in a row without a
-      new best plan (None: never).
+    * ``max_stall``, ``stall_share``: the stall criterion - stop once this many iterations in a
+      row have found no new best plan and they took at least ``stall_share`` of the time
+      since the call (None: never stop for a stall; ``stall_share=0``: by iterations alone).
     * ``destroy_min`` / ``destroy_max``: targets destroyed per iteration.
     * ``neighbourhood_uavs``: UAVs the MILP repair may re-route.
     * ``swap_candidates``: UAVs tried per member swap.
@@ -685,7 +689,8 @@ class LnsOptions:
     """
 
     iterations: int | None = None
-    max_stall: int | None = 500
+    max_stall: int | None = 20
+    stall_share: float = 0.5
     destroy_min: int = 2
     destroy_max: int = 4
     neighbourhood_uavs: int = 4
@@ -710,7 +715,7 @@ class LnsOptions:
         for name in ("anneal_steps", "neighbourhood_uavs", "swap_candidates"):
             if getattr(self, name) < 0:
                 raise ValueError(f"lns: {name} must be >= 0, got {getattr(self, name)}")
-        for name in ("milp_share", "kick_share"):
+        for name in ("milp_share", "kick_share", "stall_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"lns: {name} must be in [0, 1], got {getattr(self, name)}")
         if self.milp_share + self.kick_share > 1.0:
@@ -858,8 +863,9 @@ class _Iterations:
         self.operators: dict[str, dict[str, Any]] = info.setdefault("operators", {})
         self.best: _Plan | None = None
         # Iterations in a row without a new best plan (the stall criterion, neighbourhood
-        # widening).
+        # widening), and when the best plan was last improved.
         self.stall = 0
+        self.improved_at = started
 
     def record(self, plan: _Plan) -> bool:
         """Keep the plan if it is the best so far (and say so)."""
@@ -868,7 +874,8 @@ class _Iterations:
             return False
         self.best = plan
         self.info["improvements"] += 1
-        self.trajectory.append((time.perf_counter() - self.started, plan.utility))
+        self.improved_at = time.perf_counter()
+        self.trajectory.append((self.improved_at - self.started, plan.utility))
         return True
 
     def stopped(self) -> str | None:
@@ -879,7 +886,9 @@ class _Iterations:
         if opts.iterations is not None and done >= opts.iterations:
             return "iterations"
         if opts.max_stall is not None and self.stall >= opts.max_stall:
-            return "stall"
+            now = time.perf_counter()
+            if now - self.improved_at >= opts.stall_share * (now - self.started):
+                return "stall"
         return None
 
     def run(self, current: _Plan) -> _Plan:
