@@ -333,7 +333,8 @@ def _cmd_follow(args: argparse.Namespace) -> int:
     if scenario is None:
         raise UsageError(f"{args.result}: scenario: no embedded scenario; pass --scenario")
     check_matches(result, scenario, args.result)
-    report = follow_result(result, scenario, controller=args.controller, source=args.result)
+    report = follow_result(result, scenario, controller=args.controller, source=args.result,
+                           jobs=args.jobs)
     print(follow_summary(report))
     if args.json:
         from .scenario import write_atomic
@@ -502,11 +503,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="leg-length estimator: straight, visgraph, ph-pso, ph-ipopt")
     p.add_argument("--allocator", default="negotiation",
                    help="negotiation, negotiation-dist, cbba, milp, brute, pso, welfare, lns "
-                        "(or a registered one)")
+                        "(or a registered one); lns searches for --time-limit, or without it "
+                        "10 s + 10x the negotiation's runtime, and stops earlier once it "
+                        "stalls (20 iterations and half its time without a better plan)")
     p.add_argument("--planner", default="cpso", help="coalition path planner: none, cpso, ipopt")
     p.add_argument("--seed", type=_nonnegative_int, default=0)
     p.add_argument("--time-limit", type=_positive_float, default=None,
-                   help="wall-time budget in seconds for the whole solve (default: none)")
+                   help="wall-time budget in seconds for the whole solve, a hard deadline "
+                        "for every stage (default: none)")
     p.add_argument("--json", metavar="OUT", type=_output_file, help="write the result as JSON")
     p.add_argument("--plot", metavar="OUT.png", type=_figure_file,
                    help="write the mission figure")
@@ -567,6 +571,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("result")
     p.add_argument("--scenario", help="scenario file (default: the one named in the result)")
     p.add_argument("--controller", default="nmpc", choices=["nmpc", "pure-pursuit"])
+    p.add_argument("--jobs", type=_positive_int, default=1,
+                   help="worker processes, one UAV's flight each at a time (same tracks)")
     p.add_argument("--json", metavar="OUT", type=_output_file,
                    help="write the result with tracks added")
 

@@ -14,7 +14,10 @@
   solved again with an excursion node (reach ``4 R_min + 2 chord``), and one that is still
   infeasible twice more with fresh seeds derived from its own; if all fail the
   least-violating answer is returned with ``feasible=False`` and its violation. With
-  ``freespace`` the free-space table (:mod:`.freespace`) answers the legs it covers first.
+  ``freespace`` the free-space table (:mod:`.freespace`) answers the legs it covers first. A
+  batch that would start after the solve's deadline (:mod:`missionopt.deadline`) is not
+  optimised: its legs get their visibility-graph length (a lower bound) with status
+  ``time-limit``.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import deadline
 from ..geometry import NoPathError, World
 from ..legs import straight_legs
 from ..limits import PH_PSO_LEGS, SizeLimit, distinct_legs, visgraph_legs
@@ -124,7 +128,8 @@ class PHPSOEstimator:
         todo = [k for k in range(len(queries)) if results[k] is None]
         solved = solve_specs([specs[k] for k in todo], world,  # type: ignore[misc]
                              [seeds[k] for k in todo], self.options(),
-                             self.samples_per_segment, self.batch_size)
+                             self.samples_per_segment, self.batch_size,
+                             lower_bound_when_late=True)
         for k, est in zip(todo, solved, strict=True):
             if self.verify and est.path is not None and not self._verified(est, queries[k],
                                                                             world):
@@ -161,30 +166,36 @@ def leg_specs(queries: Sequence[LegQuery], world: World) -> list[LegSpec | None]
 
 def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
                 options: PSOOptions, samples_per_segment: int = 32,
-                batch_size: int = 128, freespace: bool = False) -> list[LegEstimate]:
+                batch_size: int = 128, lower_bound_when_late: bool = False,
+                freespace: bool = False) -> list[LegEstimate]:
     """PSO for each leg spec (batched by layout); one LegEstimate per spec, in order.
     Infeasible legs without an excursion node are retried with one (module notes), and legs
-    still infeasible with ``RESEEDS`` fresh seeds. With ``freespace`` the free-space table
-    answers the specs it covers (:mod:`.freespace`)."""
+    still infeasible with ``RESEEDS`` fresh seeds, unless the deadline has passed.
+    ``lower_bound_when_late``: batches after the deadline get the visibility-graph length
+    instead of a path (module notes). With ``freespace`` the free-space table answers the
+    specs it covers (:mod:`.freespace`)."""
     if freespace:
         from .freespace import spec_answers
 
         table = spec_answers(specs, world)
         rest = [k for k, a in enumerate(table) if a is None]
         solved = iter(solve_specs([specs[k] for k in rest], world, [seeds[k] for k in rest],
-                                  options, samples_per_segment, batch_size))
+                                  options, samples_per_segment, batch_size,
+                                  lower_bound_when_late))
         return [a if a is not None else next(solved) for a in table]
-    out = _solve_looping(specs, world, seeds, options, samples_per_segment, batch_size)
+    out = _solve_looping(specs, world, seeds, options, samples_per_segment, batch_size,
+                         lower_bound_when_late)
     # A swarm can miss a tight flyable leg (a turn back near a wall): fresh streams, twice.
     for attempt in range(1, RESEEDS + 1):
-        bad = [k for k, e in enumerate(out) if not e.feasible]
-        if not bad:
+        bad = [k for k, e in enumerate(out) if not e.feasible and e.status != "time-limit"]
+        if not bad or deadline.passed():
             break
         again = _solve_looping([specs[k] for k in bad], world,
                                [reseed(seeds[k], attempt) for k in bad], options,
-                               samples_per_segment, batch_size)
+                               samples_per_segment, batch_size, lower_bound_when_late)
         for k, est in zip(bad, again, strict=True):
-            if est.feasible or est.info["violation"] < out[k].info["violation"]:
+            if est.status != "time-limit" and (
+                    est.feasible or est.info["violation"] < out[k].info["violation"]):
                 out[k] = est
     return out
 
@@ -198,16 +209,18 @@ def reseed(seed: int, attempt: int) -> int:
 
 
 def _solve_looping(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
-                   options: PSOOptions, samples_per_segment: int,
-                   batch_size: int) -> list[LegEstimate]:
+                   options: PSOOptions, samples_per_segment: int, batch_size: int,
+                   lower_bound_when_late: bool) -> list[LegEstimate]:
     """PSO for each spec; infeasible ones without an excursion node are tried with one."""
-    out = _solve_batched(specs, world, seeds, options, samples_per_segment, batch_size)
-    retry = [k for k, e in enumerate(out) if not e.feasible and specs[k].excursion_reach == 0.0]
-    if retry:
+    out = _solve_batched(specs, world, seeds, options, samples_per_segment, batch_size,
+                         lower_bound_when_late)
+    retry = [k for k, e in enumerate(out) if not e.feasible and specs[k].excursion_reach == 0.0
+             and e.status != "time-limit"]
+    if retry and not deadline.passed():
         wider = [replace(specs[k], excursion_reach=4.0 * specs[k].min_turn_radius
                          + 2.0 * math.dist(specs[k].start, specs[k].goal)) for k in retry]
         again = _solve_batched(wider, world, [seeds[k] for k in retry], options,
-                               samples_per_segment, batch_size)
+                               samples_per_segment, batch_size, lower_bound_when_late)
         for k, est in zip(retry, again, strict=True):
             if est.feasible or est.info["violation"] < out[k].info["violation"]:
                 out[k] = est
@@ -216,7 +229,7 @@ def _solve_looping(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
 
 def _solve_batched(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
                    options: PSOOptions, samples_per_segment: int,
-                   batch_size: int) -> list[LegEstimate]:
+                   batch_size: int, lower_bound_when_late: bool = False) -> list[LegEstimate]:
     out: list[LegEstimate | None] = [None] * len(specs)
     by_layout: dict[tuple[int, bool, bool], list[int]] = {}
     for k, spec in enumerate(specs):
@@ -224,6 +237,12 @@ def _solve_batched(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
     for members in by_layout.values():
         for start in range(0, len(members), batch_size):
             chunk = members[start : start + batch_size]
+            if lower_bound_when_late and deadline.passed():
+                for k in chunk:
+                    out[k] = LegEstimate(length=specs[k].ref_length, feasible=False,
+                                         status="time-limit",
+                                         info={"message": "not estimated: time limit"})
+                continue
             group = LegGroup([specs[k] for k in chunk], world, samples_per_segment)
             rngs = [np.random.default_rng(seeds[k]) for k in chunk]
             for k, est in zip(chunk, solve_group(group, rngs, options), strict=True):
