@@ -169,6 +169,12 @@ def test_skipped_runs_are_not_counted_as_runs_in_the_eta(tmp_path, monkeypatch):
 # ---------------------------------------------------------------------------- real processes
 
 
+def _default_sigint() -> None:
+    # A suite started in the background (pytest &) ignores SIGINT, and an ignored signal
+    # survives exec: the CLI gets a terminal job's disposition, or Ctrl-C would not reach it.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _missionopt(*argv: str) -> subprocess.Popen:
     """The CLI in a session of its own, as a terminal runs it (its pid is the group id)."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get(
@@ -178,7 +184,7 @@ def _missionopt(*argv: str) -> subprocess.Popen:
         env["MISSIONOPT_FAST_LEGS"] = "0"
     return subprocess.Popen([sys.executable, "-m", "missionopt", *argv], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_default_sigint)
 
 
 def _alive_in_session(session: int) -> list[int]:
