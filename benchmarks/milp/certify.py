@@ -3,22 +3,26 @@
     python benchmarks/milp/certify.py --time-limit 600 --out benchmarks/milp/certify.jsonl \\
         benchmarks/paper-mc-20/mc-6x10-*.toml
     python benchmarks/milp/certify.py --table benchmarks/milp/certify.jsonl
+    python benchmarks/milp/certify.py --gaps negotiation,welfare,pso benchmarks/milp/certify.jsonl
 
 Straight legs, no planner, seed 0. Each line: the instance, status, plan J, certified bound,
 gap, wall and CPU seconds (``time.process_time``: the machine is shared, wall times are
 inflated), and the stages' seconds. Instances already in ``--out`` are skipped (resumable).
+``--gaps`` runs the named allocators (seed 0, their default budgets) on the instances of result
+files and tabulates their certified gaps against the bounds there, per size.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import time
 from collections import defaultdict
 from pathlib import Path
 
-from missionopt.allocation import AllocationProblem, allocate, straight_legs
+from missionopt.allocation import AllocationProblem, allocate, evaluate, straight_legs
 from missionopt.scenario import load_scenario
 
 
@@ -69,15 +73,52 @@ def table(paths: list[Path]) -> str:
     return "\n".join(lines)
 
 
+def gaps(paths: list[Path], solvers: list[str], folder: Path) -> str:
+    rows = [json.loads(line) for path in paths for line in path.read_text().splitlines()
+            if line]
+    by_size: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for row in rows:
+        if row["bound"] is None:
+            continue
+        scenario = load_scenario(folder / f"{row['instance']}.toml")
+        problem = AllocationProblem.from_scenario(scenario, straight_legs(scenario))
+        for solver in solvers:
+            result = allocate(problem, solver, seed=0)
+            verdict = evaluate(problem, result.allocation)
+            gap = math.inf if not verdict.feasible else (
+                (row["bound"] - verdict.utility) / max(abs(row["bound"]), 1e-9))
+            by_size[row["targets"]][solver].append(gap)
+        by_size[row["targets"]]["milp-cg"].append(row["gap"])
+    names = [*solvers, "milp-cg"]
+    lines = ["| size | runs | " + " | ".join(f"{s} gap median (max)" for s in names) + " |",
+             "|---|---|" + "---|" * len(names)]
+    for m in sorted(by_size):
+        cells = []
+        for s in names:
+            values = by_size[m][s]
+            finite = [v for v in values if math.isfinite(v)]
+            infeasible = len(values) - len(finite)
+            cell = (f"{100 * statistics.median(values):.2f}% ({100 * max(finite):.2f}%)"
+                    if not infeasible else f"- ({infeasible} infeasible)")
+            cells.append(cell)
+        lines.append(f"| 6 x {m} | {len(by_size[m]['milp-cg'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("paths", nargs="+", type=Path)
     parser.add_argument("--time-limit", type=float, default=600.0)
     parser.add_argument("--out", type=Path, default=Path("certify.jsonl"))
     parser.add_argument("--table", action="store_true", help="summarise result files")
+    parser.add_argument("--gaps", help="allocators (comma-separated) to score against the bounds")
+    parser.add_argument("--instances", type=Path, default=Path("benchmarks/paper-mc-20"),
+                        help="the folder of the result files' instances (for --gaps)")
     args = parser.parse_args()
     if args.table:
         print(table(args.paths))
+    elif args.gaps:
+        print(gaps(args.paths, args.gaps.split(","), args.instances))
     else:
         run(args.paths, args.time_limit, args.out)
 
