@@ -47,9 +47,12 @@ from .problem import (
 # rounding step overstates a reward by at most w1 Value_j times it; no wider than the shortest
 # leg (every move then lands on a later grid point) nor than _MAX_STEP seconds.
 REWARD_STEP = 1e-4
-# Column generation converges on that grid first, then goes on over one this much finer (its
-# bound is tighter by most of the rounding).
+# Column generation converges on that grid first, then goes on over grids this much finer
+# each time (the rounding, most of what separates the bound from the optimum at 6 x 10-15,
+# shrinks with the step), while the grid holds at most _FINE_CELLS targets x points.
 FINE_FACTOR = 5
+_FINE_PHASES = 2
+_FINE_CELLS = 5_000_000
 _MAX_STEP = 1.0
 _MAX_POINTS = 400_000
 # Legs shorter than this (seconds) would need a finer grid than _MAX_POINTS allows.
@@ -293,8 +296,9 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
     multipliers so far plus the rest times the master's duals; when that finds no route worth
     adding for the master, the master's own duals are priced, and no route there means the
     master LP is optimal (its value is then the bound, up to the grid's rounding). Converged on
-    the grid of :data:`REWARD_STEP`, it goes on over a :data:`FINE_FACTOR` times finer one
-    while time remains; ``relaxation`` is the grid of the best bound. With ``plan_time`` > 0
+    the grid of :data:`REWARD_STEP`, it goes on over grids :data:`FINE_FACTOR` times finer each
+    (two more at most, while small enough: the master's routes re-valued on each) while time
+    remains; ``relaxation`` is the grid of the best bound. With ``plan_time`` > 0
     the master is then solved in integers over the routes found (at most that many seconds)
     and, when its routes make a feasible plan, ``plan`` and ``plan_value`` (J) hold it."""
     started = time.perf_counter()
@@ -312,21 +316,28 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                      big=10.0 * (float(relax.reward.sum()) + 1.0))
     for i, j in zip(*np.nonzero(relax.cand), strict=True):
         master.add(int(i), [row_of[int(j)]], _route_value(relax, int(i), [(int(j), True)]),
-                   (int(j),))
+                   [(int(j), True)])
     for plan in plans:
         for i, visits in _plan_routes(p, plan):
             master.add(i, [row_of[j] for j, credited in visits if credited],
-                       _route_value(relax, i, visits), tuple(j for j, _ in visits))
+                       _route_value(relax, i, visits), visits)
     result = RouteBound(None, grid_points=len(relax.grid), relaxation=relax)
     best, center, scale = math.inf, None, tolerance
-    for phase in range(2):
-        if phase == 1:
+    for phase in range(1 + _FINE_PHASES):
+        if phase:
             if time.perf_counter() >= deadline:
                 break
-            relax = _Relaxation(problem, REWARD_STEP / FINE_FACTOR)
+            step = REWARD_STEP / FINE_FACTOR ** phase
+            if m_count * len(relax.grid) * FINE_FACTOR > _FINE_CELLS:
+                break
+            relax = _Relaxation(problem, step)
             if relax.reason:
                 break
             result.grid_points = len(relax.grid)
+            coarse, master = master, _Master(len(targets), n, p.serve_all, big=master.big)
+            for i, visits in coarse.routes:
+                master.add(i, [row_of[j] for j, credited in visits if credited],
+                           _route_value(relax, i, visits), visits)
         result.converged = False
         while True:
             objective, lam_rows, mu = master.solve()
@@ -356,7 +367,7 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                 for i, visits, value in found:
                     rows = [row_of[j] for j, credited in visits if credited]
                     if value - float(lam_rows[rows].sum()) - mu[i] > scale:
-                        master.add(i, rows, value, tuple(j for j, _ in visits))
+                        master.add(i, rows, value, visits)
                         added += 1
                 if added or alpha == 0.0 or time.perf_counter() >= deadline:
                     break
@@ -372,7 +383,7 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
         result.multipliers = np.zeros(m_count)
         result.multipliers[targets] = center
     if plan_time > 0:
-        routes = master.integer_routes(n, plan_time)
+        routes = master.integer_routes(p, plan_time)
         if routes is not None:
             plan = Allocation.from_sequences(p, routes)
             verdict = evaluate(p, plan)
@@ -446,6 +457,7 @@ class _Master:
     most once without serve_all), each UAV at most one route; HiGHS, as a minimisation."""
 
     def __init__(self, rows: int, uavs: int, serve_all: bool, big: float) -> None:
+        self.big = big
         with capture_output(capture_fd=True):  # HiGHS prints a banner when constructed
             self.highs = highspy.Highs()
         self.highs.setOptionValue("output_flag", False)
@@ -460,7 +472,7 @@ class _Master:
         for _ in range(uavs):
             self.highs.addRow(-inf, 1.0, 0, np.array([], dtype=np.int32), np.array([]))
         self.columns = 0
-        self.routes: list[tuple[int, tuple[int, ...]]] = []
+        self.routes: list[tuple[int, list[tuple[int, bool]]]] = []
         self.slacks = rows if serve_all else 0
         if serve_all:
             # Coverage slacks at a prohibitive price keep the master feasible before routes
@@ -470,8 +482,8 @@ class _Master:
                                   np.array([1.0]))
 
     def add(self, i: int, rows: list[int], value: float,
-            targets: tuple[int, ...] = ()) -> None:
-        self.routes.append((i, targets))
+            visits: list[tuple[int, bool]]) -> None:
+        self.routes.append((i, visits))
         counts: dict[int, float] = {}
         for r in rows:
             counts[r] = counts.get(r, 0.0) + 1.0
@@ -480,29 +492,50 @@ class _Master:
         self.highs.addCol(-value, 0.0, highspy.kHighsInf, len(index), index, coef)
         self.columns += 1
 
-    def integer_routes(self, uavs: int, time_limit: float) -> list[tuple[int, ...]] | None:
-        """Per UAV its route's targets in the master's integer optimum over the routes found
-        (coverage slacks off), or None (none found in time, or a route revisits a target)."""
+    def integer_routes(self, problem: AllocationProblem, time_limit: float
+                       ) -> list[tuple[int, ...]] | None:
+        """Per UAV its route's targets in the master's integer optimum over the elementary
+        routes found (coverage slacks off, each UAV holding what its credited targets need;
+        each target on one route, or if that is infeasible on at least one: a coalition in
+        the plan), or None (none found within ``time_limit`` seconds)."""
         h, count = self.highs, len(self.routes)
         if count == 0:
             return None
-        index = np.arange(self.slacks, self.slacks + count, dtype=np.int32)
-        h.changeColsIntegrality(count, index, np.full(count, highspy.HighsVarType.kInteger))
+        started = time.perf_counter()
+        columns = np.arange(self.slacks, self.slacks + count, dtype=np.int32)
+        h.changeColsIntegrality(count, columns, np.full(count, highspy.HighsVarType.kInteger))
+        for c, (_, visits) in enumerate(self.routes):
+            if len({j for j, _ in visits}) != len(visits):  # revisits: no plan's route
+                h.changeColBounds(self.slacks + c, 0.0, 0.0)
         if self.slacks:
             zeros = np.zeros(self.slacks)
             h.changeColsBounds(self.slacks, np.arange(self.slacks, dtype=np.int32), zeros, zeros)
-        h.setOptionValue("time_limit", max(1e-3, time_limit))
-        h.run()
-        if h.getInfo().primal_solution_status != 2:  # kSolutionStatusFeasible
-            return None
-        values = np.asarray(h.getSolution().col_value)[self.slacks:]
-        chosen: list[tuple[int, ...]] = [() for _ in range(uavs)]
-        for (i, targets), z in zip(self.routes, values, strict=True):
-            if z > 0.5:
-                chosen[i] = targets
-        if any(len(set(route)) != len(route) for route in chosen):
-            return None
-        return chosen
+        for i in range(problem.n_uavs):
+            mine = [c for c, (owner, _) in enumerate(self.routes) if owner == i]
+            for k in range(problem.n_types):
+                need = [float(sum(problem.requirement[j, k] for j, credited
+                                  in self.routes[c][1] if credited)) for c in mine]
+                h.addRow(-highspy.kHighsInf, float(problem.resources[i, k]), len(mine),
+                         np.array([self.slacks + c for c in mine], dtype=np.int32),
+                         np.array(need))
+        for covering in (False, True) if self.slacks else (False,):
+            if covering:
+                rows = np.arange(self.rows, dtype=np.int32)
+                h.changeRowsBounds(self.rows, rows, np.ones(self.rows),
+                                   np.full(self.rows, highspy.kHighsInf))
+            left = time_limit - (time.perf_counter() - started)
+            if left <= 0:
+                return None
+            h.setOptionValue("time_limit", left / (1 if covering or not self.slacks else 2))
+            h.run()
+            if h.getInfo().primal_solution_status == 2:  # a feasible solution
+                values = np.asarray(h.getSolution().col_value)[self.slacks:]
+                chosen: list[tuple[int, ...]] = [() for _ in range(problem.n_uavs)]
+                for (i, visits), z in zip(self.routes, values, strict=True):
+                    if z > 0.5:
+                        chosen[i] = tuple(j for j, _ in visits)
+                return chosen
+        return None
 
     def solve(self) -> tuple[float, np.ndarray, np.ndarray]:
         """The master's value and the multipliers (lambda per target row, mu per UAV)."""
