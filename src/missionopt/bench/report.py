@@ -168,8 +168,8 @@ def format_summary(summary: Sequence[Mapping[str, Any]]) -> str:
         previous = line[:2]
         text.append("  ".join(v.ljust(w) if c < 3 else v.rjust(w)
                               for c, (v, w) in enumerate(zip(line, widths, strict=True))))
-    text.append("gap = (bound - utility) / |bound| against the best certified bound (MILP); "
-                "* = bound gap (MILP stopped at its time limit); runtime in s, mean; "
+    text.append("gap = (bound - utility) / |bound| against the best certified bound (milp, "
+                "milp-cg); * = bound gap (stopped at its time limit); runtime in s, mean; "
                 "utility and mission time: means over feasible runs only")
     return "\n".join(text)
 
