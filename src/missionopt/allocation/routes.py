@@ -133,6 +133,22 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
                     b2, m2 = total, code
             value[k, b], move[k, b], value2[k, b], move2[k, b] = b1, m1, b2, m2
     start_value = np.full(m_count, -np.inf)
+    index, gain = _first_visits(grid, first, reward, lam, cost, beta, latest, allowed)
+    for m in range(m_count):
+        if index[m] >= 0:
+            start_value[m] = gain[m] + value[m, index[m]]
+    return value, move, value2, move2, start_value
+
+
+@numba.njit(cache=True)
+def _first_visits(grid: np.ndarray, first: np.ndarray, reward: np.ndarray, lam: np.ndarray,
+                  cost: float, beta: float, latest: np.ndarray, allowed: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Per first target m straight from the start: the grid point its arrival rounds down to
+    (-1 if m cannot be first) and the visit's value (credited or passed, cost charged)."""
+    m_count, points = first.shape[0], grid.shape[0]
+    index = np.full(m_count, -1, dtype=np.int64)
+    gain = np.full(m_count, -np.inf)
     for m in range(m_count):
         a = first[m]
         if not allowed[m] or a > latest[m]:
@@ -140,9 +156,9 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
         p = points - 1
         while grid[p] > a:
             p -= 1
-        gain = max(reward[m] * math.exp(-beta * a) - lam[m], 0.0)
-        start_value[m] = gain - cost * a + value[m, p]
-    return value, move, value2, move2, start_value
+        index[m] = p
+        gain[m] = max(reward[m] * math.exp(-beta * a) - lam[m], 0.0) - cost * a
+    return index, gain
 
 
 @numba.njit(cache=True)
@@ -155,15 +171,10 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
     prefixes (revisits allowed: only ever larger) joined to the backward ``value``."""
     m_count, points = legs.shape[0], grid.shape[0]
     prefix = np.full((m_count, points), -np.inf)
+    index, gain = _first_visits(grid, first, reward, lam, cost, beta, latest, allowed)
     for m in range(m_count):
-        a = first[m]
-        if not allowed[m] or a > latest[m]:
-            continue
-        p = points - 1
-        while grid[p] > a:
-            p -= 1
-        gain = max(reward[m] * math.exp(-beta * a) - lam[m], 0.0) - cost * a
-        prefix[m, p] = max(prefix[m, p], gain)
+        if index[m] >= 0:
+            prefix[m, index[m]] = max(prefix[m, index[m]], gain[m])
     arc = np.full((m_count, m_count), -np.inf)
     pointer = np.zeros((m_count, m_count), dtype=np.int64)
     for b in range(points):
