@@ -176,6 +176,26 @@ def test_discovery_of_files_folders_and_trees(tmp_path):
         discover(tmp_path / "empty")
 
 
+def test_a_suite_with_sweep_false_runs_only_when_named(tmp_path):
+    def long_suite(root: Path, name: str) -> Path:
+        folder = _suite(root, name=name, count=1)
+        manifest = folder / "suite.toml"
+        manifest.write_text(manifest.read_text().replace("[suite]\n", "[suite]\nsweep = false\n"))
+        return folder
+
+    _suite(tmp_path / "tree", name="a", count=1)
+    long = long_suite(tmp_path / "tree", "long")
+    assert [s.name for s in discover(tmp_path / "tree")] == ["a"]
+    assert [s.name for s in discover(long)] == ["long"]
+    assert [s.name for s in discover(next(long.glob("cf-*.toml")))] == ["long"]
+    long_suite(tmp_path / "only", "long")
+    with pytest.raises(ValueError, match="sweep = false"):
+        discover(tmp_path / "only")
+    (long / "suite.toml").write_text("[suite]\nsweep = 'no'\n")
+    with pytest.raises(ValueError, match=r"suite\.sweep: must be true or false"):
+        discover(long)
+
+
 def test_bad_input_is_a_value_error(tmp_path):
     folder = _suite(tmp_path, count=1)
     with pytest.raises(ValueError, match="unknown allocator"):

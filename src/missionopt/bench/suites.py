@@ -8,6 +8,7 @@ files. The manifest format is documented in ``docs/benchmarks.md``::
     name = "small"                   # default: the folder's name
     description = "..."
     instances = ["*.toml"]           # globs in the folder; default *.toml and *.json
+    sweep = true                     # false: left out of a tree's sweep (name the folder)
 
     [generate]                       # how the instances were made (informational)
     commands = ["missionopt generate ..."]
@@ -41,7 +42,7 @@ _LIMIT_KEYS = {"max_targets", "max_uavs"}
 # The keys each manifest table may hold; a misspelt key would otherwise be ignored silently.
 _MANIFEST_KEYS: Mapping[str, set[str]] = {
     "": {"suite", "generate", "bench"},
-    "suite": {"name", "description", "instances"},
+    "suite": {"name", "description", "instances", "sweep"},
     "bench": {"solvers", "limits", "options"},
 }
 
@@ -105,21 +106,35 @@ def discover(path: str | Path) -> list[Suite]:
         return [_load_suite(path)]
     manifests = sorted(path.rglob(MANIFEST))
     if manifests:
-        return [_load_suite(m.parent) for m in manifests]
+        # A long suite (``sweep = false``) runs only when its own folder is named.
+        suites = [_load_suite(m.parent) for m in manifests if _in_sweep(m)]
+        if not suites:
+            raise ValueError(f"{path}: every suite below has sweep = false; name a suite "
+                             "folder to run it")
+        return suites
     suite = _load_suite(path)
     if not suite.instances:
         raise ValueError(f"{path}: no scenario files (*.toml, *.json) and no {MANIFEST} found")
     return [suite]
 
 
+def _read_manifest(manifest: Path) -> Mapping[str, Any]:
+    try:
+        return tomllib.loads(manifest.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"{manifest}: cannot read manifest: {exc}") from None
+
+
+def _in_sweep(manifest: Path) -> bool:
+    """False for a suite whose manifest says ``sweep = false``: left out of a tree's sweep.
+    A malformed manifest counts as in the sweep, so that loading it reports the problem."""
+    head = _read_manifest(manifest).get("suite", {})
+    return not (isinstance(head, Mapping) and head.get("sweep") is False)
+
+
 def _load_suite(root: Path, only: Path | None = None) -> Suite:
     manifest = root / MANIFEST
-    doc: Mapping[str, Any] = {}
-    if manifest.is_file():
-        try:
-            doc = tomllib.loads(manifest.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ValueError(f"{manifest}: cannot read manifest: {exc}") from None
+    doc = _read_manifest(manifest) if manifest.is_file() else {}
     where = str(manifest)
     _known_keys(doc, where, "")
     head = _table(doc.get("suite", {}), where, "suite")
@@ -136,6 +151,9 @@ def _load_suite(root: Path, only: Path | None = None) -> Suite:
     description = head.get("description", "")
     if not isinstance(description, str):
         raise ValueError(f"{where}: suite.description: must be a string")
+    sweep = head.get("sweep", True)
+    if not isinstance(sweep, bool):
+        raise ValueError(f"{where}: suite.sweep: must be true or false, got {sweep!r}")
 
     solvers = bench.get("solvers")
     if solvers is not None and (not isinstance(solvers, list)
