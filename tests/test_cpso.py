@@ -197,3 +197,23 @@ def test_planners_refuse_an_empty_or_repeated_coalition(name, world):
         planner.plan(0, (1500.0, 1600.0), [], world)
     with pytest.raises(ValueError, match="distinct uav ids"):
         planner.plan(0, (1500.0, 1600.0), [member, member], world)
+
+
+@pytest.mark.parametrize(("start", "heading", "goal"), [
+    # From generated paper-mc instances (Fig. 6 sweep): targets deep in a corner of the
+    # 3200 m region, which the old quarter sector (away from both walls) made unreachable.
+    ((2971.0, 908.7), 0.7381, (3159.2, 22.4)),  # 6x20-s20-013 T14: 41 m and 22 m from walls
+    ((539.3, 2945.9), 2.9522, (29.6, 3175.4)),  # 6x20-s20-065 T10: 30 m and 25 m
+])
+def test_a_target_in_a_corner_is_reached_along_a_turning_circle_inside(start, heading, goal):
+    from missionopt.paths.tables import arrival_sector
+    from missionopt.scenario.model import Target
+
+    world = World([], region=(0.0, 0.0, 3200.0, 3200.0))
+    sector = arrival_sector(Target(id="T", position=goal, requirement=(1,), value=1.0),
+                            world, 50.0)
+    member = MemberState(uav=0, position=start, heading=heading, length_before=0.0,
+                         speed=50.0, min_turn_radius=50.0)
+    result = get_planner("cpso").plan(0, goal, [member], world, goal_sector=sector, seed=0)
+    assert result.feasible, result.message
+    assert sector[0] - 1e-9 <= result.arrival_headings[0] <= sector[1] + 1e-9

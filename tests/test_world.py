@@ -298,13 +298,20 @@ def test_keep_outs_for_circles_are_exact():
     np.testing.assert_allclose(circle.separation(np.array([[5.0, 0.0]])), [2.5])
 
 
-def test_escape_sector_points_along_or_away_from_near_walls():
+def test_escape_sector_points_along_or_away_from_a_wall_and_round_a_corner():
     world = World([], region=(0.0, 0.0, 1000.0, 1000.0))
     assert world.escape_sector((500.0, 500.0), 50.0) is None
     lo, hi = world.escape_sector((500.0, 20.0), 50.0)  # south wall: east, north or west
     assert (lo, hi) == pytest.approx((0.0, math.pi))
-    lo, hi = world.escape_sector((980.0, 990.0), 50.0)  # north-east corner: south-west quarter
-    assert (lo, hi) == pytest.approx((-math.pi, -math.pi / 2))
+    # North-east corner, 40 m and 30 m from the walls: not the south-west quarter (arriving
+    # there means coming from the corner) but headings whose turning circle fits inside.
+    lo, hi = world.escape_sector((960.0, 970.0), 50.0)
+    assert 0.0 < hi - lo < math.pi / 2
+    for heading in np.linspace(lo, hi, 7):
+        normal = np.array([-math.sin(heading), math.cos(heading)])
+        centres = np.array([960.0, 970.0]) + 50.0 * np.array([normal, -normal])
+        assert ((centres >= 50.0 - 1e-6) & (centres <= 950.0 + 1e-6)).all(axis=1).any()
+    assert not lo <= -0.75 * math.pi <= hi and not lo <= 1.25 * math.pi <= hi
     narrow = World([], region=(0.0, 0.0, 60.0, 1000.0))
     assert narrow.escape_sector((30.0, 500.0), 50.0) is None  # facing walls: nothing helps
     assert World([]).escape_sector((0.0, 0.0), 50.0) is None

@@ -51,6 +51,9 @@ Bounds = tuple[float, float, float, float]
 _CIRCLE_TOL = 1e-9
 # Node pairs tested at a time while building the visibility graph.
 _PAIR_CHUNK = 1 << 20
+# Headings sampled by the corner escape sector, and the turning circle it first tries (x R_min).
+_HEADINGS = np.linspace(-math.pi, math.pi, 720, endpoint=False)
+_CORNER_SLACK = 1.2
 
 
 class NoPathError(ValueError):
@@ -239,9 +242,12 @@ class World:
     def escape_sector(self, point: Sequence[float],
                       min_turn_radius: float) -> tuple[float, float] | None:
         """Arrival headings at ``point`` from which a UAV can still turn inside the region,
-        as a sector (lo, hi): where a region wall is closer than 2 R_min, the headings along or
-        away from it (half the circle; a quarter in a corner). None when no wall is that close,
-        or when two facing walls are (no heading helps there)."""
+        as a sector (lo, hi). Near one wall (closer than 2 R_min): the headings along or away
+        from it (half the circle). In a corner (two walls that close): the widest arc of
+        headings whose turning circle fits inside the region, tried at ``_CORNER_SLACK``
+        R_min and then R_min (``_turnable_headings``): the quarter pointing away from both
+        walls cannot be arrived at, since the path into it would have come from the corner.
+        None when no wall is that close, or when two facing walls are (no heading helps)."""
         if self.region is None:
             return None
         x, y = float(point[0]), float(point[1])
@@ -254,9 +260,29 @@ class World:
         total = np.sum(normals, axis=0)
         if not total.any():
             return None
+        if len(normals) == 2:
+            for radius in (_CORNER_SLACK * min_turn_radius, min_turn_radius):
+                arc = _widest_arc(self._turnable_headings((x, y), radius))
+                if arc is not None:
+                    return arc
+            return None
         mid = math.atan2(total[1], total[0])
-        half = math.pi / 2.0 if len(normals) == 1 else math.pi / 4.0
-        return (mid - half, mid + half)
+        return (mid - math.pi / 2.0, mid + math.pi / 2.0)
+
+    def _turnable_headings(self, point: tuple[float, float], radius: float) -> np.ndarray:
+        """Per heading of ``_HEADINGS``: whether a turning circle of ``radius`` tangent to it
+        at ``point`` (left or right) lies inside the region. Such a heading can be both
+        arrived at and left along that circle."""
+        assert self.region is not None
+        xmin, ymin, xmax, ymax = self.region
+        normal = np.stack([-np.sin(_HEADINGS), np.cos(_HEADINGS)], axis=1)
+        lo = np.array([xmin + radius, ymin + radius]) - 1e-9
+        hi = np.array([xmax - radius, ymax - radius]) + 1e-9
+        ok = np.zeros(len(_HEADINGS), dtype=bool)
+        for side in (1.0, -1.0):
+            centre = np.asarray(point) + side * radius * normal
+            ok |= ((centre >= lo) & (centre <= hi)).all(axis=1)
+        return ok
 
     def corner_excess(self, points: np.ndarray, min_turn_radius: float) -> np.ndarray:
         """Per point: how far (m) it lies outside every disc of radius ``min_turn_radius``
@@ -748,3 +774,21 @@ def _reconstruct(pred: np.ndarray, i: int, j: int) -> list[int]:
     while chain[-1] != i:
         chain.append(int(pred[chain[-1]]))
     return chain[::-1]
+
+
+def _widest_arc(ok: np.ndarray) -> tuple[float, float] | None:
+    """The widest circular run of True in ``ok`` (over ``_HEADINGS``) as (lo, hi) with
+    lo < hi; None if there is none."""
+    if not ok.any():
+        return None
+    if ok.all():
+        return (-math.pi, math.pi)
+    # Rotate so that index 0 is a False: runs then do not wrap.
+    shift = int(np.argmin(ok))
+    rolled = np.roll(ok, -shift).astype(np.int8)
+    edges = np.diff(np.concatenate([[0], rolled, [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    k = int(np.argmax(stops - starts))
+    step = 2.0 * math.pi / len(ok)
+    lo = _HEADINGS[0] + (starts[k] + shift) * step
+    return (float(lo), float(lo + (stops[k] - 1 - starts[k]) * step))
