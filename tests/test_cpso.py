@@ -217,3 +217,16 @@ def test_a_target_in_a_corner_is_reached_along_a_turning_circle_inside(start, he
     result = get_planner("cpso").plan(0, goal, [member], world, goal_sector=sector, seed=0)
     assert result.feasible, result.message
     assert sector[0] - 1e-9 <= result.arrival_headings[0] <= sector[1] + 1e-9
+
+
+def test_a_tight_turn_past_an_obstacle_gets_a_larger_natural_swarm():
+    """Fig. 6 sweep, 6x10-s10-015: a leg out of a previous target 62 m from a circle, heading
+    so that the turn towards the goal sweeps past it; the default natural swarm (and its
+    reseeds) found no flyable path."""
+    goal = (716.7, 859.6)
+    world = World([Obstacle(center=(1563.6, 346.8), radius=176.8)], margin=10.0,
+                  region=(0.0, 0.0, 3200.0, 3200.0))
+    member = MemberState(uav=0, position=(1759.5, 483.9), heading=-2.3749, length_before=0.0,
+                         speed=50.0, min_turn_radius=50.0)
+    result = get_planner("cpso").plan(0, goal, [member], world, seed=0)
+    assert result.feasible, result.message

@@ -55,7 +55,7 @@ from .base import (
     register_planner,
     spawn_seeds,
 )
-from .estimators import solve_specs
+from .estimators import reseed, solve_specs
 from .loiter import curvature_jump, lengthen, smooth_joins
 from .pso import PSOOptions, minimize
 from .shape import PENALTY, LegGroup, LegSpec, leg_spec
@@ -77,6 +77,10 @@ _JUMP_DONE = 1e-9
 # Candidates used as family anchors, and partners per anchor on the other side of L*.
 _ANCHORS = 4
 _PARTNERS = 6
+# Natural paths still unflyable are searched again by a swarm this many times larger (and
+# longer), on streams of this reseed attempt (the estimators' own retries use 1 and 2).
+_HARD_SCALE = 4
+_HARD_RESEED = 3
 
 
 @dataclass
@@ -127,6 +131,19 @@ class CPSOPlanner:
                                          iterations=self.natural_iterations,
                                          stall_iterations=15),
                               self.samples_per_segment, freespace=self.freespace)
+        hard = [k for k, e in enumerate(natural) if not e.feasible]
+        if hard and not _late(t0, time_limit):
+            # A tight turn out of the previous target (an obstacle beside it, or a wall) can
+            # escape the default swarm: a larger one, on fresh streams, finds some.
+            again = solve_specs([specs[k] for k in hard], world,
+                                [reseed(seeds[k], _HARD_RESEED) for k in hard],
+                                PSOOptions(population=_HARD_SCALE * self.population,
+                                           iterations=_HARD_SCALE * self.natural_iterations,
+                                           stall_iterations=_HARD_SCALE * 15),
+                                self.samples_per_segment)
+            for k, est in zip(hard, again, strict=True):
+                if est.feasible:
+                    natural[k] = est
         legs = [_Leg(LegGroup([e.info["spec"]], world, self.samples_per_segment),
                      e.info["x"], "natural", True, e.length) for e in natural]
         if not all(e.feasible for e in natural):
