@@ -360,3 +360,23 @@ def test_figures_facet_by_fleet_keep_overlapping_solvers_and_count_infeasible():
     # proven gaps filled, the bound gap hollow
     assert sorted(len(c.get_offsets()) for c in milp_points) == [1, 3]
     assert any(len(c.get_facecolors()) == 0 for c in milp_points)
+
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def test_default_solvers_run_the_exact_method_at_every_paper_mc_size():
+    """Issue 19: a bare ``bench --instances benchmarks/paper-mc`` certifies gaps at every size,
+    and in the default sweep milp-cg runs only where a manifest names it."""
+    from missionopt.bench.runner import plan_runs
+    from missionopt.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "--instances", "x"])
+    assert args.solvers is None  # the CLI's default is BenchOptions'
+    specs = plan_runs(discover(BENCHMARKS / "paper-mc"),
+                      BenchOptions(instances=BENCHMARKS / "paper-mc"))
+    exact = [s for s in specs if s.solver == "milp-cg"]
+    assert {s.n_targets for s in exact} == {10, 15, 20, 25, 30}
+    assert len(exact) == 10 and all(s.skip is None for s in exact)
+    sweep = plan_runs(discover(BENCHMARKS), BenchOptions(instances=BENCHMARKS))
+    assert {s.suite for s in sweep if s.solver == "milp-cg" and s.skip is None} == {"paper-mc"}

@@ -365,9 +365,11 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import BenchOptions, run_bench
+    from .bench.runner import DEFAULT_SOLVERS
 
     _load_plugins(args.plugin)
-    solvers = tuple(s.strip() for s in args.solvers.split(",") if s.strip())
+    solvers = DEFAULT_SOLVERS if args.solvers is None else tuple(
+        s.strip() for s in args.solvers.split(",") if s.strip())
     try:
         options = BenchOptions(
             instances=Path(args.instances), solvers=solvers,
@@ -592,8 +594,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("bench", _cmd_bench, "benchmark allocators against exact solutions")
     p.add_argument("--instances", required=True, help="a scenario file, a folder or a tree")
-    p.add_argument("--solvers", default="negotiation,milp,pso,welfare",
-                   help="comma-separated allocators, or all (every registered one)")
+    p.add_argument("--solvers", default=None,
+                   help="comma-separated allocators, or all (every registered one); default "
+                        "negotiation,milp,milp-cg,pso,welfare")
     p.add_argument("--estimator", default="straight")
     p.add_argument("--planner", default="none")
     p.add_argument("--seeds", type=_positive_int, default=1)

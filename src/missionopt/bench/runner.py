@@ -35,6 +35,11 @@ from .report import finalize
 from .suites import Suite, discover
 
 ALL_SOLVERS = "all"  # --solvers all: every registered allocator
+# Without --solvers: the heuristics of the paper's Fig. 7 and both exact methods. A suite whose
+# manifest lists its solvers runs only those of these (the others give skipped rows), so
+# milp-cg runs where a manifest names it (paper-mc: its certified gaps at every size) and in
+# folders without a manifest.
+DEFAULT_SOLVERS = ("negotiation", "milp", "milp-cg", "pso", "welfare")
 RESULTS_LOG = "results.jsonl"
 _POOL_RETRIES = 2  # a run whose worker died is retried this often, then recorded as an error
 
@@ -49,7 +54,7 @@ class BenchOptions:
     override its suite's (``--option``)."""
 
     instances: Path
-    solvers: tuple[str, ...] = ("negotiation", "milp", "pso", "welfare")
+    solvers: tuple[str, ...] = DEFAULT_SOLVERS
     estimator: str = "straight"
     planner: str = "none"
     seeds: int = 1
