@@ -68,10 +68,11 @@ def _polygon(vertices: int) -> str:
     return f'[[obstacles]]\nid = "P"\npolygon = [{corners}]\n'
 
 
-def _solve(scenario: Path, limit: float, out: Path) -> tuple[subprocess.CompletedProcess, dict]:
+def _solve(scenario: Path, limit: float, out: Path, *flags: str
+           ) -> tuple[subprocess.CompletedProcess, dict]:
     env = {**os.environ, "PYTHONPATH": str(SRC)}
     done = subprocess.run([sys.executable, "-m", "missionopt", "solve", str(scenario),
-                           "--time-limit", str(limit), "--json", str(out)],
+                           "--time-limit", str(limit), "--json", str(out), *flags],
                           capture_output=True, text=True, env=env, timeout=120)
     return done, json.loads(out.read_text())
 
@@ -86,6 +87,26 @@ def test_obstacle_heavy_solves_end_at_their_time_limit(tmp_path, obstacles):
     assert doc["status"] == "time_limit" and doc["feasible"] is True
     assert any(w.startswith("time limit:") for w in doc["warnings"])
     assert "status: time_limit" in done.stdout and done.stderr == ""
+
+
+# Limits at which the old code overran most: the MILP's build (6 s with the imports) then
+# ended inside the budget and its uninterruptible hand-over to HiGHS (8 s) ran past it.
+@pytest.mark.parametrize(("allocator", "limit"), [("milp", 8.0), ("milp-cg", 6.0)])
+def test_the_exact_allocators_end_at_their_time_limit(tmp_path, allocator, limit):
+    """10 UAVs, 40 targets: before the MILP's build and its loading into HiGHS checked the
+    deadline, milp ran to 14 s under --time-limit 8 and milp-cg to 13 s under 6."""
+    from missionopt.bench.generate import generate_scenario
+    from missionopt.scenario import save_scenario
+
+    scenario = tmp_path / "exact.toml"
+    save_scenario(generate_scenario(np.random.default_rng(0), uavs=10, targets=40,
+                                    obstacles=0, coalitions=True), scenario)
+    done, doc = _solve(scenario, limit, tmp_path / "out.json", "--allocator", allocator,
+                       "--estimator", "straight", "--planner", "none")
+    assert done.returncode == 0, done.stderr
+    assert doc["timings"]["total"] <= limit + 3.0  # 0.1-0.7 s over, load 2-3 on 2 cores
+    assert doc["status"] == "time_limit" and doc["feasible"] is True
+    assert done.stderr == ""
 
 
 class _LateFailure:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from itertools import pairwise
 
 import pyomo.environ as pyo
@@ -224,3 +225,71 @@ def test_named_blocks_can_be_left_out_switched_off_or_replaced() -> None:
     assert built == ["resources"]
     with pytest.raises(ValueError, match="unknown MILP blocks nope"):
         AllocationMILP(problem, blocks={"nope": None})
+
+
+class _Clock:
+    """``time.perf_counter`` for the MILP module, moved on by hand (no timed tests)."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+
+def test_a_build_out_of_time_stops_between_blocks_and_returns_the_start_plan(monkeypatch):
+    """A build past its time limit leaves the later blocks out and the solve returns the start
+    plan at once with status time_limit (HiGHS not run), never a half model to HiGHS."""
+    from missionopt.allocation import milp as milp_module
+
+    clock = _Clock()
+    monkeypatch.setattr(milp_module, "time", clock)
+    problem = random_problem(700, 4, 3, 3, force_coalitions=True)
+    plan = allocate(problem, "brute").allocation
+
+    def slow_timing(milp, block):  # the timing block "takes" 20 s of a 10 s budget
+        milp_module.timing_block(milp, block)
+        clock.now += 20.0
+
+    milp = AllocationMILP(problem, time_limit=10.0, blocks={"timing": slow_timing})
+    assert milp.interrupted == "the lateness block"
+    assert milp.model.find_component("timing") is not None
+    assert milp.model.find_component("lateness") is None
+    result = milp.solve(start=plan)
+    assert result.status == "time_limit" and result.info["termination"] == "not run"
+    assert result.allocation == plan and "while building the model" in result.message
+    assert result.bound >= evaluate(problem, plan).utility
+
+
+def test_loading_the_model_into_highs_stops_between_chunks(monkeypatch):
+    """The hand-over to HiGHS checks the clock between chunks of rows: out of time it keeps
+    nothing (the next solve loads again) and the solve returns with status time_limit."""
+    from missionopt.allocation import milp as milp_module
+
+    clock = _Clock()
+    monkeypatch.setattr(milp_module, "time", clock)
+    monkeypatch.setattr(milp_module, "_LOAD_CHUNK", 5)
+    problem = random_problem(11, 4, 4, 3, force_coalitions=True, serve_all=False)
+    milp = AllocationMILP(problem)
+    added: list[int] = []
+    real_factory = milp_module.SolverFactory
+
+    def counting_solver(*args, **kwargs):
+        solver = real_factory(*args, **kwargs)
+        original = solver.add_constraints
+
+        def add_constraints(rows):
+            added.append(len(rows))
+            clock.now += 1.0  # each chunk "takes" a second
+            return original(rows)
+
+        solver.add_constraints = add_constraints
+        return solver
+
+    monkeypatch.setattr(milp_module, "SolverFactory", counting_solver)
+    result = milp.solve(time_limit=3.5, seed=0)
+    assert len(added) == 4 and milp._solver is None  # 4 chunks started before 3.5 s passed
+    assert result.status == "time_limit" and result.info["termination"] == "not run"
+    assert "handing the model to HiGHS" in result.message
+    monkeypatch.setattr(milp_module, "time", time)
+    assert milp.solve(seed=0).status == "optimal"

@@ -584,6 +584,8 @@ class _MilpRepair:
                           * float(self.milp.hi[j]) for i, j in model.P) - 1.0
         model.lns_cutoff_value = pyo.Param(mutable=True, initialize=self.floor)
         model.lns_cutoff = pyo.Constraint(expr=model.utility >= model.lns_cutoff_value)
+        # Into HiGHS once, here: a repair's own short budget would cut the first load off.
+        self.milp.load()
 
     def covers(self, seqs: Sequences) -> bool:
         """Every membership of the plan is a variable of the model (not pruned away)."""

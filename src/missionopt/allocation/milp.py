@@ -31,9 +31,12 @@ from typing import Any
 
 import numpy as np
 import pyomo.environ as pyo
+from pyomo.common.tee import capture_output
 from pyomo.contrib.solver.common.factory import SolverFactory
 from pyomo.contrib.solver.common.results import SolutionStatus, TerminationCondition
+from pyomo.core.expr.numeric_expr import LinearExpression
 
+from ..deadline import left as deadline_left
 from ..limits import SizeLimit, cells
 from ..results import Termination, relative_gap, termination_of
 from ._exact import (
@@ -64,6 +67,8 @@ _MAX_SYMMETRY_TARGETS = 20
 _MIN_HIGHS_TIME = 1e-3
 # Entry-time levels per target (valid for any choice; more cut deeper but cost rows).
 _MAX_LEVELS = 40
+# Rows handed to HiGHS between two looks at the clock (about 0.2 s at 6 x 30).
+_LOAD_CHUNK = 2000
 
 
 class AllocationMILP:
@@ -84,12 +89,18 @@ class AllocationMILP:
     ``integer_consumption`` makes ``c`` integer and reads the plan's consumption from it
     (needed only when your constraints involve ``c``; otherwise ``c`` is continuous, which is
     exact by the integrality of flows, and the consumption is recomputed by max flow).
+
+    ``time_limit`` (seconds, and the solve's deadline, :mod:`missionopt.deadline`) bounds the
+    build: it is checked before each block, and once it has passed the rest is left out,
+    ``interrupted`` names the stage cut short, and :meth:`solve` returns at once with status
+    ``time_limit`` (its ``start`` plan as the incumbent when feasible).
     """
 
     def __init__(self, problem: AllocationProblem, *, initial_segments: int = 2,
                  chord_tolerance: float = CHORD_TOLERANCE, symmetry_breaking: bool = True,
                  integer_consumption: bool = False,
-                 blocks: Mapping[str, BlockBuilder | None] | None = None) -> None:
+                 blocks: Mapping[str, BlockBuilder | None] | None = None,
+                 time_limit: float | None = None) -> None:
         unknown = sorted(set(blocks or {}) - set(BLOCKS))
         if unknown:
             raise ValueError(f"unknown MILP blocks {', '.join(unknown)} "
@@ -101,6 +112,8 @@ class AllocationMILP:
             raise ValueError(f"chord_tolerance must be >= 0, got {chord_tolerance}")
         check_objective_signs(problem)
         started = time.perf_counter()
+        self._stop_at = _stop_at(started, time_limit)
+        self.interrupted: str | None = None
         self.initial_segments = initial_segments
         self.chord_tolerance = chord_tolerance
         self.symmetry_breaking = symmetry_breaking
@@ -116,18 +129,26 @@ class AllocationMILP:
         ``Block`` of it (``model.routing``, ...; replaced or left out as the constructor's
         ``blocks`` say), the objective and the chord block ``exp_pw``."""
         self.problem = problem
+        self._entered: dict[tuple[int, int, int, bool, float], Any] = {}
+        self._entry_vars: dict[tuple[int, int, int], list[tuple[Any, float]]] = {}
         self._analyse(problem)
         model = pyo.ConcreteModel(name=f"allocation[{problem.name}]")
         self._variables(model)
+        self._solver = None
         for name in BLOCKS:
             builder = self._builders.get(name, _DEFAULT_BLOCKS[name])
             if builder is not None:
+                if _late(self._stop_at):
+                    self.interrupted = f"the {name} block"
+                    return model
                 block = pyo.Block()
                 model.add_component(name, block)
                 builder(self, block)
+        if _late(self._stop_at):
+            self.interrupted = "the objective"
+            return model
         self._objective(model)
         self._add_piecewise(model)
-        self._solver = None
         return model
 
     def _analyse(self, p: AllocationProblem) -> None:
@@ -204,8 +225,20 @@ class AllocationMILP:
     def entered(self, md: pyo.ConcreteModel, i: int, j: int, late: bool, level: float) -> Any:
         """The sum of UAV i's entry variables into j (``start[i, j]``, ``arc[i, a, j]``)
         arriving at or after ``level`` (``late``) or before it."""
-        return sum(md.start[i, j] if a is None else md.arc[i, a, j]
-                   for a, tau in self.entries[i, j] if (tau >= level) == late)
+        # One expression per key, built as a flat LinearExpression: the lateness rows reuse
+        # each sum once per resource type and cover; rebuilt term by term with sum() they
+        # took 2.3 s of a 6 x 30 build (now 0.3 s), and flat sums load into HiGHS faster.
+        key = (id(md), i, j, late, level)
+        found = self._entered.get(key)
+        if found is None:
+            moves = self._entry_vars.get((id(md), i, j))
+            if moves is None:
+                moves = self._entry_vars[id(md), i, j] = [
+                    (md.start[i, j] if a is None else md.arc[i, a, j], tau)
+                    for a, tau in self.entries[i, j]]
+            found = self._entered[key] = LinearExpression(
+                [var for var, tau in moves if (tau >= level) == late])
+        return found
 
     def reward_at(self, j: int, t: float) -> float:
         """exp(-beta max(lo_j, t)): j's reward factor at a time the binaries force."""
@@ -402,6 +435,46 @@ class AllocationMILP:
             raise
 
     # ------------------------------------------------------------------ solve
+    def load(self, time_limit: float | None = None) -> bool:
+        """Hand the model to HiGHS now (otherwise the first :meth:`solve` does), block by
+        block in chunks of rows, checking ``time_limit`` (seconds) and the solve's deadline
+        between chunks; False, with nothing kept, when they pass first. The order of rows and
+        columns is the one Pyomo's own ``set_instance`` gives."""
+        if self._solver is not None:
+            return True
+        stop_at = _stop_at(time.perf_counter(), time_limit)
+        model = self.model
+        # Fixed variables stay columns with equal bounds: fixing and unfixing (lns repairs)
+        # then changes bounds instead of making Pyomo regenerate every constraint.
+        solver = SolverFactory("highs", treat_fixed_vars_as_params=False)
+        blocks = [b for b in model.component_objects(pyo.Block, descend_into=False)
+                  if b.active]
+        objectives = [o for o in model.component_objects(pyo.Objective, descend_into=True)
+                      if o.active]
+        # Pyomo loads a whole model in one call (3 s at 6 x 30 targets): the model's own rows
+        # go first, each block's are then added as HiGHS would have got them.
+        for component in (*blocks, *objectives):
+            component.deactivate()
+        try:
+            solver.set_instance(model)
+        finally:
+            for component in (*blocks, *objectives):
+                component.activate()
+        # HiGHS prints notes (an empty Hessian) on the process's stdout; set_instance hides
+        # them the same way.
+        with capture_output(capture_fd=True):
+            for block in blocks:
+                rows = list(block.component_data_objects(pyo.Constraint, active=True,
+                                                         descend_into=True))
+                for first in range(0, len(rows), _LOAD_CHUNK):
+                    if _late(stop_at):
+                        return False
+                    solver.add_constraints(rows[first:first + _LOAD_CHUNK])
+            if objectives:
+                solver.set_objective(objectives[0])
+        self._solver = solver
+        return True
+
     def solve(self, time_limit: float | None = None, *, seed: int | None = None,
               gap_tolerance: float = GAP_TOLERANCE, max_iterations: int = 30,
               tee: bool = False, start: Allocation | None = None) -> AllocatorResult:
@@ -416,10 +489,12 @@ class AllocationMILP:
         unless HiGHS returns it.
         """
         started = time.perf_counter()
-        deadline = None if time_limit is None else started + max(0.0, time_limit)
+        deadline = _stop_at(started, time_limit)
         p, model = self.problem, self.model
-        has_extra = not _is_zero(model.objective_extra.expr)
         random_seed = 0 if seed is None else int(seed) % (2**31 - 1)
+        if self.interrupted is not None:
+            return self._interrupted_result(start, gap_tolerance, random_seed, started)
+        has_extra = not _is_zero(model.objective_extra.expr)
 
         best: tuple[float, Allocation, float] | None = None  # (lower bound, plan, utility)
         if not p.serve_all and not has_extra:
@@ -439,10 +514,13 @@ class AllocationMILP:
             return self._result(best, upper, False, infeasible, termination, 0, history,
                                 rejected, gap_tolerance, random_seed,
                                 time.perf_counter() - started)
-        if self._solver is None:
-            # Fixed variables stay columns with equal bounds: fixing and unfixing (lns repairs)
-            # then changes bounds instead of making Pyomo regenerate every constraint.
-            self._solver = SolverFactory("highs", treat_fixed_vars_as_params=False)
+        if not self.load(None if deadline is None else deadline - time.perf_counter()):
+            result = self._result(best, upper, True, False, "not run", 0, history, rejected,
+                                  gap_tolerance, random_seed, time.perf_counter() - started)
+            if result.status == "time_limit":
+                result.message = ("time limit reached while handing the model to HiGHS; "
+                                  "HiGHS not run")
+            return result
         warm_start = start is not None and self._load_plan(start)
         for iteration in range(max_iterations):
             budget = None if deadline is None else deadline - time.perf_counter()
@@ -513,6 +591,25 @@ class AllocationMILP:
         return self._result(best, upper, stopped, infeasible, termination, nodes, history,
                             rejected, gap_tolerance, random_seed, solve_time,
                             capped=len(history) == max_iterations)
+
+    def _interrupted_result(self, start: Allocation | None, gap_tolerance: float, seed: int,
+                            started: float) -> AllocatorResult:
+        """The time-limit result of a model whose build was cut short: the start plan (when
+        feasible) or, without serve_all, the empty plan; every reward at its earliest time
+        as the bound."""
+        p = self.problem
+        best = None
+        verdict = None if start is None else evaluate(p, start)
+        if verdict is not None and verdict.feasible and verdict.utility is not None:
+            best = (verdict.utility, start, verdict.utility)
+        elif not p.serve_all:
+            best = (0.0, Allocation.empty(p), 0.0)
+        result = self._result(best, self._trivial_bound(), True, False, "not run", 0, [], [],
+                              gap_tolerance, seed, time.perf_counter() - started)
+        if result.status == "time_limit":
+            result.message = (f"time limit reached while building the model ({self.interrupted}"
+                              " and the rest not built); HiGHS not run")
+        return result
 
     def _load_plan(self, plan: Allocation) -> bool:
         """Set every model variable to represent ``plan`` at its true arrival times and
@@ -847,7 +944,8 @@ def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
     and is ignored. ``feedback`` is accepted for the common signature and unused."""
     del feedback
     milp = AllocationMILP(problem, initial_segments=initial_segments,
-                          chord_tolerance=chord_tolerance, symmetry_breaking=symmetry_breaking)
+                          chord_tolerance=chord_tolerance, symmetry_breaking=symmetry_breaking,
+                          time_limit=time_limit)
     remaining = None if time_limit is None else max(0.0, time_limit - milp.build_time)
     return milp.solve(remaining, seed=seed, gap_tolerance=gap_tolerance,
                       max_iterations=max_iterations, start=start)
@@ -891,6 +989,20 @@ def _dedupe(points: list[float], hi: float) -> list[float]:
         if t - kept[-1] > 1e-9 * max(1.0, hi):
             kept.append(t)
     return kept
+
+
+def _stop_at(now: float, time_limit: float | None) -> float | None:
+    """The ``time.perf_counter`` instant a budget of ``time_limit`` seconds from ``now`` ends,
+    no later than the solve's deadline (None: neither is set)."""
+    ends = [] if time_limit is None else [now + max(0.0, time_limit)]
+    left = deadline_left()
+    if left is not None:
+        ends.append(now + left)
+    return min(ends) if ends else None
+
+
+def _late(stop_at: float | None) -> bool:
+    return stop_at is not None and time.perf_counter() >= stop_at
 
 
 def _is_zero(expr: Any) -> bool:

@@ -334,7 +334,10 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                        _route_value(relax, i, visits), visits)
     result = RouteBound(None, grid_points=len(relax.grid), relaxation=relax)
     best, center, scale = math.inf, None, tolerance
+    cut_short = False  # the deadline passed while pricing: that round bounds nothing
     for phase in range(1 + _FINE_PHASES):
+        if cut_short:
+            break
         if phase:
             if time.perf_counter() >= deadline:
                 break
@@ -363,6 +366,10 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                 lam[targets] = point
                 total, found = float(point.sum()), []
                 for i in range(n):
+                    # One UAV's pricing takes 0.2 s at 6 x 30 targets: check between them.
+                    if time.perf_counter() >= deadline:
+                        cut_short = True
+                        break
                     priced = relax.price(i, lam)
                     start_value = priced[4]
                     total += max(0.0, float(np.max(start_value, initial=-np.inf)))
@@ -370,6 +377,8 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                         if not math.isfinite(start_value[first]) or start_value[first] <= 0:
                             break
                         found.append((i, *relax.route(i, int(first), lam, priced)))
+                if cut_short:
+                    break
                 if total < best:
                     best, center, result.relaxation = total, point.copy(), relax
                 result.iterations += 1
@@ -383,6 +392,8 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                 if added or alpha == 0.0 or time.perf_counter() >= deadline:
                     break
                 alpha = 0.0  # mispricing: price the master's duals themselves
+            if cut_short:
+                break
             if added == 0 and alpha == 0.0:
                 result.converged = True
                 break
@@ -405,11 +416,18 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
     return result
 
 
-def excluded(routes: RouteBound, threshold: float
+def excluded(routes: RouteBound, threshold: float, time_limit: float | None = None
              ) -> tuple[set[tuple[int, int]], set[tuple[int, int, int]], set[tuple[int, int]]]:
     """Memberships (i, j), arcs (i, a, b) and first targets (i, j) that no plan worth more than
     ``threshold`` uses: the route bound with that element forced in (the other UAVs at their
-    best routes, this one at its best route through the element) is at most ``threshold``."""
+    best routes, this one at its best route through the element) is at most ``threshold``.
+    ``time_limit`` (seconds; pricing and the paths through take 0.5 s a UAV at 6 x 30) is
+    checked between UAVs: what it leaves out stays unfixed (any subset is as valid to fix)."""
+    stop_at = None if time_limit is None else time.perf_counter() + time_limit
+
+    def late() -> bool:
+        return stop_at is not None and time.perf_counter() >= stop_at
+
     relax, lam = routes.relaxation, routes.multipliers
     visits: set[tuple[int, int]] = set()
     arcs: set[tuple[int, int, int]] = set()
@@ -417,10 +435,16 @@ def excluded(routes: RouteBound, threshold: float
     if relax is None or lam is None:
         return visits, arcs, starts
     p = relax.problem
-    priced = [relax.price(i, lam) for i in range(p.n_uavs)]
+    priced = []
+    for i in range(p.n_uavs):
+        if late():
+            return visits, arcs, starts
+        priced.append(relax.price(i, lam))
     best = [max(0.0, float(np.max(pr[4], initial=-np.inf))) for pr in priced]
     base = float(lam.sum()) + sum(best)
     for i, pr in enumerate(priced):
+        if late():
+            break
         others = base - best[i]
         visit, arc = relax.through(i, lam, pr[0])
         for j in np.flatnonzero(relax.cand[i]):
@@ -616,15 +640,14 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     if (_open(upper, best, gap_tolerance) and n_cells <= milp_max_cells
             and (deadline is None or deadline > time.perf_counter())):
         tick = time.perf_counter()
-        exact = AllocationMILP(problem)
-        if best is not None and routes.multipliers is not None:
+        exact = AllocationMILP(problem, time_limit=remaining())
+        if best is not None and routes.multipliers is not None and exact.interrupted is None:
             # Reduced-cost fixing: what cannot beat the incumbent is left out, so the MILP's
             # bound certifies the rest and the incumbent the part left out.
-            info["fixed"] = _fix(exact, *excluded(routes, best[0]))
+            info["fixed"] = _fix(exact, *excluded(routes, best[0], remaining()))
             floor = best[0]
-        budget = remaining()
-        milp_result = exact.solve(None if budget is None else max(0.0, budget - exact.build_time),
-                                  seed=seed, gap_tolerance=gap_tolerance,
+        # remaining() is measured after the build: what is left is the solve's.
+        milp_result = exact.solve(remaining(), seed=seed, gap_tolerance=gap_tolerance,
                                   start=None if best is None else best[1])
         timings["milp"] = time.perf_counter() - tick
         info["milp"] = {k: milp_result.info.get(k) for k in ("gap", "termination", "nodes",
