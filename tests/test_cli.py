@@ -226,6 +226,18 @@ def test_size_limit_refusal_is_exit_2(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "too large for allocator 'brute'" in err and "9 UAVs" in err
 
 
+def test_joint_plan_limit_found_while_allocating_is_exit_2(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    # Within brute's UAV/target limits, but over its joint-plan limit, which only the
+    # allocator itself can count: still a size refusal (exit 2), not an internal error.
+    argv = ["solve", str(MODELS / "paper_5_1.toml"), *FLAGS, "--allocator", "brute",
+            "--option", "max_plans=1"]
+    assert main(argv) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "internal error" not in err
+    assert "15,625 joint plans" in err
+
+
 # One UAV and one target beside a 10 m-inflated block; ``{target}`` and ``{walls}`` vary.
 GEOMETRY = """name = "geometry"
 [region]

@@ -74,14 +74,16 @@ def _distinct_files(inputs: dict[str, str | None], outputs: dict[str, str | None
 @contextmanager
 def _solve_errors(source: str) -> Iterator[None]:
     """A solve that cannot start: bad geometry names the scenario's field, the rest (an
-    unknown method, a size limit) is a usage error."""
+    unknown method, a size limit) is a usage error. A size limit only the allocator can
+    count (brute force's joint plans) is raised mid-solve, and is bad input all the same."""
+    from .limits import SizeLimitError
     from .pipeline import ScenarioGeometryError, SolveInputError
 
     try:
         yield
     except ScenarioGeometryError as exc:
         raise ScenarioError(source, exc.field, exc.problem) from None
-    except SolveInputError as exc:
+    except (SolveInputError, SizeLimitError) as exc:
         raise UsageError(str(exc)) from None
 
 
