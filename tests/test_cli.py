@@ -238,6 +238,30 @@ def test_joint_plan_limit_found_while_allocating_is_exit_2(
     assert "15,625 joint plans" in err
 
 
+@pytest.mark.parametrize(("flags", "expected"), [
+    (["--allocator", "negotiation", "--option", "max_coalition_size=0"], "max_coalition_size"),
+    (["--allocator", "milp", "--option", "initial_segments=0"], "initial_segments"),
+    (["--allocator", "pso", "--option", "population=0"], "population"),
+    (["--allocator", "negotiation-dist", "--option", "loss=2"], "loss"),
+])
+def test_option_value_the_solver_refuses_is_exit_2(
+        flags: list[str], expected: str, capsys: pytest.CaptureFixture[str]) -> None:
+    # The schema types an option; its range is the solver's to check, and a value outside
+    # it is still a bad flag value (exit 2, one line), not an internal error.
+    assert main(["solve", str(MODELS / "paper_5_1.toml"), *FLAGS, *flags]) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "internal error" not in err and expected in err
+
+
+def test_planner_option_value_the_pso_refuses_is_exit_2(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["solve", str(MODELS / "paper_5_1.toml"), "--estimator", "straight",
+            "--option", "cpso.population=1"]
+    assert main(argv) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "internal error" not in err and "population" in err
+
+
 # One UAV and one target beside a 10 m-inflated block; ``{target}`` and ``{walls}`` vary.
 GEOMETRY = """name = "geometry"
 [region]

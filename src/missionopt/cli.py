@@ -75,15 +75,17 @@ def _distinct_files(inputs: dict[str, str | None], outputs: dict[str, str | None
 def _solve_errors(source: str) -> Iterator[None]:
     """A solve that cannot start: bad geometry names the scenario's field, the rest (an
     unknown method, a size limit) is a usage error. A size limit only the allocator can
-    count (brute force's joint plans) is raised mid-solve, and is bad input all the same."""
+    count (brute force's joint plans), like an option value the solver refuses, is raised
+    mid-solve, and is bad input all the same."""
     from .limits import SizeLimitError
     from .pipeline import ScenarioGeometryError, SolveInputError
+    from .registry import OptionValueError
 
     try:
         yield
     except ScenarioGeometryError as exc:
         raise ScenarioError(source, exc.field, exc.problem) from None
-    except (SolveInputError, SizeLimitError) as exc:
+    except (SolveInputError, SizeLimitError, OptionValueError) as exc:
         raise UsageError(str(exc)) from None
 
 

@@ -35,6 +35,11 @@ _NULL_WORDS = {"none", "null"}
 _TRUE_WORDS, _FALSE_WORDS = {"true", "yes", "on", "1"}, {"false", "no", "off", "0"}
 
 
+class OptionValueError(ValueError):
+    """A solver option of the right type with a value the solver refuses (its schema checks
+    the type only; the range is the solver's): bad input, like a bad flag value."""
+
+
 @dataclass(frozen=True)
 class Size:
     """What the limits measure: UAVs, targets and distinct minimum turning radii."""

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from ..registry import OptionValueError
 from ..scenario import Comms, CommsError, read_comms
 
 HEADER_BYTES = 12
@@ -49,7 +50,7 @@ def comms_settings(solver: str, base: Comms | None, uav_ids: Sequence[str],
     try:
         return read_comms(dict(options), uav_ids, base=base)
     except CommsError as exc:
-        raise ValueError(f"{solver}: option {exc.field}: {exc.problem}") from None
+        raise OptionValueError(f"{solver}: option {exc.field}: {exc.problem}") from None
 
 
 def traffic(network: Network, component: Sequence[frozenset[int]]) -> dict[str, Any]:

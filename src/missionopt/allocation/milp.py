@@ -38,6 +38,7 @@ from pyomo.core.expr.numeric_expr import LinearExpression
 
 from ..deadline import left as deadline_left
 from ..limits import SizeLimit, cells
+from ..registry import OptionValueError
 from ..results import Termination, relative_gap, termination_of
 from ._exact import (
     RANGE_TOLERANCE,
@@ -107,9 +108,9 @@ class AllocationMILP:
                              f"(known: {', '.join(BLOCKS)})")
         self._builders: dict[str, BlockBuilder | None] = dict(blocks or {})
         if initial_segments < 1:
-            raise ValueError(f"initial_segments must be >= 1, got {initial_segments}")
+            raise OptionValueError(f"initial_segments must be >= 1, got {initial_segments}")
         if not chord_tolerance >= 0:
-            raise ValueError(f"chord_tolerance must be >= 0, got {chord_tolerance}")
+            raise OptionValueError(f"chord_tolerance must be >= 0, got {chord_tolerance}")
         check_objective_signs(problem)
         started = time.perf_counter()
         self._stop_at = _stop_at(started, time_limit)

@@ -44,7 +44,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 
 from ..legs import LegsOnDemand
-from ..registry import Option
+from ..registry import Option, OptionValueError
 from .problem import (
     RANGE_TOLERANCE,
     AllocationProblem,
@@ -93,7 +93,7 @@ def best_coalition(problem: AllocationProblem, target: int, eta: np.ndarray,
     caps = need[needed_types]
     buckets = 1 if max_size is None else max_size
     if buckets < 1:
-        raise ValueError(f"max_coalition_size must be at least 1, got {max_size}")
+        raise OptionValueError(f"max_coalition_size must be at least 1, got {max_size}")
     order = sorted(applicants, key=lambda i: (float(eta[i]), i))
     gains = {i: remaining[i, needed_types] for i in order}
     speeds = {i: float(problem.speed[i]) for i in order}

@@ -22,6 +22,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_flow
 
 from ..limits import SizeLimit, cells
+from ..registry import OptionValueError
 from ..results import SolutionStatus, Termination, legacy_status
 from .evaluate import evaluate
 from .problem import (
@@ -215,7 +216,7 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
     started = time.perf_counter()
     n, m = problem.n_uavs, problem.n_targets
     if population < 1 or iterations < 0:
-        raise ValueError("pso needs population >= 1 and iterations >= 0")
+        raise OptionValueError("pso needs population >= 1 and iterations >= 0")
     short = problem.shortfall() if problem.serve_all else {}
     if m == 0 or short.get("short_types") or short.get("unservable_targets"):
         allocation = Allocation.empty(problem)

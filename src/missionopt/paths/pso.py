@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from .. import deadline
 from ..geometry.ph import backend
+from ..registry import OptionValueError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -54,9 +55,9 @@ class PSOOptions:
 
     def __post_init__(self) -> None:
         if self.population < 2 or self.iterations < 1:
-            raise ValueError("PSO needs population >= 2 and iterations >= 1")
+            raise OptionValueError("PSO needs population >= 2 and iterations >= 1")
         if not 0.0 < self.velocity_clamp <= 1.0:
-            raise ValueError("velocity_clamp must be in (0, 1]")
+            raise OptionValueError("velocity_clamp must be in (0, 1]")
 
     def inertia(self, iteration: int) -> float:
         frac = min(iteration / max(self.iterations - 1, 1), 1.0)
