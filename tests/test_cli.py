@@ -359,3 +359,14 @@ def test_an_output_that_cannot_be_written_is_an_input_error(
         == EXIT_INPUT
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "cannot write (No space left on device)" in err
+
+
+@pytest.mark.parametrize("command", ["solve", "simulate"])
+def test_allocator_help_names_every_builtin_allocator(command: str) -> None:
+    from missionopt.cli import build_parser
+    from missionopt.registry import REGISTRIES
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices[command]
+    text = next(a for a in sub._actions if a.dest == "allocator").help
+    named = {w.strip(" ,()") for w in text.split()}
+    assert set(REGISTRIES["allocator"].names()) <= named

@@ -508,10 +508,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", default="ph-pso",
                    help="leg-length estimator: straight, visgraph, ph-pso, ph-ipopt")
     p.add_argument("--allocator", default="negotiation",
-                   help="negotiation, negotiation-dist, cbba, milp, brute, pso, welfare, lns "
-                        "(or a registered one); lns searches for --time-limit, or without it "
-                        "10 s + 10x the negotiation's runtime, and stops earlier once it "
-                        "stalls (20 iterations and half its time without a better plan)")
+                   help="negotiation, negotiation-dist, cbba, milp, milp-cg, brute, pso, "
+                        "welfare, lns (or a registered one); lns searches for --time-limit, "
+                        "or without it 10 s + 10x the negotiation's runtime, and stops earlier "
+                        "once it stalls (20 iterations and half its time without a better "
+                        "plan)")
     p.add_argument("--planner", default="cpso", help="coalition path planner: none, cpso, ipopt")
     p.add_argument("--seed", type=_nonnegative_int, default=0)
     p.add_argument("--time-limit", type=_positive_float, default=None,
@@ -549,7 +550,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", default="ph-pso",
                    help="leg-length estimator: straight, visgraph, ph-pso, ph-ipopt")
     p.add_argument("--allocator", default="negotiation",
-                   help="negotiation, milp, brute, pso, welfare, lns (or a registered one)")
+                   help="negotiation, negotiation-dist, cbba, milp, milp-cg, brute, pso, "
+                        "welfare, lns (or a registered one)")
     p.add_argument("--planner", default="cpso", help="coalition path planner: cpso, ipopt")
     p.add_argument("--seed", type=_nonnegative_int, default=0)
     p.add_argument("--tracking", default="replay", choices=["replay", "nmpc"],
