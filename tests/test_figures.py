@@ -44,6 +44,27 @@ def test_legend_hides_no_uav_or_target(solved) -> None:
         assert not box.contains(x, y), (x, y)
 
 
+@pytest.mark.parametrize("case", ["tracks", "30-coalitions"])
+def test_the_legend_is_inside_the_figure(solved, case) -> None:
+    """The legend below the paths panel is on the canvas (it was cut off the saved figure)."""
+    scenario, result = solved
+    if case == "tracks":
+        uav = next(u for u, e in result["paths"].items() if e["legs"])
+        result = {**result, "tracks": {uav: [[0.0, *scenario.uav(uav).position, 0.0, 0.0],
+                                             [1.0, 10.0, 10.0, 0.0, 0.0]]}}
+    else:
+        scenario = load_scenario(MODEL.parents[1] / "benchmarks" / "paper-mc"
+                                 / "mc-6x30-s30-000.toml")
+        result = plan(scenario, estimator="straight", planner="none", seed=0).to_json()
+    fig = mission_figure(result, scenario)
+    fig.canvas.draw()
+    box, canvas = fig.axes[0].get_legend().get_window_extent(), fig.bbox
+    assert canvas.x0 <= box.x0 and box.x1 <= canvas.x1
+    assert canvas.y0 <= box.y0 and box.y1 <= canvas.y1
+    x_label = fig.axes[0].xaxis.label.get_window_extent()
+    assert box.y1 <= x_label.y0  # below the axis label, not over it
+
+
 def test_a_colour_means_a_coalition_in_every_panel(solved) -> None:
     scenario, result = solved
     fig = mission_figure(result, scenario)

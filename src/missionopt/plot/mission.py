@@ -10,6 +10,7 @@ from typing import Any
 import matplotlib.pyplot as plt
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.transforms import offset_copy
 
 from ..geometry import PHPath
 from ..scenario import Scenario, scenario_from_dict
@@ -20,6 +21,10 @@ from .scenario import draw_scenario
 _COLOURS = tuple(c for k, c in enumerate(plt.get_cmap("tab10").colors) if k not in (0, 3, 7))
 
 
+# Points from the paths axes' bottom to the legend's top: below the tick labels and "x (m)".
+_LEGEND_DROP = 36.0
+
+
 def _target_colours(result: Mapping[str, Any]) -> dict[str, Any]:
     return {t: _COLOURS[k % len(_COLOURS)] for k, t in enumerate(sorted(result["coalitions"]))}
 
@@ -28,8 +33,12 @@ def place_legend(ax: Axes) -> None:
     """The paths panel's legend below the axes, where it cannot hide a UAV or a target."""
     handles, labels = ax.get_legend_handles_labels()
     if handles:
-        ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.09),
-                  ncol=min(len(handles), 4), fontsize=7, frameon=False)
+        # Anchored a fixed distance in points below the axes (clear of the tick labels and
+        # the axis label), so that tight_layout, which shrinks the axes to make room for it,
+        # does not move it: anchored at a fraction of the axes' height it fell off the canvas.
+        below = offset_copy(ax.transAxes, fig=ax.figure, y=-_LEGEND_DROP, units="points")
+        ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                  bbox_transform=below, ncol=min(len(handles), 4), fontsize=7, frameon=False)
 
 
 def _legs(result: Mapping[str, Any]):
@@ -165,6 +174,9 @@ def mission_figure(result: Mapping[str, Any], scenario: Scenario | None = None) 
     draw_arrivals(fig.add_subplot(grid[1, 1]), result)
     name = (result.get("scenario") or {}).get("name", "")
     fig.suptitle(f"{name}  {utility_caption(result)}")
+    # The paths axes keep an equal aspect, so their drawn box (and the legend hanging below
+    # it) moves inside the slot tight_layout sizes: a second pass makes room where it ends up.
+    fig.tight_layout()
     fig.tight_layout()
     return fig
 
