@@ -293,3 +293,50 @@ def test_loading_the_model_into_highs_stops_between_chunks(monkeypatch):
     assert "handing the model to HiGHS" in result.message
     monkeypatch.setattr(milp_module, "time", time)
     assert milp.solve(seed=0).status == "optimal"
+
+
+def test_no_false_infeasible_at_extreme_valid_time_scales(tmp_path) -> None:
+    """A UAV at 1e-3 m/s (arrival times near 1e10 s, within the documented bounds) made HiGHS
+    call the model infeasible; the negotiation heuristic's plan proves it is not."""
+    from missionopt.pipeline import SolveOptions
+    from missionopt.pipeline.core import estimated_problem
+    from missionopt.scenario import load_scenario
+
+    path = tmp_path / "slow.toml"
+    path.write_text("""name = "slow"
+[region]
+bounds = [-1e7, -1e7, 1e7, 1e7]
+[[uavs]]
+id = "U1"
+position = [-9e6, -9e6]
+heading = 0.0
+resources = [1]
+speed = 1e-3
+min_turn_radius = 1.0
+max_range = 1e12
+[[uavs]]
+id = "U2"
+position = [9e6, 9e6]
+heading = 0.0
+resources = [1]
+speed = 50.0
+min_turn_radius = 1.0
+max_range = 1e12
+[[targets]]
+id = "T1"
+position = [0.0, 0.0]
+requirement = [1]
+value = 50.0
+[[targets]]
+id = "T2"
+position = [5e6, -5e6]
+requirement = [1]
+value = 50.0
+""")
+    problem = estimated_problem(load_scenario(path), SolveOptions(
+        estimator="straight", allocator="milp", planner="none"), 0, None)
+    result = allocate(problem, "milp", seed=0)
+    assert result.status != "infeasible"
+    verdict = evaluate(problem, result.allocation)
+    assert verdict.feasible
+    assert result.bound is not None and result.bound >= verdict.utility

@@ -948,8 +948,36 @@ def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
                           chord_tolerance=chord_tolerance, symmetry_breaking=symmetry_breaking,
                           time_limit=time_limit)
     remaining = None if time_limit is None else max(0.0, time_limit - milp.build_time)
-    return milp.solve(remaining, seed=seed, gap_tolerance=gap_tolerance,
-                      max_iterations=max_iterations, start=start)
+    result = milp.solve(remaining, seed=seed, gap_tolerance=gap_tolerance,
+                        max_iterations=max_iterations, start=start)
+    return _witnessed(milp, result, start) if result.status == "infeasible" else result
+
+
+def _witnessed(milp: AllocationMILP, result: AllocatorResult,
+               start: Allocation | None) -> AllocatorResult:
+    """HiGHS's "infeasible" checked against a feasible plan (``start``, else the negotiation
+    heuristic's): arrival times of 1e9 s and more (valid magnitudes, a UAV at 1e-2 m/s) are
+    beyond what its 1e-9 tolerances resolve, and it then calls a feasible model infeasible.
+    With such a plan the result is that plan, status ``feasible``, termination ``error`` and
+    every reward at its earliest time as the bound."""
+    from . import allocate
+
+    p = milp.problem
+    witnesses = [] if start is None else [("start", start)]
+    witnesses.append(("negotiation", allocate(p, "negotiation", seed=result.seed).allocation))
+    for name, plan in witnesses:
+        verdict = evaluate(p, plan)
+        if verdict.feasible and verdict.utility is not None:
+            bound = max(milp._trivial_bound(), verdict.utility)
+            return AllocatorResult(
+                plan, "feasible", "milp", bound, result.seed, result.timings, None,
+                {**result.info, "utility": verdict.utility, "witness": name,
+                 "gap": relative_gap(bound, verdict.utility)},
+                f"HiGHS called the model infeasible, but the {name} plan is feasible "
+                f"(numerical trouble: arrival times up to {float(np.max(milp.hi)):.3g} s); "
+                "that plan is returned, with every reward at its earliest time as the bound",
+                termination=Termination.ERROR)
+    return result
 
 
 def _gap(upper: float, best: tuple[float, Allocation, float] | None) -> float:
