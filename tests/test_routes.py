@@ -116,3 +116,41 @@ def test_milp_cg_rejects_bad_shares() -> None:
     problem = _tiny("plain", 1)[0]
     with pytest.raises(ValueError, match="lns_share"):
         allocate(problem, "milp-cg", lns_share=1.5)
+
+
+def test_resource_multipliers_tighten_the_bound_and_stay_valid() -> None:
+    """Relaxing coverage and load by multipliers (the default) never loosens the converged
+    bound, keeps it above the optimum, and tightens it where resources run short."""
+    tighter = 0
+    for problem in _tiny("scarce-optional"):
+        oracle = allocate(problem, "brute")
+        plain = route_bound(problem, resources=False)
+        ours = route_bound(problem)
+        assert plain.converged and ours.converged, problem.name
+        opt = oracle.bound
+        assert ours.bound >= opt - 1e-9 * max(1.0, abs(opt)), (problem.name, ours.bound, opt)
+        assert ours.bound <= plain.bound + 1e-6 * max(1.0, abs(plain.bound)), problem.name
+        tighter += ours.bound < plain.bound - 1e-3 * max(1.0, abs(plain.bound))
+    assert tighter >= 5
+
+
+def test_route_bound_may_run_past_its_limit_until_it_converges() -> None:
+    problem = random_problem(11, 4, 6)
+    assert not route_bound(problem, time_limit=0.0).converged
+    routes = route_bound(problem, time_limit=0.0, converge_time=600.0)
+    assert routes.converged and routes.bound is not None
+
+
+def test_milp_cg_searches_with_lns_when_the_bound_is_far_from_the_plan() -> None:
+    """With more arcs left free by fixing than ``milp_max_arcs``, the rest of the time goes to lns
+    from further seeds instead of the MILP; the plan and bound stay valid."""
+    for problem in _tiny("scarce-optional", 4):
+        oracle = allocate(problem, "brute")
+        result = allocate(problem, "milp-cg", seed=0, time_limit=4, milp_max_arcs=0, **FAST)
+        verdict = evaluate(problem, result.allocation)
+        assert verdict.feasible and "milp" not in result.info, problem.name
+        if result.status != "optimal":
+            assert result.info["restarts"], problem.name
+            assert result.status == "time_limit", problem.name
+        assert result.bound >= oracle.bound - 1e-9 * max(1.0, abs(oracle.bound))
+        assert verdict.utility <= oracle.bound + 1e-9 * max(1.0, abs(oracle.bound))

@@ -7,7 +7,9 @@
 
 Straight legs, no planner, seed 0. Each line: the instance, status, plan J, certified bound,
 gap, wall and CPU seconds (``time.process_time``: the machine is shared, wall times are
-inflated), and the stages' seconds. Instances already in ``--out`` are skipped (resumable).
+inflated), the stages' seconds, the commit and the load average before and after. Instances
+already in ``--out`` at the same commit are skipped (resumable); ``--table`` summarises the
+last row of each instance.
 ``--gaps`` runs the named allocators (seed 0, their default budgets) on the instances of result
 files and tabulates their certified gaps against the bounds there, per size.
 """
@@ -17,7 +19,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
+import subprocess
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -26,15 +30,34 @@ from missionopt.allocation import AllocationProblem, allocate, evaluate, straigh
 from missionopt.scenario import load_scenario
 
 
+def _commit() -> str:
+    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                          text=True, cwd=Path(__file__).parent).stdout.strip()
+
+
+def _latest(paths: list[Path]) -> list[dict]:
+    """The last row of each instance in the files (a rerun supersedes the earlier one)."""
+    rows = {}
+    for path in paths:
+        for line in path.read_text().splitlines():
+            if line:
+                row = json.loads(line)
+                rows[row["instance"]] = row
+    return list(rows.values())
+
+
 def run(paths: list[Path], time_limit: float, out: Path) -> None:
+    commit = _commit()
     done = set()
     if out.exists():
-        done = {json.loads(line)["instance"] for line in out.read_text().splitlines() if line}
+        done = {row["instance"] for row in map(json.loads, out.read_text().splitlines())
+                if row.get("commit") == commit}
     for path in paths:
         if path.stem in done:
             continue
         scenario = load_scenario(path)
         problem = AllocationProblem.from_scenario(scenario, straight_legs(scenario))
+        load = os.getloadavg()[0]
         cpu, wall = time.process_time(), time.perf_counter()
         result = allocate(problem, "milp-cg", seed=0, time_limit=time_limit)
         routes = result.info.get("route_bound", {})
@@ -44,8 +67,10 @@ def run(paths: list[Path], time_limit: float, out: Path) -> None:
                "lns": result.info.get("lns_utility"), "route_bound": routes.get("bound"),
                "route_converged": routes.get("converged"),
                "milp": result.info.get("milp"), "fixed": result.info.get("fixed"),
+               "restarts": result.info.get("restarts"),
                "cpu": time.process_time() - cpu, "wall": time.perf_counter() - wall,
-               "timings": result.timings}
+               "timings": result.timings, "commit": commit,
+               "load": [load, os.getloadavg()[0]]}
         with out.open("a") as handle:
             handle.write(json.dumps(row) + "\n")
         print(json.dumps({k: row[k] for k in ("instance", "status", "gap", "cpu", "wall")}),
@@ -53,13 +78,12 @@ def run(paths: list[Path], time_limit: float, out: Path) -> None:
 
 
 def table(paths: list[Path]) -> str:
-    rows = [json.loads(line) for path in paths for line in path.read_text().splitlines()
-            if line]
+    rows = _latest(paths)
     by_size: dict[int, list[dict]] = defaultdict(list)
     for row in rows:
         by_size[row["targets"]].append(row)
     lines = ["| size | runs | budget s | proven | gap median | gap max | wall median s | "
-             "CPU median s |", "|---|---|---|---|---|---|---|---|"]
+             "CPU median s | commits |", "|---|---|---|---|---|---|---|---|---|"]
     for m in sorted(by_size):
         group = by_size[m]
         gaps = [r["gap"] for r in group if r["gap"] is not None]
@@ -67,15 +91,15 @@ def table(paths: list[Path]) -> str:
         budgets = sorted({r["time_limit"] for r in group})
         lines.append(
             f"| 6 x {m} | {len(group)} | {'/'.join(f'{b:g}' for b in budgets)} | {proven} | "
-            f"{100 * statistics.median(gaps):.3f}% | {100 * max(gaps):.3f}% | "
+            f"{100 * statistics.median(gaps):.4f}% | {100 * max(gaps):.4f}% | "
             f"{statistics.median(r['wall'] for r in group):.1f} | "
-            f"{statistics.median(r['cpu'] for r in group):.1f} |")
+            f"{statistics.median(r['cpu'] for r in group):.1f} | "
+            f"{', '.join(sorted({r.get('commit', '?') for r in group}))} |")
     return "\n".join(lines)
 
 
 def gaps(paths: list[Path], solvers: list[str], folder: Path) -> str:
-    rows = [json.loads(line) for path in paths for line in path.read_text().splitlines()
-            if line]
+    rows = _latest(paths)
     by_size: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     for row in rows:
         if row["bound"] is None:

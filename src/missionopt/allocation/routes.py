@@ -21,6 +21,7 @@ HiGHS) supplies good multipliers, and the best ``L`` over its iterations is retu
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -47,6 +48,9 @@ from .problem import (
 # rounding step overstates a reward by at most w1 Value_j times it; no wider than the shortest
 # leg (every move then lands on a later grid point) nor than _MAX_STEP seconds.
 REWARD_STEP = 1e-4
+# Column generation starts on a grid this much coarser (4x fewer points at 6 x 30, so 4x
+# cheaper pricing while the multipliers are still far off; its bounds are valid too).
+COARSE_FACTOR = 10
 # Column generation converges on that grid first, then goes on over grids this much finer
 # each time (the rounding, most of what separates the bound from the optimum at 6 x 10-15,
 # shrinks with the step), while the grid holds at most _FINE_CELLS targets x points.
@@ -57,6 +61,10 @@ _MAX_STEP = 1.0
 _MAX_POINTS = 400_000
 # Legs shorter than this (seconds) would need a finer grid than _MAX_POINTS allows.
 _MIN_LEG_TIME = 1e-3
+# milp-cg's lns runs from further seeds: this many without a time limit; none shorter than
+# _MIN_RESTART_TIME seconds (lns would only return the negotiation plan).
+_RESTARTS = 10
+_MIN_RESTART_TIME = 1.0
 
 
 @dataclass
@@ -71,10 +79,10 @@ class RouteBound:
     columns: int = 0
     seconds: float = 0.0
     grid_points: int = 0
-    converged: bool = False
+    converged: bool = False  # on the grid of REWARD_STEP
     history: list[tuple[float, float]] = field(default_factory=list)
-    # The multipliers of ``bound`` (per target) and the relaxation they price.
-    multipliers: np.ndarray | None = field(default=None, repr=False)
+    # The multipliers of ``bound`` and the relaxation they price.
+    multipliers: _Prices | None = field(default=None, repr=False)
     relaxation: _Relaxation | None = field(default=None, repr=False)
     # The restricted master's integer solution as a plan, when asked for and feasible.
     plan: Allocation | None = field(default=None, repr=False)
@@ -89,14 +97,15 @@ class RouteBound:
 
 @numba.njit(cache=True)
 def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndarray,
-           leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, cost: float,
-           beta: float, latest: np.ndarray, allowed: np.ndarray
+           leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, bonus: np.ndarray,
+           cost: float, beta: float, latest: np.ndarray, allowed: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Backward DP for one UAV over the time grid. ``value[k, b]``: the best relaxed value to
     go from target k at time grid[b] (0: stop); ``move[k, b]``: its next target (+ M when
     passed through without credit, -1 to stop); ``value2``/``move2``: the best whose next
     target differs (read when the best would return straight to the predecessor).
-    ``start_value[m]``: the best route value with first target m (-inf if none)."""
+    ``start_value[m]``: the best route value with first target m (-inf if none). A credited
+    visit of m is charged ``lam[m]``; every visit of m earns ``bonus[m]``."""
     m_count, points = legs.shape[0], grid.shape[0]
     value = np.zeros((m_count, points))
     move = np.full((m_count, points), -1, dtype=np.int32)
@@ -125,7 +134,7 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
                 code = m
                 if gain < 0.0:
                     gain, code = 0.0, m + m_count
-                total = gain - cost * a + after
+                total = gain + bonus[m] - cost * a + after
                 if total > b1:
                     b2, m2 = b1, m1
                     b1, m1 = total, code
@@ -133,7 +142,7 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
                     b2, m2 = total, code
             value[k, b], move[k, b], value2[k, b], move2[k, b] = b1, m1, b2, m2
     start_value = np.full(m_count, -np.inf)
-    index, gain = _first_visits(grid, first, reward, lam, cost, beta, latest, allowed)
+    index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed)
     for m in range(m_count):
         if index[m] >= 0:
             start_value[m] = gain[m] + value[m, index[m]]
@@ -142,8 +151,8 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
 
 @numba.njit(cache=True)
 def _first_visits(grid: np.ndarray, first: np.ndarray, reward: np.ndarray, lam: np.ndarray,
-                  cost: float, beta: float, latest: np.ndarray, allowed: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  bonus: np.ndarray, cost: float, beta: float, latest: np.ndarray,
+                  allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per first target m straight from the start: the grid point its arrival rounds down to
     (-1 if m cannot be first) and the visit's value (credited or passed, cost charged)."""
     m_count, points = first.shape[0], grid.shape[0]
@@ -157,21 +166,21 @@ def _first_visits(grid: np.ndarray, first: np.ndarray, reward: np.ndarray, lam: 
         while grid[p] > a:
             p -= 1
         index[m] = p
-        gain[m] = max(reward[m] * math.exp(-beta * a) - lam[m], 0.0) - cost * a
+        gain[m] = max(reward[m] * math.exp(-beta * a) - lam[m], 0.0) + bonus[m] - cost * a
     return index, gain
 
 
 @numba.njit(cache=True)
 def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndarray,
-             leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, cost: float,
-             beta: float, latest: np.ndarray, allowed: np.ndarray, value: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
+             leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, bonus: np.ndarray,
+             cost: float, beta: float, latest: np.ndarray, allowed: np.ndarray,
+             value: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For one UAV, the best relaxed route value (multipliers charged) among routes that visit
     target k (``visit[k]``) or fly k -> m (``arc[k, m]``); -inf where none. A forward DP of
     prefixes (revisits allowed: only ever larger) joined to the backward ``value``."""
     m_count, points = legs.shape[0], grid.shape[0]
     prefix = np.full((m_count, points), -np.inf)
-    index, gain = _first_visits(grid, first, reward, lam, cost, beta, latest, allowed)
+    index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed)
     for m in range(m_count):
         if index[m] >= 0:
             prefix[m, index[m]] = max(prefix[m, index[m]], gain[m])
@@ -193,7 +202,8 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
                 while p + 1 < points and grid[p + 1] <= a:
                     p += 1
                 pointer[k, m] = p
-                step = max(reward[m] * decay[b] * leg_decay[k, m] - lam[m], 0.0) - cost * a
+                step = (max(reward[m] * decay[b] * leg_decay[k, m] - lam[m], 0.0) + bonus[m]
+                        - cost * a)
                 if here + step > prefix[m, p]:
                     prefix[m, p] = here + step
                 if here + step + value[m, p] > arc[k, m]:
@@ -204,6 +214,27 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
             if prefix[k, b] > -np.inf and prefix[k, b] + value[k, b] > visit[k]:
                 visit[k] = prefix[k, b] + value[k, b]
     return visit, arc
+
+
+class _Prices:
+    """Multipliers of the relaxation: ``lam`` on "j credited once", ``nu[j, k]`` >= 0 on "j's
+    members supply its requirement of type k", ``rho[i, k]`` >= 0 on "i supplies at most what
+    it carries". Pricing charges a credited visit of j ``lam_j + sum_k nu_jk Req_jk``
+    (``charge``); every visit of j by i earns ``sum_k max(0, nu_jk - rho_ik) min(Req_jk,
+    R_ik)`` (the best supply there, which no plan's member exceeds); L adds
+    ``sum_j lam_j + sum_ik rho_ik R_ik`` (``constant``). nu = rho = 0 is the relaxation
+    without resources."""
+
+    def __init__(self, problem: AllocationProblem, lam: np.ndarray, nu: np.ndarray,
+                 rho: np.ndarray) -> None:
+        self.lam, self.nu, self.rho = lam, nu, rho
+        req = problem.requirement.astype(float)
+        self.charge = lam + (nu * req).sum(axis=1)
+        self._supply = np.minimum(req[None, :, :], problem.resources[:, None, :].astype(float))
+        self.constant = float(lam.sum() + (rho * problem.resources).sum())
+
+    def bonus(self, i: int) -> np.ndarray:
+        return (np.maximum(self.nu - self.rho[i][None, :], 0.0) * self._supply[i]).sum(axis=1)
 
 
 class _Relaxation:
@@ -258,25 +289,28 @@ class _Relaxation:
                 return np.zeros(1)
         return np.array(points)
 
-    def price(self, i: int, lam: np.ndarray) -> tuple[Any, ...]:
+    def price(self, i: int, prices: _Prices) -> tuple[Any, ...]:
         p, grid = self.problem, self.grid
         return _price(grid, np.exp(-p.beta * grid), self.start[i], self.legs[i],
-                      np.exp(-p.beta * self.legs[i]), self.reward, lam, float(self.cost[i]),
-                      float(p.beta), self.latest[i], self.cand[i])
+                      np.exp(-p.beta * self.legs[i]), self.reward, prices.charge,
+                      prices.bonus(i), float(self.cost[i]), float(p.beta), self.latest[i],
+                      self.cand[i])
 
-    def through(self, i: int, lam: np.ndarray, value: np.ndarray
+    def through(self, i: int, prices: _Prices, value: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
         p, grid = self.problem, self.grid
         return _through(grid, np.exp(-p.beta * grid), self.start[i], self.legs[i],
-                        np.exp(-p.beta * self.legs[i]), self.reward, lam, float(self.cost[i]),
-                        float(p.beta), self.latest[i], self.cand[i], value)
+                        np.exp(-p.beta * self.legs[i]), self.reward, prices.charge,
+                        prices.bonus(i), float(self.cost[i]), float(p.beta), self.latest[i],
+                        self.cand[i], value)
 
-    def route(self, i: int, first: int, lam: np.ndarray, priced: tuple[Any, ...]
+    def route(self, i: int, first: int, prices: _Prices, priced: tuple[Any, ...]
               ) -> tuple[list[tuple[int, bool]], float]:
         """The route with this first target along the DP's moves: (target, credited) visits
         and its value before multipliers (:func:`_route_value`)."""
         _, move, _, move2, _ = priced
         p, grid, m_count = self.problem, self.grid, self.problem.n_targets
+        lam = prices.charge
         a = float(self.start[i, first])
         visits = [(first, self.reward[first] * math.exp(-p.beta * a) >= lam[first])]
         k, prev = first, -1
@@ -298,112 +332,119 @@ class _Relaxation:
 def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                 plans: list[Allocation] | tuple[Allocation, ...] = (),
                 columns_per_uav: int = 4, smoothing: float = 0.7,
-                tolerance: float = 1e-7, plan_time: float = 0.0) -> RouteBound:
+                tolerance: float = 1e-7, plan_time: float = 0.0,
+                resources: bool = True, converge_time: float | None = None) -> RouteBound:
     """The best Lagrangian bound of the route relaxation (module docstring) within
-    ``time_limit`` seconds; ``plans`` (feasible plans, e.g. a heuristic's) seed the master
-    with their routes. The bound is valid whenever it is returned, converged or not.
+    ``time_limit`` seconds, or until it converges on the grid of :data:`REWARD_STEP` when
+    that takes longer but at most ``converge_time`` seconds; ``plans`` (feasible plans, e.g. a
+    heuristic's) seed the master with their routes. The bound is valid whenever it is
+    returned, converged or not.
 
     Multipliers are smoothed (Wentges): routes are priced at ``smoothing`` times the best
     multipliers so far plus the rest times the master's duals; when that finds no route worth
     adding for the master, the master's own duals are priced, and no route there means the
-    master LP is optimal (its value is then the bound, up to the grid's rounding). Converged on
-    the grid of :data:`REWARD_STEP`, it goes on over grids :data:`FINE_FACTOR` times finer each
+    master LP is optimal (its value is then the bound, up to the grid's rounding). It starts on
+    a grid :data:`COARSE_FACTOR` times coarser; converged on the grid of :data:`REWARD_STEP`,
+    it goes on over grids :data:`FINE_FACTOR` times finer each
     (two more at most, while small enough: the master's routes re-valued on each) while time
     remains; ``relaxation`` is the grid of the best bound. With ``plan_time`` > 0
     the master is then solved in integers over the routes found (at most that many seconds)
-    and, when its routes make a feasible plan, ``plan`` and ``plan_value`` (J) hold it."""
+    and, when its routes make a feasible plan, ``plan`` and ``plan_value`` (J) hold it.
+    ``resources``: also relax each target's coverage and each UAV's load by multipliers
+    (:class:`_Prices`), which the capacity-bound instances at 25-30 targets need."""
     started = time.perf_counter()
     deadline = math.inf if time_limit is None else started + max(0.0, time_limit)
+    converging = deadline if converge_time is None else max(
+        deadline, started + max(0.0, converge_time))
     if problem.n_uavs == 0 or problem.n_targets == 0:
         return RouteBound(None, "no UAVs or no targets")
-    relax = _Relaxation(problem)
-    if relax.reason:
-        return RouteBound(None, relax.reason, seconds=time.perf_counter() - started)
+    base = _Relaxation(problem)
+    if base.reason:
+        return RouteBound(None, base.reason, seconds=time.perf_counter() - started)
+    relax = _Relaxation(problem, REWARD_STEP * COARSE_FACTOR)
     p = problem
     n, m_count = p.n_uavs, p.n_targets
     targets = [j for j in range(m_count) if relax.servable[j]]
-    row_of = {j: r for r, j in enumerate(targets)}
-    master = _Master(len(targets), n, p.serve_all,
-                     big=10.0 * (float(relax.reward.sum()) + 1.0))
+    master = _Master(p, targets, 10.0 * (float(relax.reward.sum()) + 1.0), resources)
     for i, j in zip(*np.nonzero(relax.cand), strict=True):
-        master.add(int(i), [row_of[int(j)]], _route_value(relax, int(i), [(int(j), True)]),
-                   [(int(j), True)])
+        master.add(int(i), _route_value(relax, int(i), [(int(j), True)]), [(int(j), True)])
     for plan in plans:
         for i, visits in _plan_routes(p, plan):
-            master.add(i, [row_of[j] for j, credited in visits if credited],
-                       _route_value(relax, i, visits), visits)
+            master.add(i, _route_value(relax, i, visits), visits)
     result = RouteBound(None, grid_points=len(relax.grid), relaxation=relax)
     best, center, scale = math.inf, None, tolerance
     cut_short = False  # the deadline passed while pricing: that round bounds nothing
-    for phase in range(1 + _FINE_PHASES):
+    # Phase 0 on the coarse grid, 1 on REWARD_STEP's (both may run until ``converging``),
+    # then the finer ones while time remains.
+    for phase in range(2 + _FINE_PHASES):
         if cut_short:
             break
+        stop = converging if phase <= 1 else deadline
         if phase:
-            if time.perf_counter() >= deadline:
+            if time.perf_counter() >= stop:
                 break
-            step = REWARD_STEP / FINE_FACTOR ** phase
-            if m_count * len(relax.grid) * FINE_FACTOR > _FINE_CELLS:
+            step = REWARD_STEP / FINE_FACTOR ** (phase - 1)
+            if phase > 1 and m_count * len(relax.grid) * FINE_FACTOR > _FINE_CELLS:
                 break
-            relax = _Relaxation(problem, step)
+            relax = base if phase == 1 else _Relaxation(problem, step)
             if relax.reason:
                 break
             result.grid_points = len(relax.grid)
-            coarse, master = master, _Master(len(targets), n, p.serve_all, big=master.big)
+            coarse, master = master, _Master(p, targets, master.big, resources)
             for i, visits in coarse.routes:
-                master.add(i, [row_of[j] for j, credited in visits if credited],
-                           _route_value(relax, i, visits), visits)
-        result.converged = False
+                master.add(i, _route_value(relax, i, visits), visits)
+        converged = False
         while True:
-            objective, lam_rows, mu = master.solve()
-            if not p.serve_all:
-                lam_rows = np.maximum(lam_rows, 0.0)  # "at most once" rows: L needs lambda >= 0
+            objective, duals, mu = master.solve()
+            # L needs nu, rho >= 0, and lambda >= 0 on "at most once" rows.
+            low = 0 if not p.serve_all else len(targets)
+            duals[low:] = np.maximum(duals[low:], 0.0)
+            own = master.prices(duals)
             result.master = objective
             scale = tolerance * max(1.0, abs(objective))
             alpha = smoothing if center is not None else 0.0
             while True:
-                point = lam_rows if center is None else alpha * center + (1 - alpha) * lam_rows
-                lam = np.zeros(m_count)
-                lam[targets] = point
-                total, found = float(point.sum()), []
+                point = duals if center is None else alpha * center + (1 - alpha) * duals
+                prices = master.prices(point)
+                total, found = prices.constant, []
                 for i in range(n):
                     # One UAV's pricing takes 0.2 s at 6 x 30 targets: check between them.
-                    if time.perf_counter() >= deadline:
+                    if time.perf_counter() >= stop:
                         cut_short = True
                         break
-                    priced = relax.price(i, lam)
+                    priced = relax.price(i, prices)
                     start_value = priced[4]
                     total += max(0.0, float(np.max(start_value, initial=-np.inf)))
                     for first in np.argsort(-start_value)[:columns_per_uav]:
                         if not math.isfinite(start_value[first]) or start_value[first] <= 0:
                             break
-                        found.append((i, *relax.route(i, int(first), lam, priced)))
+                        found.append((i, *relax.route(i, int(first), prices, priced)))
                 if cut_short:
                     break
                 if total < best:
                     best, center, result.relaxation = total, point.copy(), relax
+                    result.multipliers = prices
                 result.iterations += 1
                 result.history.append((time.perf_counter() - started, best))
                 added = 0
                 for i, visits, value in found:
-                    rows = [row_of[j] for j, credited in visits if credited]
-                    if value - float(lam_rows[rows].sum()) - mu[i] > scale:
-                        master.add(i, rows, value, visits)
+                    if _reduced(own, i, visits, value) - mu[i] > scale:
+                        master.add(i, value, visits)
                         added += 1
-                if added or alpha == 0.0 or time.perf_counter() >= deadline:
+                if added or alpha == 0.0 or time.perf_counter() >= stop:
                     break
                 alpha = 0.0  # mispricing: price the master's duals themselves
             if cut_short:
                 break
             if added == 0 and alpha == 0.0:
-                result.converged = True
+                converged = True
                 break
-            if best - objective <= scale or time.perf_counter() >= deadline:
-                result.converged = best - objective <= scale
+            if best - objective <= scale or time.perf_counter() >= stop:
+                converged = best - objective <= scale
                 break
+        # Converged on REWARD_STEP's grid; the finer grids only refine that.
+        result.converged = result.converged or (converged and phase >= 1)
     result.bound = best if math.isfinite(best) else None
-    if center is not None:
-        result.multipliers = np.zeros(m_count)
-        result.multipliers[targets] = center
     if plan_time > 0:
         routes = master.integer_routes(p, plan_time)
         if routes is not None:
@@ -441,7 +482,7 @@ def excluded(routes: RouteBound, threshold: float, time_limit: float | None = No
             return visits, arcs, starts
         priced.append(relax.price(i, lam))
     best = [max(0.0, float(np.max(pr[4], initial=-np.inf))) for pr in priced]
-    base = float(lam.sum()) + sum(best)
+    base = lam.constant + sum(best)
     for i, pr in enumerate(priced):
         if late():
             break
@@ -456,6 +497,13 @@ def excluded(routes: RouteBound, threshold: float, time_limit: float | None = No
             if relax.cand[i, a] and relax.cand[i, b] and a != b:
                 arcs.add((i, int(a), int(b)))
     return visits, arcs, starts
+
+
+def _reduced(prices: _Prices, i: int, visits: list[tuple[int, bool]], value: float) -> float:
+    """A route's value under the multipliers (before mu): what pricing maximises."""
+    bonus = prices.bonus(i)
+    return value + sum(float(bonus[j]) - (float(prices.charge[j]) if credited else 0.0)
+                       for j, credited in visits)
 
 
 def _route_value(relax: _Relaxation, i: int, visits: list[tuple[int, bool]]) -> float:
@@ -489,43 +537,93 @@ def _plan_routes(problem: AllocationProblem, plan: Allocation
 
 class _Master:
     """The restricted master LP: maximise the routes' values, each target credited once (at
-    most once without serve_all), each UAV at most one route; HiGHS, as a minimisation."""
+    most once without serve_all), each UAV at most one route; with ``resources``, also supply
+    variables ``s[i, j, k]`` (at most min(Req_jk, R_ik) per visit of i to j) covering every
+    credited target's requirement within each UAV's load. HiGHS, as a minimisation. Row
+    order: targets, UAVs, then coverage (target, type), capacity (UAV, type), supply links."""
 
-    def __init__(self, rows: int, uavs: int, serve_all: bool, big: float) -> None:
-        self.big = big
+    def __init__(self, problem: AllocationProblem, targets: list[int], big: float,
+                 resources: bool) -> None:
+        self.problem, self.targets, self.big, self.resources = problem, targets, big, resources
+        self.row_of = {j: r for r, j in enumerate(targets)}
         with capture_output(capture_fd=True):  # HiGHS prints a banner when constructed
             self.highs = highspy.Highs()
         self.highs.setOptionValue("output_flag", False)
         # One thread, as the MILP's HiGHS runs: HiGHS's thread scheduler is process-wide and
         # refuses a later threads=1 once started with more.
         self.highs.setOptionValue("threads", 1)
+        p, rows, uavs, types = problem, len(targets), problem.n_uavs, problem.n_types
         self.rows, self.uavs = rows, uavs
         inf = highspy.kHighsInf
+        none = (0, np.array([], dtype=np.int32), np.array([]))
         for _ in range(rows):
-            self.highs.addRow(1.0 if serve_all else -inf, 1.0, 0, np.array([], dtype=np.int32),
-                              np.array([]))
+            self.highs.addRow(1.0 if p.serve_all else -inf, 1.0, *none)
         for _ in range(uavs):
-            self.highs.addRow(-inf, 1.0, 0, np.array([], dtype=np.int32), np.array([]))
+            self.highs.addRow(-inf, 1.0, *none)
         self.columns = 0
         self.routes: list[tuple[int, list[tuple[int, bool]]]] = []
-        self.slacks = rows if serve_all else 0
-        if serve_all:
+        self.slacks = rows if p.serve_all else 0
+        if p.serve_all:
             # Coverage slacks at a prohibitive price keep the master feasible before routes
             # cover every target (they never enter the bound: L is computed from lambda).
             for r in range(rows):
                 self.highs.addCol(big, 0.0, inf, 1, np.array([r], dtype=np.int32),
                                   np.array([1.0]))
+        self.req = p.requirement[targets].astype(float) if targets else np.zeros((0, types))
+        self.link: dict[tuple[int, int], list[tuple[int, float]]] = {}
+        if resources:
+            cover = rows + uavs                  # row of (r, k): cover + r * types + k
+            capacity = cover + rows * types      # row of (i, k): capacity + i * types + k
+            for _ in range(rows * types):
+                self.highs.addRow(-inf, 0.0, *none)
+            for i in range(uavs):
+                for k in range(types):
+                    self.highs.addRow(-inf, float(p.resources[i, k]), *none)
+            link = capacity + uavs * types
+            for i in range(uavs):
+                for r, j in enumerate(targets):
+                    for k in range(types):
+                        supply = float(min(p.requirement[j, k], p.resources[i, k]))
+                        if supply <= 0:
+                            continue
+                        self.highs.addRow(-inf, 0.0, *none)
+                        self.link.setdefault((i, r), []).append((link, supply))
+                        self.highs.addCol(0.0, 0.0, inf, 3, np.array(
+                            [cover + r * types + k, capacity + i * types + k, link],
+                            dtype=np.int32), np.array([-1.0, 1.0, 1.0]))
+                        link += 1
+            self.cover = cover
+        self.first = self.highs.getNumCol()  # the first route's column
 
-    def add(self, i: int, rows: list[int], value: float,
-            visits: list[tuple[int, bool]]) -> None:
+    def add(self, i: int, value: float, visits: list[tuple[int, bool]]) -> None:
         self.routes.append((i, visits))
-        counts: dict[int, float] = {}
-        for r in rows:
-            counts[r] = counts.get(r, 0.0) + 1.0
-        index = np.array([*counts, self.rows + i], dtype=np.int32)
-        coef = np.array([*counts.values(), 1.0])
-        self.highs.addCol(-value, 0.0, highspy.kHighsInf, len(index), index, coef)
+        coef: dict[int, float] = {self.rows + i: 1.0}
+        types = self.problem.n_types
+        for j, credited in visits:
+            r = self.row_of[j]
+            if credited:
+                coef[r] = coef.get(r, 0.0) + 1.0
+                if self.resources:
+                    for k in range(types):
+                        row = self.cover + r * types + k
+                        coef[row] = coef.get(row, 0.0) + float(self.req[r, k])
+            for row, supply in self.link.get((i, r), ()):
+                coef[row] = coef.get(row, 0.0) - supply
+        self.highs.addCol(-value, 0.0, highspy.kHighsInf, len(coef),
+                          np.array(list(coef), dtype=np.int32), np.array(list(coef.values())))
         self.columns += 1
+
+    def prices(self, point: np.ndarray) -> _Prices:
+        """The multipliers of a point in the master's dual space (``solve``'s order)."""
+        p, rows, types = self.problem, self.rows, self.problem.n_types
+        lam = np.zeros(p.n_targets)
+        nu = np.zeros((p.n_targets, types))
+        rho = np.zeros((p.n_uavs, types))
+        lam[self.targets] = point[:rows]
+        if self.resources:
+            nu[self.targets] = point[rows:rows + rows * types].reshape(rows, types)
+            rho[:] = point[rows + rows * types:].reshape(p.n_uavs, types)
+        return _Prices(p, lam, nu, rho)
 
     def integer_routes(self, problem: AllocationProblem, time_limit: float
                        ) -> list[tuple[int, ...]] | None:
@@ -537,11 +635,11 @@ class _Master:
         if count == 0:
             return None
         started = time.perf_counter()
-        columns = np.arange(self.slacks, self.slacks + count, dtype=np.int32)
+        columns = np.arange(self.first, self.first + count, dtype=np.int32)
         h.changeColsIntegrality(count, columns, np.full(count, highspy.HighsVarType.kInteger))
         for c, (_, visits) in enumerate(self.routes):
             if len({j for j, _ in visits}) != len(visits):  # revisits: no plan's route
-                h.changeColBounds(self.slacks + c, 0.0, 0.0)
+                h.changeColBounds(self.first + c, 0.0, 0.0)
         if self.slacks:
             zeros = np.zeros(self.slacks)
             h.changeColsBounds(self.slacks, np.arange(self.slacks, dtype=np.int32), zeros, zeros)
@@ -551,7 +649,7 @@ class _Master:
                 need = [float(sum(problem.requirement[j, k] for j, credited
                                   in self.routes[c][1] if credited)) for c in mine]
                 h.addRow(-highspy.kHighsInf, float(problem.resources[i, k]), len(mine),
-                         np.array([self.slacks + c for c in mine], dtype=np.int32),
+                         np.array([self.first + c for c in mine], dtype=np.int32),
                          np.array(need))
         for covering in (False, True) if self.slacks else (False,):
             if covering:
@@ -564,7 +662,7 @@ class _Master:
             h.setOptionValue("time_limit", left / (1 if covering or not self.slacks else 2))
             h.run()
             if h.getInfo().primal_solution_status == 2:  # a feasible solution
-                values = np.asarray(h.getSolution().col_value)[self.slacks:]
+                values = np.asarray(h.getSolution().col_value)[self.first:]
                 chosen: list[tuple[int, ...]] = [() for _ in range(problem.n_uavs)]
                 for (i, visits), z in zip(self.routes, values, strict=True):
                     if z > 0.5:
@@ -573,30 +671,39 @@ class _Master:
         return None
 
     def solve(self) -> tuple[float, np.ndarray, np.ndarray]:
-        """The master's value and the multipliers (lambda per target row, mu per UAV)."""
+        """The master's value, its duals as multipliers (lambda per target row, then nu per
+        (target, type) and rho per (UAV, type) with ``resources``) and mu per UAV."""
         self.highs.run()
-        dual = np.asarray(self.highs.getSolution().row_dual)
+        dual = -np.asarray(self.highs.getSolution().row_dual)
         objective = -float(self.highs.getInfo().objective_function_value)
-        return objective, -dual[:self.rows], -dual[self.rows:]
+        rows, uavs = self.rows, self.uavs
+        point = dual[:rows]
+        if self.resources:
+            types = self.problem.n_types
+            point = np.concatenate([point, dual[rows + uavs:rows + uavs + (rows + uavs) * types]])
+        return objective, point, dual[rows:rows + uavs]
 
 
 @register_allocator("milp-cg", exact=True, anytime=True)
 def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             time_limit: float | None = None, feedback: Any = None, lns_share: float = 0.1,
             bound_share: float = 0.35, plan_share: float = 0.1,
-            milp_max_cells: int = 20_000,
+            milp_max_cells: int = 20_000, milp_max_arcs: int = 1000,
             gap_tolerance: float = GAP_TOLERANCE, start: Allocation | None = None
             ) -> AllocatorResult:
     """The exact method at the paper's sizes (``docs/milp.md``): lns's plan as the incumbent
     (its default budget, at most ``lns_share`` of ``time_limit``), the route bound by column
-    generation seeded with it (up to ``bound_share``) and the master solved in integers over
+    generation seeded with it (up to ``bound_share``, or until it converges if that takes
+    longer: all but ``plan_share`` of what is left) and the master solved in integers over
     its routes (up to ``plan_share``, 60 s without a limit: often a better plan than lns's at
-    20 targets and more), then, while the gap is open and the
-    model has at most ``milp_max_cells`` sequencing arcs, the ``milp`` refinement from that
-    plan for the rest. Before the MILP, every membership, arc and first target that the route
-    bound shows cannot beat the incumbent is fixed to 0 (reduced-cost fixing). The bound is
-    the lower of the two certified ones; the plan the best found. ``start``: a further plan to
-    start from. ``feedback`` is accepted for the common signature and unused."""
+    20 targets and more). Then, while the gap is open, every membership, arc and first target
+    that the route bound shows cannot beat the incumbent is fixed to 0 (reduced-cost
+    fixing); when that leaves at most ``milp_max_arcs`` sequencing arcs free (and the model
+    has at most ``milp_max_cells`` UAVs x targets x targets), the ``milp`` refinement from
+    that plan runs for the rest, otherwise lns from further seeds (10 runs without a limit).
+    The bound is the lower of the two certified ones; the plan the best found. ``start``: a
+    further plan to start from. ``feedback`` is accepted for the common signature and
+    unused."""
     del feedback
     for name, share in (("lns_share", lns_share), ("bound_share", bound_share),
                         ("plan_share", plan_share)):
@@ -622,29 +729,64 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
         if verdict is not None and verdict.feasible and verdict.utility is not None and (
                 best is None or verdict.utility > best[0]):
             best = (verdict.utility, plan)
+    info: dict[str, Any] = {"lns_utility": None if best is None else best[0]}
     tick = time.perf_counter()
     plan_time = remaining(plan_share)
+    left = remaining()
+    # Unconverged, the bound is what is missing (6 x 30 under load): it gets the MILP's time.
     routes = route_bound(problem, time_limit=remaining(bound_share),
                          plans=[] if best is None else [best[1]],
-                         plan_time=60.0 if plan_time is None else plan_time)
+                         plan_time=60.0 if plan_time is None else plan_time,
+                         converge_time=None if left is None or plan_time is None
+                         else left - plan_time)
     timings["bound"] = time.perf_counter() - tick
+    info["route_bound"] = routes.info()
     if routes.plan is not None and routes.plan_value is not None and (
             best is None or routes.plan_value > best[0]):
         best = (routes.plan_value, routes.plan)
     upper = math.inf if routes.bound is None else routes.bound
-    info: dict[str, Any] = {"lns_utility": None if best is None else best[0],
-                            "route_bound": routes.info()}
     milp_result = None
     floor = -math.inf
     n_cells = problem.n_uavs * problem.n_targets ** 2
-    if (_open(upper, best, gap_tolerance) and n_cells <= milp_max_cells
+    searched = False
+    gap_open = _open(upper, best, gap_tolerance)
+    fixing, arcs = None, 0
+    if gap_open and best is not None and routes.relaxation is not None:
+        # Reduced-cost fixing: what cannot beat the incumbent is left out, so the MILP's
+        # bound certifies the rest and the incumbent the part left out.
+        fixing = excluded(routes, best[0], remaining())
+        counts = routes.relaxation.cand.sum(axis=1)
+        arcs = int(np.sum(counts * (counts - 1)))
+    free = arcs - (0 if fixing is None else len(fixing[1]))
+    if (fixing is not None and best is not None and free > milp_max_arcs
             and (deadline is None or deadline > time.perf_counter())):
+        # The MILP proves nothing with this many arcs left free (6 x 15 with 934 free in
+        # 170 s, 6 x 20-30: no better bound or plan); lns's local optima differ by seed (by
+        # up to 2% at 6 x 30), so the rest goes to lns from further seeds.
+        info["fixed"] = {"memberships": len(fixing[0]), "arcs": len(fixing[1]),
+                         "starts": len(fixing[2]), "of_arcs": arcs}
+        tick = time.perf_counter()
+        found_by_seed = []
+        for k in range(1, (1 + _RESTARTS) if deadline is None else sys.maxsize):
+            budget = remaining()
+            if budget is not None and budget < _MIN_RESTART_TIME:
+                searched = True
+                break
+            again = lns(problem, seed=None if seed is None else seed + k, time_limit=budget,
+                        default_budget=True)
+            verdict = evaluate(problem, again.allocation)
+            if verdict.feasible and verdict.utility is not None:
+                found_by_seed.append(verdict.utility)
+                if verdict.utility > best[0]:
+                    best = (verdict.utility, again.allocation)
+        timings["restarts"] = time.perf_counter() - tick
+        info["restarts"] = found_by_seed
+    elif gap_open and n_cells <= milp_max_cells and (
+            deadline is None or deadline > time.perf_counter()):
         tick = time.perf_counter()
         exact = AllocationMILP(problem, time_limit=remaining())
-        if best is not None and routes.multipliers is not None and exact.interrupted is None:
-            # Reduced-cost fixing: what cannot beat the incumbent is left out, so the MILP's
-            # bound certifies the rest and the incumbent the part left out.
-            info["fixed"] = _fix(exact, *excluded(routes, best[0], remaining()))
+        if fixing is not None and best is not None and exact.interrupted is None:
+            info["fixed"] = _fix(exact, *fixing)
             floor = best[0]
         # remaining() is measured after the build: what is left is the solve's.
         milp_result = exact.solve(remaining(), seed=seed, gap_tolerance=gap_tolerance,
@@ -674,7 +816,7 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     info["gap"], info["utility"] = gap, best[0]
     if gap is not None and gap <= gap_tolerance:
         status, message = "optimal", ""
-    elif deadline is not None and time.perf_counter() >= deadline - 1e-3:
+    elif deadline is not None and (searched or time.perf_counter() >= deadline - 1e-3):
         status, message = "time_limit", "time limit reached before the gap closed"
     else:
         status, message = "feasible", f"gap {gap:.3g} left" if gap is not None else "no bound"
