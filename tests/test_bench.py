@@ -380,3 +380,11 @@ def test_default_solvers_run_the_exact_method_at_every_paper_mc_size():
     assert len(exact) == 10 and all(s.skip is None for s in exact)
     sweep = plan_runs(discover(BENCHMARKS), BenchOptions(instances=BENCHMARKS))
     assert {s.suite for s in sweep if s.solver == "milp-cg" and s.skip is None} == {"paper-mc"}
+
+
+def test_a_malformed_scheduler_address_names_the_flag() -> None:
+    # distributed's own message ("missing port number in address 'host'") named no flag.
+    from missionopt.bench import runner
+
+    with pytest.raises(ValueError, match=r"^--scheduler host: .*port"):
+        runner.dask_client("host")

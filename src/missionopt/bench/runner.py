@@ -450,6 +450,9 @@ def dask_client(address: str) -> Any:
                          ) from None
     try:
         return Client(address, timeout=30)
+    except ValueError as exc:  # a malformed address: distributed's message names no flag
+        problem = " ".join(str(exc).split())
+        raise ValueError(f"--scheduler {address}: {problem}") from None
     except (OSError, TimeoutError) as exc:
         raise ValueError(f"cannot reach the Dask scheduler at {address}: {_one_line(exc)}"
                          ) from None
