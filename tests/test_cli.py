@@ -369,4 +369,5 @@ def test_allocator_help_names_every_builtin_allocator(command: str) -> None:
     sub = next(a for a in build_parser()._actions if a.dest == "command").choices[command]
     text = next(a for a in sub._actions if a.dest == "allocator").help
     named = {w.strip(" ,()") for w in text.split()}
-    assert set(REGISTRIES["allocator"].names()) <= named
+    # The built-ins: names() also holds what other tests of the session registered.
+    assert set(REGISTRIES["allocator"].builtin) <= named
