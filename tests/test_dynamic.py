@@ -247,3 +247,17 @@ def test_bench_simulates_scenarios_with_events(tmp_path: Path) -> None:
     assert "dynamic missions:" in text and "negotiation" in text.split("dynamic missions:")[1]
     header = (tmp_path / "out" / "results.csv").read_text().splitlines()[0]
     assert "achieved_utility" in header and "regret" in header
+
+
+def test_cli_simulate_takes_solver_options(tmp_path: Path) -> None:
+    # --option reaches the allocator; the MILP's hindsight plan runs on its own defaults
+    # (the negotiation's option would be unknown to it).
+    path, out = tmp_path / "m.toml", tmp_path / "r.json"
+    save_scenario(_scenario([LOST]), path)
+    code = main(["simulate", str(path), "--estimator", "straight", "--seed", "3",
+                 "--option", "max_coalition_size=4", "--option", "cpso.iterations=60",
+                 "--json", str(out)])
+    assert code == 0
+    notes = json.loads(out.read_text())["achieved"]["clairvoyant_notes"]
+    milp = next(n for n in notes if n.startswith("milp: "))
+    float(milp.removeprefix("milp: "))

@@ -209,9 +209,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     _distinct_files({"scenario": args.scenario}, {"--json": args.json, "--plot": args.plot,
                                                   "--animate": args.animate})
     scenario = load_scenario(args.scenario)
+    _load_plugins(args.plugin)
+    given = _solve_option_values(args.option, {"allocator": args.allocator,
+                                               "estimator": args.estimator,
+                                               "planner": args.planner})
     options = SolveOptions(estimator=args.estimator, allocator=args.allocator,
                            planner=args.planner, seed=args.seed, time_limit=args.time_limit,
-                           jobs=args.jobs)
+                           jobs=args.jobs, allocator_options=given["allocator"],
+                           estimator_options=given["estimator"],
+                           planner_options=given["planner"])
     with _solve_errors(args.scenario):
         result = simulate_mission(scenario, options, tracking=args.tracking,
                                   clairvoyant=not args.no_clairvoyant)
@@ -569,6 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frames of the animation (default 60)")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes for the leg tables")
+    _plugin_flags(p, "as for solve: --option key=value an allocator option, --option "
+                     "NAME.key=value one of the estimator or planner named NAME")
 
     p = command("plot", _cmd_plot, "redraw a saved result")
     p.add_argument("result")

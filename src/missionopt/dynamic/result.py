@@ -235,7 +235,10 @@ def _clairvoyant(scenario: Scenario, options: SolveOptions) -> tuple[float | Non
         world, left_out = hindsight, []
         while True:
             try:
-                mission = plan(world, replace(options, allocator=name, follow=False))
+                # The user's allocator options are its own; the MILP takes its defaults.
+                own = options.allocator_options if name == options.allocator else {}
+                mission = plan(world, replace(options, allocator=name, follow=False,
+                                              allocator_options=own))
             except SolveInputError as exc:
                 notes.append(f"{name}: {exc}")
                 break
