@@ -371,3 +371,11 @@ def test_allocator_help_names_every_builtin_allocator(command: str) -> None:
     named = {w.strip(" ,()") for w in text.split()}
     # The built-ins: names() also holds what other tests of the session registered.
     assert set(REGISTRIES["allocator"].builtin) <= named
+
+
+def test_follow_without_a_path_planner_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    # There are no paths to fly: --follow was silently ignored and no tracks were written.
+    argv = ["solve", str(MODELS / "paper_5_1.toml"), *FLAGS, "--follow"]
+    assert main(argv) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "--planner" in err and "follow" in err

@@ -28,7 +28,7 @@ from ..allocation import (
 from ..jsonsafe import finite
 from ..legs import LegsOnDemand
 from ..limits import SizeLimitError, check_obstacles, check_size
-from ..registry import ALLOCATORS, ESTIMATORS, Registration, planner_registration
+from ..registry import ALLOCATORS, ESTIMATORS, NO_PLANNER, Registration, planner_registration
 from ..results import Results, SolutionStatus, Termination, confirmed, relative_gap
 from ..scenario import Scenario, check_scenario, scenario_to_dict, write_atomic
 
@@ -119,6 +119,9 @@ def check_option_values(options: SolveOptions) -> None:
                                   f"no limit), got {limit}")
     if not isinstance(options.follow, bool):
         raise TypeError(f"SolveOptions.follow must be a bool, got {type(options.follow).__name__}")
+    if options.follow and options.planner == NO_PLANNER:
+        raise SolveInputError("follow needs planned paths to fly: choose a --planner (cpso, "
+                              "ipopt), not none")
     if not isinstance(options.allocator_options, Mapping):
         raise TypeError("SolveOptions.allocator_options must be a mapping, got "
                         f"{type(options.allocator_options).__name__}")
