@@ -72,6 +72,23 @@ def test_tiny_time_limit_returns_a_feasible_plan() -> None:
     _utility(problem, result)
 
 
+@pytest.mark.parametrize("allocator", ["lns", "milp-cg"])
+def test_a_passed_solve_deadline_leaves_the_repair_model_unbuilt(allocator: str) -> None:
+    # The MILP stops building once the solve's deadline has passed; the repair model used
+    # to be completed on the missing objective (AttributeError, exit 1 from solve).
+    import time
+
+    from missionopt.deadline import deadline_at
+
+    problem = random_problem(902, 8, 8, 3, force_coalitions=True)
+    with deadline_at(time.monotonic() - 1.0):
+        result = allocate(problem, allocator, seed=1, time_limit=5.0)
+    _utility(problem, result)  # milp-cg runs lns first: the same crash
+    if allocator == "lns":
+        assert result.status == "time_limit"
+        assert "deadline passed" in result.info["milp_error"]
+
+
 def test_trajectory_is_non_decreasing_and_ends_at_the_result() -> None:
     problem = random_problem(903, 6, 6, 3, force_coalitions=True)
     result = allocate(problem, "lns", seed=5, iterations=10, time_limit=3)

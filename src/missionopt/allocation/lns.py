@@ -572,6 +572,9 @@ class _MilpRepair:
 
         # Symmetry breaking orders identical UAVs, which a fixed plan need not respect.
         self.milp = AllocationMILP(problem, symmetry_breaking=False)
+        if self.milp.interrupted is not None:  # lns then runs without exact repairs
+            raise ValueError(f"the solve's deadline passed while the repair MILP was built "
+                             f"({self.milp.interrupted} and the rest not built)")
         self.model = self.milp.model
         self.problem, self.seed = problem, seed
         model = self.model
@@ -786,7 +789,7 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
         tick = time.perf_counter()
         try:
             search = _Search(problem, rng, deadline, opts, seed, use_milp)
-        except ValueError as exc:  # the exact model refuses (e.g. negative weights)
+        except ValueError as exc:  # the exact model refuses (negative weights) or ran out of time
             info["milp_error"] = str(exc)
             search = _Search(problem, rng, deadline, opts, seed, False)
         timings["setup"] = time.perf_counter() - tick
