@@ -197,6 +197,30 @@ def test_result_against_another_scenario_is_an_input_error(
         assert len(err.splitlines()) == 1 and "UAVs not in the scenario 'forest-fire'" in err
 
 
+@pytest.mark.parametrize(("old", "new", "field"), [
+    ("position = [0.0, 0.0]", "position = [10.0, 0.0]", "paths.U1.legs[0].segments"),
+    ("position = [1500.0, 1600.0]", "position = [1500.0, 1610.0]", "paths.U2.legs[0].segments"),
+])
+def test_paths_that_do_not_start_or_end_where_the_scenario_says_are_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], old: str, new: str,
+        field: str) -> None:
+    # Same ids, moved UAV or target: follow flew the plan from 10 m off its path (exit 0).
+    result = tmp_path / "r.json"
+    argv = ["solve", str(MODELS / "paper_5_1.toml"), "--estimator", "straight", "--json",
+            str(result)]
+    assert main(argv) == 0
+    text = (MODELS / "paper_5_1.toml").read_text()
+    assert text.count(old) == 1
+    moved = tmp_path / "moved.toml"
+    moved.write_text(text.replace(old, new))
+    capsys.readouterr()
+    for argv in (["plot", str(result), "--scenario", str(moved), "--out",
+                  str(tmp_path / "f.png")], ["follow", str(result), "--scenario", str(moved)]):
+        assert main(argv) == EXIT_INPUT
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and f"{result}: {field}" in err, err
+
+
 def test_internal_error_is_one_line_exit_1(monkeypatch: pytest.MonkeyPatch,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     import missionopt.pipeline

@@ -86,8 +86,9 @@ def _id_lists(value: Any) -> bool:
 
 
 def check_matches(doc: Mapping[str, Any], scenario: Scenario, source: str) -> None:
-    """Raise :class:`ScenarioError` when the result names UAVs or targets ``scenario`` lacks
-    (a result drawn or flown against another mission's scenario)."""
+    """Raise :class:`ScenarioError` when the result names UAVs or targets ``scenario`` lacks,
+    or its paths do not start at the UAVs' positions and end at their targets' (a result drawn
+    or flown against another mission's scenario)."""
     uavs = {u.id for u in scenario.uavs}
     targets = {t.id for t in scenario.targets}
     named_uavs = set(doc["sequences"]) | set(doc.get("paths") or {})
@@ -100,3 +101,24 @@ def check_matches(doc: Mapping[str, Any], scenario: Scenario, source: str) -> No
         if missing:
             raise ScenarioError(source, "scenario", f"{kind} not in the scenario "
                                 f"{scenario.name!r}: {', '.join(missing)}")
+    starts = {u.id: u.position for u in scenario.uavs}
+    places = {t.id: t.position for t in scenario.targets}
+    for uav, entry in sorted((doc.get("paths") or {}).items()):
+        here = ("UAV", uav, starts[uav])
+        for k, leg in enumerate(entry["legs"]):
+            field = f"paths.{uav}.legs[{k}].segments"
+            there = ("target", leg["target"], places[leg["target"]])
+            for end, (kind, name, point) in ((leg["segments"][0][0], here),
+                                             (leg["segments"][-1][-1], there)):
+                if not _same_point(end, point):
+                    verb = "starts" if kind == "UAV" else "ends"
+                    raise ScenarioError(source, field, f"{verb} at {tuple(end)}, but {kind} "
+                                        f"{name} is at {tuple(point)} in the scenario "
+                                        f"{scenario.name!r}")
+            here = there
+
+
+def _same_point(a: Any, b: Any) -> bool:
+    """Equal up to the float noise of a planned path's end points (far below a metre)."""
+    scale = max(1.0, *(abs(float(v)) for v in (*a, *b)))
+    return math.dist(a, b) <= 1e-9 * scale + 1e-6
