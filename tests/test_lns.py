@@ -272,3 +272,14 @@ def test_lns_stopped_by_its_stall_criterion_still_finds_its_improvements(name) -
     result = allocate(problem, "lns", seed=0, **QUICK)
     assert result.info["stopped"] == "stall"
     assert start < optimum - 1.0 and _utility(problem, result) == pytest.approx(optimum)
+
+
+def test_lns_builds_its_repair_model_within_its_own_budget() -> None:
+    """Without a solve deadline, lns's own budget bounds the repair model's build and its
+    hand-over to HiGHS too (1.8 s at 6 x 20: 'solve --allocator lns --time-limit 2' ended
+    at 3.9 s); out of it lns repairs greedily."""
+    problem = random_problem(902, 8, 8, 3, force_coalitions=True)
+    result = allocate(problem, "lns", seed=1, time_limit=1e-4)
+    _utility(problem, result)
+    assert "passed while the repair MILP was" in result.info["milp_error"]
+    assert "milp" not in result.info.get("operators", {})

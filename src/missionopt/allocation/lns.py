@@ -161,7 +161,7 @@ class _Search:
         self.milp: _MilpRepair | None = None
         self.milp_error = ""
         if use_milp:
-            self.milp = _MilpRepair(p, seed)
+            self.milp = _MilpRepair(p, seed, max(0.0, deadline - time.perf_counter()))
 
     # ------------------------------------------------------------ scoring
     def late(self) -> bool:
@@ -564,17 +564,19 @@ class _Search:
 class _MilpRepair:
     """The exact repair: one MILP of the whole problem, parts of it fixed per repair."""
 
-    def __init__(self, problem: AllocationProblem, seed: int | None) -> None:
+    def __init__(self, problem: AllocationProblem, seed: int | None, time_limit: float) -> None:
+        """ValueError when ``time_limit`` (seconds, capped by the solve's deadline) runs out
+        before the model is built and handed to HiGHS (1.8 s at 6 x 20)."""
         import pyomo.environ as pyo
 
         from .milp import AllocationMILP
 
-
+        started = time.perf_counter()
         # Symmetry breaking orders identical UAVs, which a fixed plan need not respect.
-        self.milp = AllocationMILP(problem, symmetry_breaking=False)
+        self.milp = AllocationMILP(problem, symmetry_breaking=False, time_limit=time_limit)
         if self.milp.interrupted is not None:  # lns then runs without exact repairs
-            raise ValueError(f"the solve's deadline passed while the repair MILP was built "
-                             f"({self.milp.interrupted} and the rest not built)")
+            raise ValueError(f"lns's budget or the solve's deadline passed while the repair "
+                             f"MILP was built ({self.milp.interrupted} and the rest not built)")
         self.model = self.milp.model
         self.problem, self.seed = problem, seed
         model = self.model
@@ -588,7 +590,9 @@ class _MilpRepair:
         model.lns_cutoff_value = pyo.Param(mutable=True, initialize=self.floor)
         model.lns_cutoff = pyo.Constraint(expr=model.utility >= model.lns_cutoff_value)
         # Into HiGHS once, here: a repair's own short budget would cut the first load off.
-        self.milp.load()
+        if not self.milp.load(time_limit - (time.perf_counter() - started)):
+            raise ValueError("lns's budget or the solve's deadline passed while the repair "
+                             "MILP was handed to HiGHS")
 
     def covers(self, seqs: Sequences) -> bool:
         """Every membership of the plan is a variable of the model (not pruned away)."""

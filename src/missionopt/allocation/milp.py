@@ -91,10 +91,11 @@ class AllocationMILP:
     (needed only when your constraints involve ``c``; otherwise ``c`` is continuous, which is
     exact by the integrality of flows, and the consumption is recomputed by max flow).
 
-    ``time_limit`` (seconds, and the solve's deadline, :mod:`missionopt.deadline`) bounds the
-    build: it is checked before each block, and once it has passed the rest is left out,
-    ``interrupted`` names the stage cut short, and :meth:`solve` returns at once with status
-    ``time_limit`` (its ``start`` plan as the incumbent when feasible).
+    ``time_limit`` (seconds, capped by the solve's deadline, :mod:`missionopt.deadline`)
+    bounds the build: it is checked before each block, and once it has passed the rest is left
+    out, ``interrupted`` names the stage cut short, and :meth:`solve` returns at once with
+    status ``time_limit`` (its ``start`` plan as the incumbent when feasible). Without it the
+    model is always built whole.
     """
 
     def __init__(self, problem: AllocationProblem, *, initial_segments: int = 2,
@@ -438,8 +439,9 @@ class AllocationMILP:
     # ------------------------------------------------------------------ solve
     def load(self, time_limit: float | None = None) -> bool:
         """Hand the model to HiGHS now (otherwise the first :meth:`solve` does), block by
-        block in chunks of rows, checking ``time_limit`` (seconds) and the solve's deadline
-        between chunks; False, with nothing kept, when they pass first. The order of rows and
+        block in chunks of rows, checking ``time_limit`` (seconds, capped by the solve's
+        deadline; None: no limit) between chunks; False, with nothing kept, when it passes
+        first. The order of rows and
         columns is the one Pyomo's own ``set_instance`` gives."""
         if self._solver is not None:
             return True
@@ -1022,12 +1024,12 @@ def _dedupe(points: list[float], hi: float) -> list[float]:
 
 def _stop_at(now: float, time_limit: float | None) -> float | None:
     """The ``time.perf_counter`` instant a budget of ``time_limit`` seconds from ``now`` ends,
-    no later than the solve's deadline (None: neither is set)."""
-    ends = [] if time_limit is None else [now + max(0.0, time_limit)]
+    no later than the solve's deadline; None (no limit) without a budget, so that a model
+    built without one (lns's repair model) is always whole."""
+    if time_limit is None:
+        return None
     left = deadline_left()
-    if left is not None:
-        ends.append(now + left)
-    return min(ends) if ends else None
+    return now + max(0.0, time_limit if left is None else min(time_limit, left))
 
 
 def _late(stop_at: float | None) -> bool:
