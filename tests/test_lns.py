@@ -85,7 +85,10 @@ def test_a_passed_solve_deadline_leaves_the_repair_model_unbuilt(allocator: str)
         result = allocate(problem, allocator, seed=1, time_limit=5.0)
     _utility(problem, result)  # milp-cg runs lns first: the same crash
     if allocator == "lns":
+        # The solve's deadline caps lns's own budget: no search iteration after it (lns used
+        # to search on for its whole 5 s, or until it stalled, and then say "feasible").
         assert result.status == "time_limit"
+        assert result.info["iterations"] == 0
         assert "deadline passed" in result.info["milp_error"]
 
 

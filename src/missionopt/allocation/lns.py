@@ -77,6 +77,7 @@ from typing import Any
 
 import numpy as np
 
+from ..deadline import left as solve_deadline_left
 from ..registry import Option, options_from
 from ..results import SolutionStatus, Termination
 from ._anneal import ResourceCheck, anneal, exchange_targets, small_enough, trade_members
@@ -769,6 +770,9 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     start, negotiation_time, planning_time = _negotiation_start(problem, feedback)
     budget = _budget(opts, time_limit, negotiation_time, planning_time)
     deadline = started + budget
+    remaining = solve_deadline_left()
+    if remaining is not None:  # the solve's deadline caps lns's own budget
+        deadline = min(deadline, time.perf_counter() + remaining)
     rng = np.random.default_rng(seed)
     arcs = sum(int(c) * (int(c) - 1) for c in candidate_members(problem).sum(axis=1))
     use_milp = arcs <= MAX_MILP_ARCS if opts.milp_repair is None else opts.milp_repair
