@@ -482,7 +482,8 @@ class AllocationMILP:
               gap_tolerance: float = GAP_TOLERANCE, max_iterations: int = 30,
               tee: bool = False, start: Allocation | None = None) -> AllocatorResult:
         """Solve, refining the chords at each plan's arrival times until the certified
-        relative gap (UB - LB) / max(1, |LB|) is at most ``gap_tolerance``.
+        relative gap (UB - LB) / |UB| (:func:`~missionopt.results.relative_gap`, as milp-cg) is
+        at most ``gap_tolerance``.
 
         ``time_limit`` (seconds) is a wall budget for the whole loop; when it runs out the best
         plan so far and the best bound are returned with status ``time_limit``. ``start``: a
