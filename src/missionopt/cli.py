@@ -486,6 +486,12 @@ _positive_int = _bounded(int, 1, strict=False)
 _nonnegative_int = _bounded(int, 0, strict=False)
 
 
+# The built-in allocators, for solve's and simulate's --help (not read off the registry: the
+# parser is built before any solver module is imported).
+_ALLOCATOR_NAMES = ("negotiation, negotiation-dist, cbba, milp, milp-cg, brute, pso, welfare, "
+                    "lns (or a registered one)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="missionopt",
@@ -514,8 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", default="ph-pso",
                    help="leg-length estimator: straight, visgraph, ph-pso, ph-ipopt")
     p.add_argument("--allocator", default="negotiation",
-                   help="negotiation, negotiation-dist, cbba, milp, milp-cg, brute, pso, "
-                        "welfare, lns (or a registered one); lns searches for --time-limit, "
+                   help=f"{_ALLOCATOR_NAMES}; lns searches for --time-limit, "
                         "or without it 10 s + 10x the negotiation's runtime, and stops earlier "
                         "once it stalls (20 iterations and half its time without a better "
                         "plan)")
@@ -556,8 +561,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", default="ph-pso",
                    help="leg-length estimator: straight, visgraph, ph-pso, ph-ipopt")
     p.add_argument("--allocator", default="negotiation",
-                   help="negotiation, negotiation-dist, cbba, milp, milp-cg, brute, pso, "
-                        "welfare, lns (or a registered one)")
+                   help=_ALLOCATOR_NAMES)
     p.add_argument("--planner", default="cpso", help="coalition path planner: cpso, ipopt")
     p.add_argument("--seed", type=_nonnegative_int, default=0)
     p.add_argument("--tracking", default="replay", choices=["replay", "nmpc"],
