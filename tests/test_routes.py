@@ -3,9 +3,11 @@ the brute-force optimum on tiny instances, the MILP's optimum on benchmarks/smal
 
 from __future__ import annotations
 
+import math
 from itertools import pairwise
 from pathlib import Path
 
+import numpy as np
 import pytest
 from instances import random_problem
 
@@ -58,6 +60,71 @@ def test_route_bound_is_above_the_optimum_and_keeps_its_elements(kind: str) -> N
         assert not visits & used_visits, problem.name
         assert not arcs & used_arcs, problem.name
         assert not starts & used_starts, problem.name
+
+
+def _relaxed_routes(relax, i: int, prices, cap: int = 200_000) -> list[tuple[float, list[int]]]:
+    """Every route of UAV i in the relaxation (revisits allowed, no immediate returns), valued
+    in the pricing's arithmetic: each arrival rounded down to the grid; None past ``cap``."""
+    grid, p = relax.grid, relax.problem
+    legs, latest, charge, bonus = relax.legs[i], relax.latest[i], prices.charge, prices.bonus(i)
+    allowed = [int(m) for m in np.flatnonzero(relax.cand[i])]
+    found: list[tuple[float, list[int]]] = []
+
+    def extend(path: list[int], b: int, value: float) -> None:
+        found.append((value, path))
+        if len(found) > cap:
+            raise OverflowError
+        k = path[-1]
+        for m in allowed:
+            a = grid[b] + legs[k, m]
+            if m == k or (len(path) > 1 and path[-2] == m) or a > latest[m]:
+                continue
+            step = (max(relax.reward[m] * math.exp(-p.beta * grid[b])
+                        * math.exp(-p.beta * legs[k, m]) - charge[m], 0.0)
+                    + bonus[m] - relax.cost[i] * a)
+            extend([*path, m], int(np.searchsorted(grid, a, side="right")) - 1, value + step)
+
+    for m in allowed:
+        a = relax.start[i, m]
+        if a <= latest[m]:
+            gain = (max(relax.reward[m] * math.exp(-p.beta * a) - charge[m], 0.0) + bonus[m]
+                    - relax.cost[i] * a)
+            extend([m], int(np.searchsorted(grid, a, side="right")) - 1, gain)
+    return found
+
+
+def test_fixing_values_are_the_best_routes_through_each_element() -> None:
+    """What fixing reads (the best relaxed route through a target, through an arc) is exactly
+    the best over every route of the relaxation, enumerated: an overstated value fixes
+    nothing (a join allowing a -> k -> a put every visit of a 6 x 20 instance 1.6 or more
+    above its best route, so not one membership was fixed at a gap of 1.5e-5)."""
+    checked = 0
+    for seed in range(12):
+        problem = random_problem(9100 + seed, *SHAPES[seed % len(SHAPES)])
+        routes = route_bound(problem)
+        relax, prices = routes.relaxation, routes.multipliers
+        if relax is None or prices is None:
+            continue
+        for i in range(problem.n_uavs):
+            priced = relax.price(i, prices)
+            visit, arc = relax.through(i, prices, priced)
+            try:
+                enumerated = _relaxed_routes(relax, i, prices)
+            except OverflowError:
+                continue
+            m_count = problem.n_targets
+            want_visit, want_arc = np.full(m_count, -np.inf), np.full((m_count, m_count), -np.inf)
+            for value, path in enumerated:
+                for k in path:
+                    want_visit[k] = max(want_visit[k], value)
+                for a, b in pairwise(path):
+                    want_arc[a, b] = max(want_arc[a, b], value)
+            np.testing.assert_allclose(visit, want_visit, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(arc, want_arc, rtol=0, atol=1e-9)
+            best = max((value for value, _ in enumerated), default=-np.inf)
+            np.testing.assert_allclose(np.max(priced[4], initial=-np.inf), best, atol=1e-9)
+            checked += 1
+    assert checked >= 20
 
 
 @pytest.mark.parametrize("kind", sorted(KINDS))

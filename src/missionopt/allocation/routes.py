@@ -171,26 +171,46 @@ def _first_visits(grid: np.ndarray, first: np.ndarray, reward: np.ndarray, lam: 
 
 
 @numba.njit(cache=True)
+def _keep_two(best: np.ndarray, pred: np.ndarray, second: np.ndarray, pred2: np.ndarray,
+              m: int, p: int, val: float, k: int) -> None:
+    """Offer prefix value ``val`` arriving at (m, p) from k: the best two of distinct
+    predecessors are kept (so a prefix that must not come from some k still has a value)."""
+    if k == pred[m, p]:
+        if val > best[m, p]:
+            best[m, p] = val
+    elif val > best[m, p]:
+        second[m, p], pred2[m, p] = best[m, p], pred[m, p]
+        best[m, p], pred[m, p] = val, k
+    elif val > second[m, p]:
+        second[m, p], pred2[m, p] = val, k
+
+
+@numba.njit(cache=True)
 def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndarray,
              leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, bonus: np.ndarray,
              cost: float, beta: float, latest: np.ndarray, allowed: np.ndarray,
-             value: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             value: np.ndarray, move: np.ndarray, value2: np.ndarray) -> tuple[np.ndarray,
+                                                                                np.ndarray]:
     """For one UAV, the best relaxed route value (multipliers charged) among routes that visit
     target k (``visit[k]``) or fly k -> m (``arc[k, m]``); -inf where none. A forward DP of
-    prefixes (revisits allowed: only ever larger) joined to the backward ``value``."""
+    prefixes joined to the backward DP (``_price``'s ``value``, ``move``, ``value2``), both
+    without immediate returns, as the pricing's routes: a join that allowed one (a -> k -> a)
+    overstated every visit by a second reward of a, and nothing could be fixed."""
     m_count, points = legs.shape[0], grid.shape[0]
-    prefix = np.full((m_count, points), -np.inf)
+    best = np.full((m_count, points), -np.inf)
+    second = np.full((m_count, points), -np.inf)
+    pred = np.full((m_count, points), -2, dtype=np.int32)  # -1: from the start
+    pred2 = np.full((m_count, points), -2, dtype=np.int32)
     index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed)
     for m in range(m_count):
         if index[m] >= 0:
-            prefix[m, index[m]] = max(prefix[m, index[m]], gain[m])
+            _keep_two(best, pred, second, pred2, m, index[m], gain[m], -1)
     arc = np.full((m_count, m_count), -np.inf)
     pointer = np.zeros((m_count, m_count), dtype=np.int64)
     for b in range(points):
         t = grid[b]
         for k in range(m_count):
-            here = prefix[k, b]
-            if here == -np.inf:
+            if best[k, b] == -np.inf:
                 continue
             for m in range(m_count):
                 if m == k or not allowed[m]:
@@ -202,17 +222,28 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
                 while p + 1 < points and grid[p + 1] <= a:
                     p += 1
                 pointer[k, m] = p
+                here = best[k, b] if pred[k, b] != m else second[k, b]
+                if here == -np.inf:
+                    continue
                 step = (max(reward[m] * decay[b] * leg_decay[k, m] - lam[m], 0.0) + bonus[m]
                         - cost * a)
-                if here + step > prefix[m, p]:
-                    prefix[m, p] = here + step
-                if here + step + value[m, p] > arc[k, m]:
-                    arc[k, m] = here + step + value[m, p]
+                _keep_two(best, pred, second, pred2, m, p, here + step, k)
+                nxt = move[m, p]
+                after = value2[m, p] if nxt >= 0 and nxt % m_count == k else value[m, p]
+                if here + step + after > arc[k, m]:
+                    arc[k, m] = here + step + after
     visit = np.full(m_count, -np.inf)
     for k in range(m_count):
         for b in range(points):
-            if prefix[k, b] > -np.inf and prefix[k, b] + value[k, b] > visit[k]:
-                visit[k] = prefix[k, b] + value[k, b]
+            if best[k, b] == -np.inf:
+                continue
+            nxt = move[k, b]
+            if nxt >= 0 and nxt % m_count == pred[k, b]:
+                total = max(best[k, b] + value2[k, b], second[k, b] + value[k, b])
+            else:
+                total = best[k, b] + value[k, b]
+            if total > visit[k]:
+                visit[k] = total
     return visit, arc
 
 
@@ -296,13 +327,14 @@ class _Relaxation:
                       prices.bonus(i), float(self.cost[i]), float(p.beta), self.latest[i],
                       self.cand[i])
 
-    def through(self, i: int, prices: _Prices, value: np.ndarray
+    def through(self, i: int, prices: _Prices, priced: tuple[Any, ...]
                 ) -> tuple[np.ndarray, np.ndarray]:
         p, grid = self.problem, self.grid
+        value, move, value2 = priced[:3]
         return _through(grid, np.exp(-p.beta * grid), self.start[i], self.legs[i],
                         np.exp(-p.beta * self.legs[i]), self.reward, prices.charge,
                         prices.bonus(i), float(self.cost[i]), float(p.beta), self.latest[i],
-                        self.cand[i], value)
+                        self.cand[i], value, move, value2)
 
     def route(self, i: int, first: int, prices: _Prices, priced: tuple[Any, ...]
               ) -> tuple[list[tuple[int, bool]], float]:
@@ -487,7 +519,7 @@ def excluded(routes: RouteBound, threshold: float, time_limit: float | None = No
         if late():
             break
         others = base - best[i]
-        visit, arc = relax.through(i, lam, pr[0])
+        visit, arc = relax.through(i, lam, pr)
         for j in np.flatnonzero(relax.cand[i]):
             if others + visit[j] <= threshold:
                 visits.add((i, int(j)))
