@@ -6,7 +6,9 @@ refinement, build included) runs within ``--time-limit``; its final model is exp
 SCIP (pyscipopt, defaults, one thread) and by HiGHS alone (one thread, our MIP gap), each
 within the same ``--time-limit``. Reported per instance: status, optimum or bound, whether the
 optima agree (relative 1e-6 when both are proven) and CPU and wall time; the summary gives
-SCIP's time over ours.
+SCIP's time over ours. ``milp-cg`` (the exact method at the paper's sizes: route bound,
+fixing, the MILP on what is left) runs on the same instance within the same limit beside
+them; its optimum is checked against the others' and its time is a ratio against SCIP's.
 
 SCIP solves the *final* chord model, whose breakpoints our refinement found: where the
 refinement needed several rounds that is one single solve of the last round's model, so the
@@ -36,7 +38,7 @@ from typing import Any
 import highspy
 import pyscipopt
 
-from missionopt.allocation import AllocationProblem, straight_legs
+from missionopt.allocation import AllocationProblem, allocate, straight_legs
 from missionopt.allocation.milp import AllocationMILP
 from missionopt.scenario import load_scenario
 
@@ -67,6 +69,12 @@ def ours(problem: AllocationProblem, limit: float, model_file: Path) -> dict[str
     milp.write(model_file, "mps")
     return {"status": result.status, "plan": result.info["utility"], "bound": result.bound,
             "wall": wall, "cpu": cpu, "iterations": result.info["iterations"]}
+
+
+def milp_cg(problem: AllocationProblem, limit: float) -> dict[str, Any]:
+    result, wall, cpu = _timed(lambda: allocate(problem, "milp-cg", seed=0, time_limit=limit))
+    return {"status": result.status, "plan": result.info.get("utility"), "bound": result.bound,
+            "wall": wall, "cpu": cpu}
 
 
 def scip(model_file: Path, limit: float) -> dict[str, Any]:
@@ -121,7 +129,14 @@ def _consistent(a: dict[str, Any], b: dict[str, Any]) -> bool:
     return fits(a["plan"], b["bound"]) and fits(b["plan"], a["bound"])
 
 
-def _cell(run: dict[str, Any]) -> str:
+def _all_consistent(row: dict[str, Any]) -> bool:
+    runs = [row[k] for k in ("milp_cg", "ours", "highs_file", "scip") if row.get(k)]
+    return all(_consistent(a, b) for a in runs for b in runs)
+
+
+def _cell(run: dict[str, Any] | None) -> str:
+    if run is None:
+        return "-"
     if run["status"] == "optimal":
         return f"optimal {run['bound']:.4f}"
     plan = "none" if run["plan"] is None else f"{run['plan']:.4f}"
@@ -130,15 +145,16 @@ def _cell(run: dict[str, Any]) -> str:
 
 def table(rows: list[dict[str, Any]]) -> str:
     """The Markdown table of ``docs/milp.md``: plan / bound where not proven, CPU seconds."""
-    lines = ["| instance | ours (HiGHS + refinement) | CPU s | HiGHS on the file | CPU s "
-             "| SCIP on the file | CPU s | optima agree | consistent |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| instance | milp-cg | CPU s | ours (HiGHS + refinement) | CPU s | HiGHS on the "
+             "file | CPU s | SCIP on the file | CPU s | optima agree | consistent |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        o, h, s = r["ours"], r["highs_file"], r["scip"]
+        o, h, s, cg = r["ours"], r["highs_file"], r["scip"], r.get("milp_cg")
         agree = {True: "yes", False: "NO", None: "-"}[r["scip_agrees"]]
-        lines.append(f"| {r['instance']} | {_cell(o)} | {o['cpu']:.1f} | {_cell(h)} | "
-                     f"{h['cpu']:.1f} | {_cell(s)} | {s['cpu']:.1f} | {agree} | "
-                     f"{'yes' if _consistent(o, s) else 'NO'} |")
+        lines.append(f"| {r['instance']} | {_cell(cg)} | "
+                     f"{'-' if cg is None else format(cg['cpu'], '.1f')} | {_cell(o)} | "
+                     f"{o['cpu']:.1f} | {_cell(h)} | {h['cpu']:.1f} | {_cell(s)} | "
+                     f"{s['cpu']:.1f} | {agree} | {'yes' if _all_consistent(r) else 'NO'} |")
     return "\n".join(lines)
 
 
@@ -159,15 +175,18 @@ def main() -> int:
             scenario = load_scenario(path)
             problem = AllocationProblem.from_scenario(scenario, straight_legs(scenario))
             model_file = Path(folder) / f"{path.stem}.mps"
-            row = {"instance": path.stem, "ours": ours(problem, args.time_limit, model_file)}
+            row = {"instance": path.stem, "milp_cg": milp_cg(problem, args.time_limit),
+                   "ours": ours(problem, args.time_limit, model_file)}
             row["highs_file"] = highs_file(model_file, args.time_limit)
             row["scip"] = scip(model_file, args.time_limit)
             row["scip_agrees"] = _agree(row["ours"], row["scip"])
             row["highs_file_agrees"] = _agree(row["ours"], row["highs_file"])
-            row["consistent"] = _consistent(row["ours"], row["scip"])
+            row["milp_cg_agrees"] = _agree(row["milp_cg"], row["scip"])
+            row["consistent"] = _all_consistent(row)
             rows.append(row)
-            o, s, h = row["ours"], row["scip"], row["highs_file"]
-            print(f"{path.stem:18} ours {o['status']:10} {o['bound']:11.4f} {o['cpu']:7.1f}s"
+            o, s, h, cg = row["ours"], row["scip"], row["highs_file"], row["milp_cg"]
+            print(f"{path.stem:18} milp-cg {cg['status']:10} {cg['bound']:11.4f} "
+                  f"{cg['cpu']:7.1f}s | ours {o['status']:10} {o['bound']:11.4f} {o['cpu']:7.1f}s"
                   f" | highs-file {h['status']:10} {h['cpu']:7.1f}s"
                   f" | scip {s['status']:10} {s['bound']:11.4f} {s['cpu']:7.1f}s"
                   f" | agree {row['scip_agrees']}", flush=True)
@@ -183,7 +202,15 @@ def main() -> int:
         print(f"{len(both)} of {len(rows)} proven by both; optima agree on "
               f"{sum(bool(r['scip_agrees']) for r in both)}; median CPU ratio SCIP / ours "
               f"{ratio:.2f}, SCIP / HiGHS on the same file {engine:.2f}")
-    return 0 if all(r["scip_agrees"] is not False and r["consistent"] for r in rows) else 1
+    for r in rows:
+        cg, s = r.get("milp_cg"), r["scip"]
+        if cg is not None and cg["status"] == "optimal":
+            agree = {True: "optima agree", False: "OPTIMA DIFFER", None: "no proof by SCIP"}
+            print(f"{r['instance']}: milp-cg proven in {cg['cpu']:.1f} s CPU, SCIP {s['status']}"
+                  f" in {s['cpu']:.1f} s ({agree[r['milp_cg_agrees']]}): SCIP / milp-cg "
+                  f"{s['cpu'] / max(cg['cpu'], 1e-3):.1f}")
+    return 0 if all(r["scip_agrees"] is not False and r.get("milp_cg_agrees") is not False
+                    and r["consistent"] for r in rows) else 1
 
 
 if __name__ == "__main__":
