@@ -64,7 +64,8 @@ def test_route_bound_is_above_the_optimum_and_keeps_its_elements(kind: str) -> N
 
 def _relaxed_routes(relax, i: int, prices, cap: int = 200_000) -> list[tuple[float, list[int]]]:
     """Every route of UAV i in the relaxation (revisits allowed, no immediate returns), valued
-    in the pricing's arithmetic: each arrival rounded down to the grid; None past ``cap``."""
+    in the pricing's arithmetic: each arrival rounded down to the grid; OverflowError past
+    ``cap`` routes."""
     grid, p = relax.grid, relax.problem
     legs, latest, charge, bonus = relax.legs[i], relax.latest[i], prices.charge, prices.bonus(i)
     allowed = [int(m) for m in np.flatnonzero(relax.cand[i])]

@@ -27,6 +27,7 @@ the fairer measure on a shared machine.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import sys
@@ -131,7 +132,7 @@ def _consistent(a: dict[str, Any], b: dict[str, Any]) -> bool:
 
 def _all_consistent(row: dict[str, Any]) -> bool:
     runs = [row[k] for k in ("milp_cg", "ours", "highs_file", "scip") if row.get(k)]
-    return all(_consistent(a, b) for a in runs for b in runs)
+    return all(_consistent(a, b) for a, b in itertools.combinations(runs, 2))
 
 
 def _cell(run: dict[str, Any] | None) -> str:

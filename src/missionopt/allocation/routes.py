@@ -171,18 +171,19 @@ def _first_visits(grid: np.ndarray, first: np.ndarray, reward: np.ndarray, lam: 
 
 
 @numba.njit(cache=True)
-def _keep_two(best: np.ndarray, pred: np.ndarray, second: np.ndarray, pred2: np.ndarray,
-              m: int, p: int, val: float, k: int) -> None:
-    """Offer prefix value ``val`` arriving at (m, p) from k: the best two of distinct
-    predecessors are kept (so a prefix that must not come from some k still has a value)."""
+def _keep_two(best: np.ndarray, pred: np.ndarray, second: np.ndarray, m: int, p: int,
+              val: float, k: int) -> None:
+    """Offer prefix value ``val`` arriving at (m, p) from k: the best, its predecessor, and
+    the best from any other predecessor are kept (what a prefix that must not come from
+    ``pred`` is worth; only ``pred`` is ever excluded, so the second's own is not needed)."""
     if k == pred[m, p]:
         if val > best[m, p]:
             best[m, p] = val
     elif val > best[m, p]:
-        second[m, p], pred2[m, p] = best[m, p], pred[m, p]
+        second[m, p] = best[m, p]
         best[m, p], pred[m, p] = val, k
     elif val > second[m, p]:
-        second[m, p], pred2[m, p] = val, k
+        second[m, p] = val
 
 
 @numba.njit(cache=True)
@@ -200,11 +201,10 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
     best = np.full((m_count, points), -np.inf)
     second = np.full((m_count, points), -np.inf)
     pred = np.full((m_count, points), -2, dtype=np.int32)  # -1: from the start
-    pred2 = np.full((m_count, points), -2, dtype=np.int32)
     index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed)
     for m in range(m_count):
         if index[m] >= 0:
-            _keep_two(best, pred, second, pred2, m, index[m], gain[m], -1)
+            _keep_two(best, pred, second, m, index[m], gain[m], -1)
     arc = np.full((m_count, m_count), -np.inf)
     pointer = np.zeros((m_count, m_count), dtype=np.int64)
     for b in range(points):
@@ -227,7 +227,7 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
                     continue
                 step = (max(reward[m] * decay[b] * leg_decay[k, m] - lam[m], 0.0) + bonus[m]
                         - cost * a)
-                _keep_two(best, pred, second, pred2, m, p, here + step, k)
+                _keep_two(best, pred, second, m, p, here + step, k)
                 nxt = move[m, p]
                 after = value2[m, p] if nxt >= 0 and nxt % m_count == k else value[m, p]
                 if here + step + after > arc[k, m]:
