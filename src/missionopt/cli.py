@@ -77,6 +77,7 @@ def _solve_errors(source: str) -> Iterator[None]:
     unknown method, a size limit) is a usage error. A size limit only the allocator can
     count (brute force's joint plans), like an option value the solver refuses, is raised
     mid-solve, and is bad input all the same."""
+    from .allocation import UnsupportedModel
     from .limits import SizeLimitError
     from .pipeline import ScenarioGeometryError, SolveInputError
     from .registry import OptionValueError
@@ -85,7 +86,7 @@ def _solve_errors(source: str) -> Iterator[None]:
         yield
     except ScenarioGeometryError as exc:
         raise ScenarioError(source, exc.field, exc.problem) from None
-    except (SolveInputError, SizeLimitError, OptionValueError) as exc:
+    except (SolveInputError, SizeLimitError, OptionValueError, UnsupportedModel) as exc:
         raise UsageError(str(exc)) from None
 
 
@@ -356,6 +357,38 @@ def _cmd_follow(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_check(args: argparse.Namespace) -> int:
+    from .pipeline.check import PlanError, check_plan
+    from .scenario.io import parse_document, read_input
+
+    _distinct_files({"scenario": args.scenario, "plan": args.plan}, {"--json": args.json})
+    scenario = load_scenario(args.scenario)
+    document = parse_document(read_input(args.plan), args.plan, "json")
+    try:
+        with _solve_errors(args.scenario):
+            verdict = check_plan(scenario, document, args.estimator)
+    except PlanError as exc:
+        raise ScenarioError(args.plan, exc.field, exc.problem) from None
+    ev, problem = verdict.evaluation, verdict.problem
+    print(f"{args.plan}: plan checked against {args.scenario} on {verdict.estimator} legs")
+    print(f"utility (Eq. 6): {'none (infeasible)' if ev.utility is None else f'{ev.utility:.6g}'}"
+          + ("" if ev.objective is None or ev.feasible else f", objective {ev.objective:.6g}"))
+    if ev.mission_time is not None:
+        print(f"mission time: {ev.mission_time:.2f} s")
+    for target, t in ev.arrival_times_by_id(problem).items():
+        print(f"  {target}: arrives at {t:.2f} s")
+    for violation in ev.violations:
+        print(f"violation: {violation}")
+    print("feasible" if ev.feasible else f"infeasible: {len(ev.violations)} violation(s)")
+    if args.json:
+        from .scenario import write_atomic
+
+        with _writing(args.json):
+            write_atomic(args.json, json.dumps(verdict.to_json(), indent=1) + "\n")
+        print(f"wrote {args.json}")
+    return EXIT_OK if ev.feasible else EXIT_INFEASIBLE
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     from .bench import generate_suite
 
@@ -539,6 +572,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="worker processes for the leg table (same result for any number)")
     _plugin_flags(p, "--option key=value sets an allocator option, --option NAME.key=value "
                      "one of the estimator or planner named NAME")
+
+    p = command("check", _cmd_check,
+                "evaluate a plan made elsewhere against a scenario's full model")
+    p.add_argument("scenario")
+    p.add_argument("plan", metavar="PLAN.json",
+                   help="a result JSON, or any JSON with coalitions and sequences "
+                        "(consumption optional)")
+    p.add_argument("--estimator", default=None,
+                   help="leg-length estimator the plan is scored on (default: the result's "
+                        "own estimator, else straight)")
+    p.add_argument("--json", metavar="OUT", type=_output_file,
+                   help="write the verdict as JSON")
 
     p = command("export", _cmd_export,
                 "write the allocation MILP as the exact method solves it (LP or MPS file)")

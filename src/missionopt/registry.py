@@ -35,6 +35,11 @@ _NULL_WORDS = {"none", "null"}
 _TRUE_WORDS, _FALSE_WORDS = {"true", "yes", "on", "1"}, {"false", "no", "off", "0"}
 
 
+# Model features beyond the paper's an allocator may honour (Registration.honours).
+ALL_FEATURES = ("earliest", "latest", "service", "precedence", "forbid", "require",
+                "max_coalition", "max_targets", "custom")
+
+
 class OptionValueError(ValueError):
     """A solver option of the right type with a value the solver refuses (its schema checks
     the type only; the range is the solver's): bad input, like a bad flag value."""
@@ -163,7 +168,11 @@ class Registration:
     sets from a solve's budget). Planners: ``backup`` (the planner tried when this one finds
     no flyable paths). Every kind: ``limits`` (documented size limits, checked before work
     starts) and ``options`` (the schema of its keyword options; None when undeclared, then
-    options are passed through unchecked).
+    options are passed through unchecked). Allocators: ``honours``, the model features
+    beyond the paper's it honours (``earliest``, ``latest``, ``service``, the rule kinds
+    ``precedence``, ``forbid``, ``require``, ``max_coalition``, ``max_targets``, and ``custom``
+    for rules of a user's own class); a model with any other feature is refused before it
+    starts (:data:`ALL_FEATURES` honours all of them).
     """
 
     kind: str
@@ -180,6 +189,14 @@ class Registration:
     table: Callable[..., Any] | None = None
     time_budget: bool = False
     backup: str | None = None
+    honours: frozenset[str] = frozenset()
+
+    def __post_init__(self) -> None:
+        unknown = set(self.honours) - set(ALL_FEATURES)
+        if isinstance(self.honours, str) or unknown:
+            raise ValueError(f"{self.kind} {self.name!r}: honours lists model features "
+                             f"({', '.join(ALL_FEATURES)}), got {self.honours!r}")
+        object.__setattr__(self, "honours", frozenset(self.honours))
 
     def option(self, name: str) -> Option | None:
         return next((o for o in self.options or () if o.name == name), None)

@@ -14,6 +14,17 @@ import numpy as np
 from ..legs import LegsOnDemand
 from ..registry import ALLOCATORS as _REGISTRY
 from ..registry import Registration
+from .constraints import (
+    Constraint,
+    Forbid,
+    MaxCoalition,
+    MaxTargets,
+    PlanView,
+    Precedence,
+    Require,
+    UnsupportedModel,
+    refuse_unhonoured,
+)
 from .evaluate import Evaluation, arrival_times, evaluate
 from .problem import (
     ALLOCATORS,
@@ -66,6 +77,7 @@ def allocate(problem: AllocationProblem, name: str = "negotiation", *, seed: int
                              or seed < 0):
         raise ValueError(f"seed must be an int >= 0 or None, got {seed!r}")
     entry = _REGISTRY.get(name)
+    refuse_unhonoured(problem, name, entry.honours)
     checked = entry.check_options(options)
     if legs is not None:
         if not entry.legs_on_demand:
@@ -81,11 +93,19 @@ __all__ = [
     "AllocationProblem",
     "Allocator",
     "AllocatorResult",
+    "Constraint",
     "Evaluation",
+    "Forbid",
     "LegTable",
+    "MaxCoalition",
+    "MaxTargets",
+    "PlanView",
+    "Precedence",
+    "Require",
     "RoundFeedback",
     "RoundPlan",
     "Scorer",
+    "UnsupportedModel",
     "allocate",
     "allocator_info",
     "allocator_names",

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..limits import SizeLimit, SizeLimitError, targets, uavs
+from ..registry import ALL_FEATURES
 from ._exact import (
     candidate_members,
     check_objective_signs,
@@ -56,7 +57,7 @@ def count_joint_plans(problem: AllocationProblem, prune: bool = True) -> int:
     return math.prod(count_ordered_subsets(int(c)) for c in cand.sum(axis=1))
 
 
-@register_allocator("brute", exact=True, anytime=True, limits=(
+@register_allocator("brute", exact=True, anytime=True, honours=ALL_FEATURES, limits=(
     SizeLimit("UAVs", uavs, 8, "use --allocator milp"),
     SizeLimit("targets", targets, 6, "use --allocator milp")))
 def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,

@@ -14,6 +14,9 @@ import numpy as np
 
 from .problem import RANGE_TOLERANCE, Allocation, AllocationProblem
 from .scoring import term_utility
+from .timing import arrival_times, rule_violations
+
+__all__ = ["Evaluation", "arrival_times", "evaluate"]
 
 
 @dataclass(frozen=True)
@@ -32,33 +35,6 @@ class Evaluation:
 
     def arrival_times_by_id(self, problem: AllocationProblem) -> dict[str, float]:
         return {problem.target_ids[j]: t for j, t in sorted(self.arrival_times.items())}
-
-
-def arrival_times(problem: AllocationProblem, sequences: tuple[tuple[int, ...], ...]
-                  ) -> dict[int, float] | None:
-    """Synchronised arrival times t_j = max over members (t_prev + leg / V_i), or None when
-    the members' sequences wait on each other in a cycle."""
-    predecessors: dict[int, list[tuple[int, int | None]]] = {}
-    successors: dict[int, set[int]] = {}
-    for i, seq in enumerate(sequences):
-        previous: int | None = None
-        for j in seq:
-            predecessors.setdefault(j, []).append((i, previous))
-            if previous is not None:
-                successors.setdefault(previous, set()).add(j)
-            previous = j
-    waiting = {j: len({p for _, p in preds if p is not None}) for j, preds in predecessors.items()}
-    ready = sorted(j for j, n in waiting.items() if n == 0)
-    times: dict[int, float] = {}
-    while ready:
-        j = ready.pop()
-        times[j] = max((0.0 if p is None else times[p]) + problem.travel_time(i, p, j)
-                       for i, p in predecessors[j])
-        for nxt in sorted(successors.get(j, ())):
-            waiting[nxt] -= 1
-            if waiting[nxt] == 0:
-                ready.append(nxt)
-    return times if len(times) == len(predecessors) else None
 
 
 def evaluate(problem: AllocationProblem, allocation: Allocation) -> Evaluation:
@@ -128,14 +104,20 @@ def evaluate(problem: AllocationProblem, allocation: Allocation) -> Evaluation:
     times = arrival_times(problem, sequences)
     flown = np.zeros(n)
     if times is None:
-        violations.append("task sequences wait on each other in a cycle (deadlock)")
+        violations.append("task sequences wait on each other in a cycle (deadlock)"
+                          if not problem.waits else
+                          "task sequences and precedences wait on each other in a cycle "
+                          "(deadlock)")
+        violations.extend(rule_violations(problem, sequences, {}))
         return _infeasible(problem, violations)
     for i, seq in enumerate(sequences):
         if seq:
-            flown[i] = problem.speed[i] * times[seq[-1]]
+            # Fixed-wing members fly on while they serve: the last service counts too.
+            flown[i] = problem.speed[i] * (times[seq[-1]] + problem.service[seq[-1]])
             if flown[i] > problem.max_range[i] * (1 + RANGE_TOLERANCE):
                 violations.append(f"{uid[i]}: flies {flown[i]:.1f} m, range is "
                                   f"{problem.max_range[i]:.1f} m (Eq. 8)")
+    violations.extend(rule_violations(problem, sequences, times))
     terms = {j: term_utility(problem, j, times[j], members_of[j]) for j in sorted(served)}
     objective = float(sum(terms.values()))
     if not math.isfinite(objective):  # only reachable beyond the documented magnitudes

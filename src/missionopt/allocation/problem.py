@@ -6,8 +6,10 @@ ids appear only at the edges (``to_ids``/``from_ids``) where files and users mee
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+import math
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -16,6 +18,7 @@ from ..legs import LegTable, straight_legs
 from ..registry import ALLOCATORS as ALLOCATOR_REGISTRY
 from ..registry import registrar
 from ..results import solution_status_of, termination_of
+from .constraints import Constraint, from_rules
 
 if TYPE_CHECKING:
     from ..scenario import Comms, Scenario
@@ -52,11 +55,23 @@ class AllocationProblem:
     # by decentralised allocators (negotiation-dist, cbba); None: not given.
     uav_positions: np.ndarray | None = None
     comms: Comms | None = None
+    # The model beyond the paper (docs/model.md): per target the time window [earliest,
+    # latest] (s) and the service time (s); None: no window, no service. ``constraints`` are
+    # rule objects (missionopt.allocation.constraints).
+    earliest: np.ndarray | None = None  # (M,)
+    latest: np.ndarray | None = None  # (M,)
+    service: np.ndarray | None = None  # (M,)
+    constraints: tuple[Constraint, ...] = ()
 
     def __post_init__(self) -> None:
         n, m = len(self.uav_ids), len(self.target_ids)
+        for name, fill in (("earliest", 0.0), ("latest", math.inf), ("service", 0.0)):
+            given = getattr(self, name)
+            array = np.full(m, fill) if given is None else np.asarray(given, dtype=float)
+            object.__setattr__(self, name, array)
         shapes = {"resources": (n, None), "requirement": (m, None), "value": (m,),
-                  "speed": (n,), "max_range": (n,), "start_leg": (n, m), "leg": (n, m, m)}
+                  "speed": (n,), "max_range": (n,), "start_leg": (n, m), "leg": (n, m, m),
+                  "earliest": (m,), "latest": (m,), "service": (m,)}
         for name, shape in shapes.items():
             actual = getattr(self, name).shape
             if len(actual) != len(shape) or any(s is not None and s != a
@@ -64,6 +79,44 @@ class AllocationProblem:
                 raise ValueError(f"AllocationProblem.{name} has shape {actual}, expected {shape}")
         if self.resources.shape[1] != self.requirement.shape[1]:
             raise ValueError("resources and requirement list different numbers of types")
+        if (np.isnan(self.earliest).any() or np.isnan(self.latest).any()
+                or (self.earliest < 0).any() or (self.earliest > self.latest).any()
+                or not np.isfinite(self.service).all() or (self.service < 0).any()):
+            raise ValueError("AllocationProblem: time windows need 0 <= earliest <= latest and "
+                             "service times finite and >= 0")
+        object.__setattr__(self, "constraints", tuple(self.constraints))
+        for rule in self.constraints:
+            if not isinstance(rule, Constraint):
+                raise TypeError(f"AllocationProblem.constraints holds a "
+                                f"{type(rule).__name__}, not a Constraint")
+            rule.check_indices(self)
+
+    @cached_property
+    def waits(self) -> tuple[tuple[int, int, float], ...]:
+        """Every rule's timing edges (before, after, gap): t_after >= t_before + gap."""
+        return tuple(w for rule in self.constraints for w in rule.waits(self))
+
+    @cached_property
+    def timed(self) -> bool:
+        """Arrival times depend on more than the legs: windows' earliest, services, waits."""
+        return bool((self.earliest > 0).any() or (self.service > 0).any() or self.waits)
+
+    @cached_property
+    def plain(self) -> bool:
+        """The paper's model: no windows, no services, no rules."""
+        return not (self.timed or (self.latest < math.inf).any() or self.constraints)
+
+    def allows_member(self, i: int, j: int) -> bool:
+        """No rule forbids UAV i at target j."""
+        return all(rule.allows_member(self, i, j) for rule in self.constraints)
+
+    def allows_coalition(self, j: int, members: Collection[int]) -> bool:
+        """No rule refuses ``members`` as (part of) target j's coalition."""
+        return all(rule.allows_coalition(self, j, members) for rule in self.constraints)
+
+    def allows_sequence(self, i: int, seq: Sequence[int]) -> bool:
+        """No rule refuses ``seq`` as (the start of) UAV i's task sequence."""
+        return all(rule.allows_sequence(self, i, seq) for rule in self.constraints)
 
     @property
     def n_uavs(self) -> int:
@@ -101,6 +154,11 @@ class AllocationProblem:
             name=scenario.name, estimator=legs.estimator,
             uav_positions=np.array([u.position for u in scenario.uavs], dtype=float),
             comms=scenario.comms,
+            earliest=np.array([t.earliest for t in scenario.targets], dtype=float),
+            latest=np.array([t.latest for t in scenario.targets], dtype=float),
+            service=np.array([t.service for t in scenario.targets], dtype=float),
+            constraints=from_rules(scenario.constraints, [u.id for u in scenario.uavs],
+                                   [t.id for t in scenario.targets]),
         )
 
     def with_legs(self, start_leg: np.ndarray, leg: np.ndarray,
@@ -112,6 +170,13 @@ class AllocationProblem:
         """Flight time of UAV i from its start (``previous=None``) or from target ``previous``."""
         length = self.start_leg[i, j] if previous is None else self.leg[i, previous, j]
         return float(length / self.speed[i])
+
+    def ready_time(self, i: int, previous: int | None, arrived: float, j: int) -> float:
+        """When UAV i can reach j at the earliest, leaving ``previous`` (arrived at
+        ``arrived``) once its service there is done; ``previous=None``: from its start."""
+        if previous is None:
+            return self.travel_time(i, None, j)
+        return arrived + float(self.service[previous]) + self.travel_time(i, previous, j)
 
     def shortfall(self) -> dict[str, Any]:
         """Why the mission cannot serve every target, if it cannot: per resource type the total

@@ -22,6 +22,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 
 from .problem import RANGE_TOLERANCE, AllocationProblem
+from .timing import arrival_times, rule_violations
 
 # math.exp over arrays: bit-identical to the scalar terms (numpy's exp may differ in the last
 # bit).
@@ -72,8 +73,11 @@ class Scorer:
                 - self.w2 * speed_sum * arrival_time / self.length_unit)
 
     def sequences(self, seqs: Sequence[Sequence[int]]) -> float | None:
-        """J of per-UAV task sequences; None when the members wait on each other in a cycle
-        or a UAV flies beyond its range. Coverage and resources are not checked here."""
+        """J of per-UAV task sequences; None when the members wait on each other in a cycle,
+        a UAV flies beyond its range, or (beyond the paper's model) an arrival is late or a
+        rule is broken. Coverage and resources are not checked here."""
+        if not self.problem.plain:
+            return self._ruled(seqs)
         members: dict[int, list[int]] = {}
         for i, seq in enumerate(seqs):
             for j in seq:
@@ -114,3 +118,22 @@ class Scorer:
             if v * a > bound:
                 return None
         return sum(terms)
+
+    def _ruled(self, seqs: Sequence[Sequence[int]]) -> float | None:
+        """:meth:`sequences` on a model with windows, services or rules: the evaluator's
+        recursion and checks, without coverage."""
+        problem = self.problem
+        frozen = tuple(tuple(s) for s in seqs)
+        times = arrival_times(problem, frozen)
+        if times is None or rule_violations(problem, frozen, times):
+            return None
+        members: dict[int, float] = {}
+        for i, seq in enumerate(frozen):
+            if seq:
+                last = seq[-1]
+                if self.speed[i] * (times[last] + float(problem.service[last])) \
+                        > self.range_limit[i]:
+                    return None
+                for j in seq:
+                    members[j] = members.get(j, 0.0) + self.speed[i]
+        return sum(self.term(j, times[j], speed_sum) for j, speed_sum in sorted(members.items()))

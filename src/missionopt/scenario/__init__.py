@@ -10,16 +10,18 @@ from .io import (
     scenario_to_dict,
     write_atomic,
 )
-from .model import EVENT_KINDS, UAV, Event, Obstacle, Params, Scenario, Target
+from .model import EVENT_KINDS, RULE_KINDS, UAV, Event, Obstacle, Params, Rule, Scenario, Target
 
 __all__ = [
     "EVENT_KINDS",
+    "RULE_KINDS",
     "UAV",
     "Comms",
     "CommsError",
     "Event",
     "Obstacle",
     "Params",
+    "Rule",
     "Scenario",
     "ScenarioError",
     "Target",

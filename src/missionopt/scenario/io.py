@@ -21,7 +21,17 @@ from typing import Any
 import numpy as np
 
 from .comms import CommsError, read_comms
-from .model import EVENT_KINDS, UAV, Event, Obstacle, Params, Scenario, Target
+from .model import (
+    EVENT_KINDS,
+    RULE_KINDS,
+    UAV,
+    Event,
+    Obstacle,
+    Params,
+    Rule,
+    Scenario,
+    Target,
+)
 
 
 class ScenarioError(ValueError):
@@ -36,17 +46,24 @@ class ScenarioError(ValueError):
 
 
 _TOP_KEYS = {"name", "description", "params", "defaults", "region", "uavs", "targets",
-             "obstacles", "meta", "comms", "events"}
+             "obstacles", "meta", "comms", "events", "constraints"}
 _PARAM_KEYS = {"beta", "w1", "w2", "length_unit", "smooth_weight", "serve_all", "safety_margin"}
 _DEFAULT_KEYS = {"speed", "min_turn_radius", "max_range"}
 _UAV_KEYS = {"id", "position", "heading", "resources"} | _DEFAULT_KEYS
-_TARGET_KEYS = {"id", "position", "requirement", "value", "entry_sector"}
+_TARGET_KEYS = {"id", "position", "requirement", "value", "entry_sector", "earliest", "latest",
+                "service"}
 _OBSTACLE_KEYS = {"polygon", "circle", "id"}
 # Per event kind, the fields it needs besides t and kind (docs/scenario-format.md, Events).
 _EVENT_FIELDS = {"uav_lost": ("uav",), "target_appears": ("target",),
                  "target_removed": ("target",), "target_moves": ("target", "position"),
                  "target_value": ("target", "value"), "obstacle_appears": ("obstacle",),
-                 "speed_change": ("uav", "speed")}
+                 "speed_change": ("uav", "speed"), "target_window": ("target",)}
+# Per rule kind, the fields it needs and the ones it may have, besides kind.
+_RULE_FIELDS = {"precedence": (("before", "after"), ("gap",)),
+                "forbid": (("uav",), ("target",)),
+                "require": (("uav", "target"), ()),
+                "max_coalition": (("size",), ("target",)),
+                "max_targets": (("count",), ("uav",))}
 
 
 MAX_AMOUNT = 1_000_000_000  # largest resource amount or requirement of one record
@@ -63,6 +80,7 @@ SPEED_RANGE = (1e-3, 1e5)  # m/s
 MAX_VALUE = 1e12  # initial target value
 MAX_WEIGHT = 1e6  # w1, w2
 MAX_BETA = 1e3  # 1/s
+MAX_TIME = 1e9  # s: time windows, service times and precedence gaps
 LENGTH_UNIT_RANGE = (1e-6, 1e12)  # m
 
 
@@ -233,9 +251,12 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
 
     events = tuple(_read_event(read, raw, k)
                    for k, raw in enumerate(_records(read, doc, "events", required=False)))
+    rules = tuple(_read_rule(read, raw, k)
+                  for k, raw in enumerate(_records(read, doc, "constraints", required=False)))
     scenario = Scenario(name=name, params=params, region=region,  # type: ignore[arg-type]
                         uavs=uavs, targets=targets, obstacles=obstacles,
-                        description=description, meta=meta, comms=comms)
+                        description=description, meta=meta, comms=comms, constraints=rules)
+    _check_rules(read, scenario)
     _check_placement(read, scenario)
     if events:
         order = sorted(range(len(events)), key=lambda k: (events[k].t,
@@ -317,13 +338,133 @@ def _read_target(read: _Reader, raw: Any, field: str) -> Target:
                   read.magnitude(hi, f"{field}.entry_sector[1]", MAX_ANGLE))
         if not sector[0] <= sector[1] <= sector[0] + 2 * math.pi:
             raise read.fail(f"{field}.entry_sector", "must satisfy lo <= hi <= lo + 2*pi")
+    times = {key: _time(read, table[key], f"{field}.{key}")
+             for key in ("earliest", "latest", "service") if key in table}
+    if times.get("earliest", 0.0) > times.get("latest", math.inf):
+        raise read.fail(f"{field}.earliest", f"{times['earliest']:g} s is after latest = "
+                        f"{times['latest']:g} s")
     return Target(
         id=read.string(table["id"], f"{field}.id"),
         position=read.point(table["position"], f"{field}.position"),
         requirement=read.counts(table["requirement"], f"{field}.requirement"),
         value=read.number(table["value"], f"{field}.value", minimum=0.0, maximum=MAX_VALUE),
         entry_sector=sector,
+        **times,
     )
+
+
+def _time(read: _Reader, value: Any, field: str) -> float:
+    """A time window bound, service time or gap: seconds in [0, MAX_TIME]."""
+    return read.number(value, field, minimum=0.0, maximum=MAX_TIME)
+
+
+def _read_rule(read: _Reader, raw: Any, k: int) -> Rule:
+    field = f"constraints[{k}]"
+    if not isinstance(raw, Mapping):
+        raise read.fail(field, f"must be a table, got {_kind(raw)}")
+    if "kind" not in raw:
+        raise read.fail(f"{field}.kind", f"missing (one of {', '.join(RULE_KINDS)})")
+    kind = read.string(raw["kind"], f"{field}.kind")
+    if kind not in RULE_KINDS:
+        raise read.fail(f"{field}.kind", f"unknown kind {kind!r} (one of {', '.join(RULE_KINDS)})")
+    needed, optional = _RULE_FIELDS[kind]
+    table = read.table(raw, field, {"kind", *needed, *optional})
+    for key in needed:
+        if key not in table:
+            raise read.fail(f"{field}.{key}", f"missing (a {kind} constraint needs "
+                            f"{', '.join(needed)})")
+    values: dict[str, Any] = {"kind": kind}
+    for key in ("before", "after", "uav", "target"):
+        if key in table:
+            values[key] = read.string(table[key], f"{field}.{key}")
+    if "gap" in table:
+        values["gap"] = _time(read, table["gap"], f"{field}.gap")
+    for key in ("size", "count"):
+        if key in table:
+            number = read.number(table[key], f"{field}.{key}", maximum=MAX_AMOUNT)
+            if number != int(number):
+                raise read.fail(f"{field}.{key}", f"must be a whole number, got {table[key]}")
+            if number < 1:
+                raise read.fail(f"{field}.{key}", f"must be >= 1, got {table[key]}")
+            values[key] = int(number)
+    return Rule(**values)
+
+
+def _check_rules(read: _Reader, scenario: Scenario) -> None:
+    """Every rule names known ids; precedences form no cycle; no ``require`` is contradicted
+    by a ``forbid``, ``max_coalition`` or ``max_targets`` rule."""
+    uav_ids = {u.id for u in scenario.uavs}
+    target_ids = {t.id for t in scenario.targets}
+    rules = scenario.constraints
+    for k, rule in enumerate(rules):
+        for key, known, what in (("uav", uav_ids, "UAV"), ("target", target_ids, "target"),
+                                 ("before", target_ids, "target"),
+                                 ("after", target_ids, "target")):
+            ident = getattr(rule, key)
+            if ident is not None and ident not in known:
+                raise read.fail(f"constraints[{k}].{key}", f"unknown {what} {ident!r}")
+        if rule.kind == "precedence" and rule.before == rule.after:
+            raise read.fail(f"constraints[{k}].after", f"target {rule.after!r} cannot follow "
+                            "itself")
+    cycle = _precedence_cycle(rules)
+    if cycle is not None:
+        k, path = cycle
+        raise read.fail(f"constraints[{k}]", "precedences form a cycle: " + " -> ".join(path))
+    required_of_uav: dict[str, list[int]] = {}
+    required_at: dict[str, list[int]] = {}
+    for k, rule in enumerate(rules):
+        if rule.kind == "require":
+            required_of_uav.setdefault(rule.uav or "", []).append(k)
+            required_at.setdefault(rule.target or "", []).append(k)
+    for k, rule in enumerate(rules):
+        if rule.kind == "forbid":
+            for r in required_of_uav.get(rule.uav or "", []):
+                if rule.target is None or rules[r].target == rule.target:
+                    raise read.fail(f"constraints[{r}]", f"requires {rule.uav} at "
+                                    f"{rules[r].target}, which constraints[{k}] forbids")
+        elif rule.kind == "max_coalition":
+            for target, ks in required_at.items():
+                members = {rules[r].uav for r in ks}
+                if (rule.target is None or rule.target == target) and len(members) > (
+                        rule.size or 0):
+                    raise read.fail(f"constraints[{ks[-1]}]", f"requires {len(members)} "
+                                    f"members at {target}, constraints[{k}] allows "
+                                    f"{rule.size}")
+        elif rule.kind == "max_targets":
+            for uav, ks in required_of_uav.items():
+                served = {rules[r].target for r in ks}
+                if (rule.uav is None or rule.uav == uav) and len(served) > (rule.count or 0):
+                    raise read.fail(f"constraints[{ks[-1]}]", f"requires {uav} at "
+                                    f"{len(served)} targets, constraints[{k}] allows "
+                                    f"{rule.count}")
+
+
+def _precedence_cycle(rules: tuple[Rule, ...]) -> tuple[int, list[str]] | None:
+    """A cycle of precedences (the index of its last rule, the targets around it), or None."""
+    edges: dict[str, list[tuple[str, int]]] = {}
+    for k, rule in enumerate(rules):
+        if rule.kind == "precedence":
+            edges.setdefault(rule.before or "", []).append((rule.after or "", k))
+    state: dict[str, int] = {}  # 1 on the current path, 2 finished
+    for root in sorted(edges):
+        if state.get(root):
+            continue
+        path, stack = [root], [iter(edges.get(root, []))]
+        state[root] = 1
+        while stack:
+            step = next(stack[-1], None)
+            if step is None:
+                state[path.pop()] = 2
+                stack.pop()
+                continue
+            nxt, k = step
+            if state.get(nxt) == 1:
+                return k, [*path[path.index(nxt):], nxt]
+            if not state.get(nxt):
+                state[nxt] = 1
+                path.append(nxt)
+                stack.append(iter(edges.get(nxt, [])))
+    return None
 
 
 def _read_targets(read: _Reader, records: list[Any]) -> tuple[Target, ...]:
@@ -409,7 +550,8 @@ def _read_event(read: _Reader, raw: Any, k: int) -> Event:
     if kind not in EVENT_KINDS:
         raise read.fail(f"{field}.kind", f"unknown kind {kind!r} (one of {', '.join(EVENT_KINDS)})")
     needed = _EVENT_FIELDS[kind]
-    table = read.table(raw, field, {"t", "kind", *needed})
+    table = read.table(raw, field, {"t", "kind", *needed,
+                                    *(("earliest", "latest") if kind == "target_window" else ())})
     for key in ("t", *needed):
         if key not in table:
             raise read.fail(f"{field}.{key}", f"missing (a {kind} event needs t, "
@@ -430,6 +572,16 @@ def _read_event(read: _Reader, raw: Any, k: int) -> Event:
         values["value"] = read.number(table["value"], f"{field}.value", minimum=0.0)
     if "speed" in needed:
         values["speed"] = read.number(table["speed"], f"{field}.speed", positive=True)
+    if kind == "target_window":
+        table = read.table(raw, field, {"t", "kind", "target", "earliest", "latest"})
+        if "earliest" not in table and "latest" not in table:
+            raise read.fail(field, "a target_window event needs earliest and/or latest")
+        for key in ("earliest", "latest"):
+            if key in table:
+                values[key] = _time(read, table[key], f"{field}.{key}")
+        if values.get("earliest", 0.0) > values.get("latest", math.inf):
+            raise read.fail(f"{field}.earliest", f"{values['earliest']:g} s is after latest = "
+                            f"{values['latest']:g} s")
     if "obstacle" in needed:
         values["obstacle"] = _read_obstacle(read, table["obstacle"], f"{field}.obstacle")
     return Event(**values)
@@ -445,6 +597,7 @@ def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Eve
     n_types = len(scenario.uavs[0].resources)
     flying = {u.id for u in scenario.uavs}
     present = {t.id: t.position for t in scenario.targets}
+    windows = {t.id: (t.earliest, t.latest) for t in scenario.targets}
     ever = set(present)
     obstacles = [o.shape() for o in scenario.obstacles]
 
@@ -475,6 +628,7 @@ def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Eve
                                 f"resource types, the UAVs carry {n_types}")
             check_point(f"{where}.position", target.position)
             present[target.id] = target.position
+            windows[target.id] = (target.earliest, target.latest)
             ever.add(target.id)
         elif event.target is not None and event.target not in present:
             raise read.fail(f"{field}.target", f"unknown target {event.target!r}"
@@ -488,6 +642,14 @@ def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Eve
             assert event.position is not None
             check_point(f"{field}.position", event.position)
             present[event.target or ""] = event.position
+        elif event.kind == "target_window":
+            window = windows[event.target or ""]
+            window = (window[0] if event.earliest is None else event.earliest,
+                      window[1] if event.latest is None else event.latest)
+            if window[0] > window[1]:
+                raise read.fail(field, f"leaves {event.target}'s window empty: earliest "
+                                f"{window[0]:g} s after latest {window[1]:g} s")
+            windows[event.target or ""] = window
         elif event.kind == "obstacle_appears":
             assert event.obstacle is not None
             shape = event.obstacle.shape()
@@ -695,6 +857,19 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         doc["comms"] = scenario.comms.to_dict()
     if scenario.events:
         doc["events"] = [event_to_dict(e) for e in scenario.events]
+    if scenario.constraints:
+        doc["constraints"] = [rule_to_dict(r) for r in scenario.constraints]
+    return doc
+
+
+def rule_to_dict(rule: Rule) -> dict[str, Any]:
+    """One rule in the file format of ``[[constraints]]``."""
+    needed, optional = _RULE_FIELDS[rule.kind]
+    doc: dict[str, Any] = {"kind": rule.kind}
+    for key in (*needed, *optional):
+        value = getattr(rule, key)
+        if value is not None and not (key == "gap" and value == 0.0):
+            doc[key] = value
     return doc
 
 
@@ -703,6 +878,12 @@ def _target_dict(t: Target) -> dict[str, Any]:
                              "requirement": _listed(t.requirement), "value": t.value}
     if t.entry_sector is not None:
         entry["entry_sector"] = _listed(t.entry_sector)
+    if t.earliest > 0.0:
+        entry["earliest"] = t.earliest
+    if t.latest < math.inf:
+        entry["latest"] = t.latest
+    if t.service > 0.0:
+        entry["service"] = t.service
     return entry
 
 
@@ -732,6 +913,10 @@ def event_to_dict(event: Event) -> dict[str, Any]:
         doc["obstacle"] = _obstacle_dict(event.obstacle)
     if event.speed is not None:
         doc["speed"] = event.speed
+    if event.earliest is not None:
+        doc["earliest"] = event.earliest
+    if event.latest is not None:
+        doc["latest"] = event.latest
     return doc
 
 

@@ -36,7 +36,9 @@ class UAV:
 class Target:
     """One stationary target: resource requirement and initial value (Eqs. 1-2).
 
-    ``entry_sector`` optionally limits the arrival heading to ``[lo, hi]`` radians.
+    ``entry_sector`` optionally limits the arrival heading to ``[lo, hi]`` radians. The time
+    window ``[earliest, latest]`` (s) bounds the coalition's arrival, and its members stay
+    ``service`` s at the target before flying on (``docs/model.md``).
     """
 
     id: str
@@ -44,6 +46,13 @@ class Target:
     requirement: tuple[int, ...]
     value: float
     entry_sector: tuple[float, float] | None = None
+    earliest: float = 0.0
+    latest: float = math.inf
+    service: float = 0.0
+
+    @property
+    def has_window(self) -> bool:
+        return self.earliest > 0.0 or self.latest < math.inf
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,8 +109,32 @@ class Params:
     safety_margin: float = 10.0
 
 
+RULE_KINDS = ("precedence", "forbid", "require", "max_coalition", "max_targets")
+
+
+@dataclass(frozen=True, slots=True)
+class Rule:
+    """One ``[[constraints]]`` entry, by ids (``docs/scenario-format.md``, Constraints).
+
+    ``precedence``: ``after`` is reached at least ``gap`` s after ``before``, and serving
+    ``after`` requires serving ``before``. ``forbid``: ``uav`` never serves ``target`` (no
+    target: serves nothing). ``require``: ``uav`` is a member of ``target``'s coalition.
+    ``max_coalition``: at most ``size`` members (at ``target``, or every target).
+    ``max_targets``: ``uav`` (or every UAV) serves at most ``count`` targets.
+    """
+
+    kind: str
+    before: str | None = None
+    after: str | None = None
+    gap: float = 0.0
+    uav: str | None = None
+    target: str | None = None
+    size: int | None = None
+    count: int | None = None
+
+
 EVENT_KINDS = ("uav_lost", "target_appears", "target_removed", "target_moves", "target_value",
-               "obstacle_appears", "speed_change")
+               "obstacle_appears", "speed_change", "target_window")
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,7 +144,8 @@ class Event:
     ``kind`` is one of :data:`EVENT_KINDS`; the fields it needs are set, the rest are None:
     ``uav`` (uav_lost, speed_change), ``target`` (the id; target_appears also carries the
     full record in ``new_target``), ``position`` (target_moves), ``value`` (target_value),
-    ``obstacle`` (obstacle_appears), ``speed`` (speed_change).
+    ``obstacle`` (obstacle_appears), ``speed`` (speed_change), ``earliest`` and/or ``latest``
+    (target_window: the target's new time window; a bound not given stays as it was).
     """
 
     t: float
@@ -123,6 +157,8 @@ class Event:
     value: float | None = None
     obstacle: Obstacle | None = None
     speed: float | None = None
+    earliest: float | None = None
+    latest: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,6 +175,7 @@ class Scenario:
     meta: tuple[tuple[str, str], ...] = field(default=())
     comms: Comms | None = None  # the [comms] table, for the decentralised negotiation
     events: tuple[Event, ...] = ()  # in the order they apply: by time, then as written
+    constraints: tuple[Rule, ...] = ()  # the [[constraints]] rules, as written
 
     def uav(self, uav_id: str) -> UAV:
         for uav in self.uavs:
