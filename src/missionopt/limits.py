@@ -11,31 +11,17 @@ UAVs of equal turning radius share (``N*M + M*(M-1)`` for a homogeneous swarm). 
 estimates fewer where it can (legs on demand, the free-space table: docs/paths.md); the limit
 is the worst case, the eager table.
 
-=================  =============================================================  =========
-stage / name       measured quantity                                              limit
-=================  =============================================================  =========
-every solve        leg cells N*M*M (the float64 leg table in memory)              2e7
-visgraph           shortest-path legs N*M + M*(M-1)                               2e5
-ph-pso             distinct PH legs N*M + R*M*(M-1)                               2.5e5
-ph-ipopt           distinct PH legs N*M + R*M*(M-1)                               2e3
-brute              UAVs / targets (then the oracle's own joint-plan count)        8 / 6
-milp               sequencing arcs N*M*M (binary variables)                       2e4
-pso                particle decoding cells N*M*M (per particle)                   2e5
-welfare            targets (one convex split per round) / UAVs                    1000 / 100
-negotiation-dist   consensus hops simulated on a complete graph, M*N^3            5e6
-cbba               bundle-scoring cells N*M*M                                     1e5
-cpso               coalitions planned (targets) / UAVs                            500 / 100
-ipopt (planner)    coalitions planned (targets) / UAVs                            100 / 50
-=================  =============================================================  =========
+Each solver declares its limits where it registers (``limits=`` of
+:class:`missionopt.registry.Registration`), so a registration is the one statement of them;
+``docs/reliability.md`` tables the built-in ones.
 
 Path-based methods (any estimator but ``straight``, any planner but ``none``) also need the
 obstacles' visibility graph: at most :data:`MAX_OBSTACLE_VERTICES` obstacle vertices (polygon
 corners, 32 per circle; at 4,000 the graph takes about 10 s and 0.5 GB), checked by
 :func:`check_obstacles`.
 
-Each solver declares its limits when it registers (``limits=`` of
-:class:`missionopt.registry.Registration`), user solvers too; ``straight``, ``negotiation``
-and ``lns`` declare none and are held only to the leg-table limit. The brute-force oracle
+User solvers declare theirs the same way; a solver declaring none (``straight``,
+``negotiation``, ``lns``) is held only to the leg-table limit. The brute-force oracle
 additionally refuses more than 2e6 joint plans itself (``missionopt.allocation.brute``).
 """
 

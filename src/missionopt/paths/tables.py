@@ -38,7 +38,7 @@ import numpy as np
 
 from .. import deadline
 from ..geometry import NoPathError, World
-from ..legs import LegRequest, LegsOnDemand, LegTable
+from ..legs import LegRequest, LegsOnDemand, LegTable, straight_legs
 from . import get_estimator
 from .base import Estimator, LegEstimate, LegQuery
 
@@ -263,8 +263,6 @@ class LegsFromPoses:
 
     def on_demand(self) -> LegsOnDemand:
         """The LegsOnDemand this fills, with chord lengths as the lower bounds."""
-        from ..allocation import straight_legs
-
         chords = straight_legs(self.scenario)
         shrink = 1.0 - BOUND_SHRINK
         return LegsOnDemand(chords.start_leg * shrink, chords.leg[0] * shrink, self,
