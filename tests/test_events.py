@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import json
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -122,3 +124,83 @@ def test_solve_ignores_events_with_one_warning_line(tmp_path: Path, capsys) -> N
     err = capsys.readouterr().err
     assert code == 0
     assert err.count("\n") == 1 and "events: 2 [[events]] ignored by solve" in err
+
+
+def _ring(center: tuple[float, float], radius: float = 200.0) -> list[dict[str, Any]]:
+    """16 overlapping circles round ``center``: a closed ring with free space inside."""
+    return [{"circle": {"center": [center[0] + radius * math.cos(2 * math.pi * k / 16),
+                                   center[1] + radius * math.sin(2 * math.pi * k / 16)],
+                        "radius": 40.0}} for k in range(16)]
+
+
+POPUP = {"id": "T3", "position": [1200.0, 2700.0], "requirement": [1, 1], "value": 80.0}
+
+
+def _ringed(events: list[dict[str, Any]]) -> dict[str, Any]:
+    doc = _doc(events)
+    doc["obstacles"] += _ring((1200.0, 2700.0))
+    return doc
+
+
+def test_a_ring_of_obstacles_alone_is_valid() -> None:
+    assert len(scenario_from_dict(_ringed([])).obstacles) == 18
+    outside = copy.deepcopy(POPUP) | {"position": [1200.0, 2300.0]}
+    assert scenario_from_dict(_ringed([{"t": 5.0, "kind": "target_appears", "target": outside}]))
+
+
+@pytest.mark.parametrize(("doc", "field", "problem"), [
+    (_ringed([{"t": 25.0, "kind": "target_appears", "target": POPUP}]),
+     "events[0].target.position", "(1200.0, 2700.0) is enclosed by obstacles: no UAV can reach "
+     "it (obstacles in force at t = 25 s)"),
+    (_ringed([{"t": 9.0, "kind": "uav_lost", "uav": "U4"},
+              {"t": 10.0, "kind": "target_moves", "target": "T1", "position": [1200.0, 2700.0]}]),
+     "events[1].position", "(1200.0, 2700.0) is enclosed by obstacles"),
+    # The ring closes with its last circle: that event is named.
+    (_doc([{"t": 5.0 + (k == 9), "kind": "obstacle_appears", "obstacle": o}
+           for k, o in enumerate(_ring((1500.0, 1600.0)))]),
+     "events[9].obstacle", "with it, target 'T1' at (1500.0, 1600.0) is enclosed by obstacles: "
+     "no UAV can reach it (obstacles in force at t = 6 s)"),
+    # One obstacle round a target, open only by a slit narrower than the safety margin.
+    (_doc([{"t": 3.0, "kind": "obstacle_appears", "obstacle": {"polygon": [
+        [1500, 1400], [1700, 1400], [1700, 1800], [1300, 1800], [1300, 1400], [1495, 1400],
+        [1495, 1450], [1350, 1450], [1350, 1750], [1650, 1750], [1650, 1450], [1500, 1450]]}}]),
+     "events[0].obstacle", "with it, target 'T1' at (1500.0, 1600.0) can be reached only "
+     "through gaps narrower than the safety margin"),
+    # A wall across the region cuts T1 off from every UAV's start.
+    (_doc([{"t": 3.0, "kind": "obstacle_appears", "obstacle": {"polygon": [
+        [0, 1200], [3200, 1200], [3200, 1250], [0, 1250]]}},
+           {"t": 2.0, "kind": "obstacle_appears", "obstacle": {"polygon": [
+               [0, 1900], [3200, 1900], [3200, 1950], [0, 1950]]}}]),
+     "events[0].obstacle", "with it, target 'T1' at (1500.0, 1600.0) is enclosed"),
+    # A gap narrower than the safety margin is closed for the planners.
+    (_doc([{"t": 3.0, "kind": "obstacle_appears", "obstacle": {"polygon": [
+        [0, 1200], [3200, 1200], [3200, 1250], [0, 1250]]}},
+           {"t": 2.0, "kind": "obstacle_appears", "obstacle": {"polygon": [
+               [0, 1900], [1000, 1900], [1000, 1950], [0, 1950]]}},
+           {"t": 2.0, "kind": "obstacle_appears", "obstacle": {"polygon": [
+               [1015, 1900], [3200, 1900], [3200, 1950], [1015, 1950]]}}]),
+     "events[0].obstacle", "gaps narrower than the safety margin (10 m"),
+    ({**_doc([{"t": 1.0, "kind": "speed_change", "uav": "U1", "speed": 1e-9}])},
+     "events[0].speed", "must be >= 0.001"),
+    (_doc([{"t": 1.0, "kind": "speed_change", "uav": "U1", "speed": 1e300}]),
+     "events[0].speed", "must be <= 100000"),
+    (_doc([{"t": 1.0, "kind": "target_value", "target": "T1", "value": 1e300}]),
+     "events[0].value", "must be <= 1e+12"),
+])
+def test_unflyable_events_are_refused_on_load(tmp_path: Path, capsys, doc: dict[str, Any],
+                                              field: str, problem: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(doc, "m.toml")
+    assert info.value.field == field and problem in info.value.problem
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(doc))
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{path}: {field}: " in err
+
+
+def test_an_obstacle_may_close_round_a_removed_target() -> None:
+    events = [{"t": 5.0, "kind": "obstacle_appears", "obstacle": o}
+              for o in _ring((1500.0, 1600.0))]
+    events.append({"t": 5.0, "kind": "target_removed", "target": "T1"})
+    assert len(scenario_from_dict(_doc(events)).events) == 17

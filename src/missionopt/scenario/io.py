@@ -569,9 +569,11 @@ def _read_event(read: _Reader, raw: Any, k: int) -> Event:
     if "position" in needed:
         values["position"] = read.point(table["position"], f"{field}.position")
     if "value" in needed:
-        values["value"] = read.number(table["value"], f"{field}.value", minimum=0.0)
+        # The bounds of [[targets]] and [[uavs]]: an event cannot make what a file could not.
+        values["value"] = read.number(table["value"], f"{field}.value", minimum=0.0,
+                                      maximum=MAX_VALUE)
     if "speed" in needed:
-        values["speed"] = read.number(table["speed"], f"{field}.speed", positive=True)
+        values["speed"] = _performance(read, "speed", table["speed"], f"{field}.speed")
     if kind == "target_window":
         table = read.table(raw, field, {"t", "kind", "target", "earliest", "latest"})
         if "earliest" not in table and "latest" not in table:
@@ -590,16 +592,20 @@ def _read_event(read: _Reader, raw: Any, k: int) -> Event:
 def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Event]]) -> None:
     """Replay the events in the order they apply (``(file index, event)`` pairs) and refuse
     one that names a UAV or target not flying / not present at its time, reuses a target id,
-    or leaves a present target outside the region or inside an obstacle."""
+    leaves a present target outside the region or inside an obstacle, or (events at one
+    time applying together) leaves a present target where no UAV can reach it."""
     import shapely
 
     xmin, ymin, xmax, ymax = scenario.region
     n_types = len(scenario.uavs[0].resources)
     flying = {u.id for u in scenario.uavs}
-    present = {t.id: t.position for t in scenario.targets}
+    present = {t.id: t for t in scenario.targets}
     windows = {t.id: (t.earliest, t.latest) for t in scenario.targets}
     ever = set(present)
     obstacles = [o.shape() for o in scenario.obstacles]
+    in_force = list(scenario.obstacles)
+    placed: dict[str, str] = {}  # target id -> field of the event at this time that placed it
+    grown: list[int] = []  # file indices of the obstacle_appears events at this time
 
     def check_point(field: str, point: tuple[float, float]) -> None:
         x, y = point
@@ -611,7 +617,7 @@ def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Eve
                                 + (f"obstacles[{n}]" if n < len(scenario.obstacles)
                                    else "an obstacle that appeared earlier"))
 
-    for k, event in events:
+    for n, (k, event) in enumerate(events):
         field = f"events[{k}]"
         if event.uav is not None and event.uav not in flying:
             known = {u.id for u in scenario.uavs}
@@ -627,7 +633,8 @@ def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Eve
                 raise read.fail(f"{where}.requirement", f"has {len(target.requirement)} "
                                 f"resource types, the UAVs carry {n_types}")
             check_point(f"{where}.position", target.position)
-            present[target.id] = target.position
+            present[target.id] = target
+            placed[target.id] = f"{where}.position"
             windows[target.id] = (target.earliest, target.latest)
             ever.add(target.id)
         elif event.target is not None and event.target not in present:
@@ -638,10 +645,12 @@ def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Eve
             flying.discard(event.uav or "")
         elif event.kind == "target_removed":
             del present[event.target or ""]
+            placed.pop(event.target or "", None)
         elif event.kind == "target_moves":
             assert event.position is not None
             check_point(f"{field}.position", event.position)
-            present[event.target or ""] = event.position
+            present[event.target or ""] = _moved(present[event.target or ""], event.position)
+            placed[event.target or ""] = f"{field}.position"
         elif event.kind == "target_window":
             window = windows[event.target or ""]
             window = (window[0] if event.earliest is None else event.earliest,
@@ -653,11 +662,53 @@ def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Eve
         elif event.kind == "obstacle_appears":
             assert event.obstacle is not None
             shape = event.obstacle.shape()
-            for target_id, (x, y) in present.items():
-                if shapely.contains_xy(shape, x, y):
+            for target_id, target in present.items():
+                if shapely.contains_xy(shape, *target.position):
                     raise read.fail(f"{field}.obstacle", f"covers target {target_id!r} at "
-                                    f"{(x, y)}")
+                                    f"{target.position}")
             obstacles.append(shape)
+            in_force.append(event.obstacle)
+            grown.append(k)
+        if n + 1 == len(events) or events[n + 1][1].t != event.t:
+            _check_reach(read, scenario, event.t, present, placed, in_force, grown)
+            placed, grown = {}, []
+
+
+def _moved(target: Target, position: tuple[float, float]) -> Target:
+    from dataclasses import replace
+
+    return replace(target, position=position)
+
+
+def _check_reach(read: _Reader, scenario: Scenario, t: float, present: Mapping[str, Target],
+                 placed: Mapping[str, str], obstacles: list[Obstacle], grown: list[int]) -> None:
+    """After the events at time t: the targets they placed (or, if obstacles appeared, every
+    present target) are reachable around the obstacles then in force, as the static check
+    judges it, from the UAVs' starts (where a UAV is at t depends on the plan). The error
+    names the event that placed the target, else the obstacle that closed it off."""
+    from dataclasses import replace
+
+    checked = list(present.values()) if grown else [present[i] for i in placed]
+    if not checked:
+        return
+
+    def first(shapes: list[Obstacle], targets: list[Target]) -> tuple[int, str] | None:
+        now = replace(scenario, targets=tuple(targets), obstacles=tuple(shapes), events=())
+        return next(iter(unreachable_targets(now)), None)
+
+    bad = first(obstacles, checked)
+    if bad is None:
+        return
+    target = checked[bad[0]]
+    when = f"(obstacles in force at t = {t:g} s)"
+    if target.id in placed:
+        raise read.fail(placed[target.id], f"{target.position} {bad[1]} {when}")
+    before = len(obstacles) - len(grown)
+    for m, k in enumerate(grown):
+        closed = first(obstacles[:before + m + 1], [target])
+        if closed is not None:
+            raise read.fail(f"events[{k}].obstacle", f"with it, target {target.id!r} at "
+                            f"{target.position} {closed[1]} {when}")
 
 
 def _check_ids(read: _Reader, key: str, ids: list[str]) -> None:
@@ -692,21 +743,31 @@ def _check_placement(read: _Reader, scenario: Scenario) -> None:
                 n = int(np.argmax(inside))
                 raise read.fail(f"{key}[{n}].position", f"{tuple(xy[n].tolist())} lies inside "
                                 f"obstacles[{k}]")
-    uav_xy, target_xy = groups[0][1], groups[1][1]
-    reachable = _reachable(scenario.region, shapes, uav_xy, target_xy)
-    if not reachable.all():
-        n = int(np.argmin(reachable))
-        raise read.fail(f"targets[{n}].position", f"{tuple(target_xy[n].tolist())} is enclosed by "
-                        "obstacles: no UAV can reach it")
+    for n, problem in unreachable_targets(scenario)[:1]:
+        raise read.fail(f"targets[{n}].position",
+                        f"{tuple(groups[1][1][n].tolist())} {problem}")
+
+
+def unreachable_targets(scenario: Scenario) -> list[tuple[int, str]]:
+    """``(index, problem)`` of every target of ``scenario`` that no UAV (from where it is in
+    ``scenario``) can reach: walled off by the obstacles, or reachable only through gaps
+    narrower than the safety margin allows. The enclosed ones come first. Shared by the
+    placement check, the check of the events along the timeline and the replanning engine."""
+    if not scenario.obstacles or not scenario.targets:
+        return []
+    uav_xy = np.array([u.position for u in scenario.uavs], dtype=float).reshape(-1, 2)
+    target_xy = np.array([t.position for t in scenario.targets], dtype=float)
+    reachable = _reachable(scenario.region, [o.shape() for o in scenario.obstacles], uav_xy,
+                           target_xy)
+    out = [(int(n), "is enclosed by obstacles: no UAV can reach it")
+           for n in np.flatnonzero(~reachable)]
     margin = scenario.params.safety_margin
     if margin > 0:
-        reachable = reachable_with_margin(scenario)
-        if not reachable.all():
-            n = int(np.argmin(reachable))
-            raise read.fail(f"targets[{n}].position", f"{tuple(target_xy[n].tolist())} can be "
-                            f"reached only through gaps narrower than the safety margin "
-                            f"({margin:g} m, params.safety_margin) allows: no UAV can fly "
-                            "to it")
+        wide = reachable_with_margin(scenario)
+        out += [(int(n), f"can be reached only through gaps narrower than the safety margin "
+                 f"({margin:g} m, params.safety_margin) allows: no UAV can fly to it")
+                for n in np.flatnonzero(reachable & ~wide)]
+    return out
 
 
 def _reachable(region: tuple[float, float, float, float], shapes: list[Any],
