@@ -9,10 +9,16 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from missionopt.cli import main
+from missionopt.dynamic import Piece, simulate_mission
+from missionopt.dynamic.flight import TRACK_DS, replay_rows
+from missionopt.geometry import PHPath
+from missionopt.pipeline import SolveOptions
 from missionopt.scenario import (
+    Scenario,
     ScenarioError,
     load_scenario,
     save_scenario,
@@ -204,3 +210,85 @@ def test_an_obstacle_may_close_round_a_removed_target() -> None:
               for o in _ring((1500.0, 1600.0))]
     events.append({"t": 5.0, "kind": "target_removed", "target": "T1"})
     assert len(scenario_from_dict(_doc(events)).events) == 17
+
+
+SMALL = ROOT / "tests" / "data" / "dynamic_small.toml"
+FLY = SolveOptions(estimator="straight", allocator="negotiation", planner="cpso", seed=3)
+
+
+def _small(events: list[dict[str, Any]]) -> Scenario:
+    doc = tomllib.loads(SMALL.read_text())
+    doc["events"] = copy.deepcopy(events)
+    return scenario_from_dict(doc, "dynamic_small.toml")
+
+
+def test_track_rows_grow_with_the_metres_flown_not_the_inverse_speed() -> None:
+    line = PHPath.from_list([[[20.0 * k, 0.0] for k in range(6)]])  # straight, 100 m
+    fast = replay_rows([Piece(line, 0.0, 50.0, "T")])
+    assert len(fast) == 21 and np.allclose(np.diff(fast[:, 0]), 0.1)  # every 0.1 s
+    slow = replay_rows([Piece(line, 3.05, 1e-3, "T")])
+    assert len(slow) <= 100 / TRACK_DS + 2
+    assert slow[-1, 0] == pytest.approx(3.05 + 1e5) and slow[-1, 1] == pytest.approx(100.0)
+    # The rows sit on a grid of the speed alone: a cut later keeps the rows before it.
+    cut, _ = Piece(line, 3.05, 1e-3, "T").split(5e4)
+    assert cut is not None
+    early = replay_rows([cut])
+    np.testing.assert_array_equal(early[:-1, 0], slow[:len(early) - 1, 0])
+    np.testing.assert_allclose(early[:-1], slow[:len(early) - 1], rtol=0, atol=1e-9)
+
+
+def test_a_uav_slowed_to_a_crawl_is_released_within_bounded_memory() -> None:
+    # B alone serves T3; at 1e-3 m/s its last 700 m would take 7e5 s: 7e6 rows of track.
+    result = simulate_mission(_small([{"t": 5.0, "kind": "speed_change", "uav": "B",
+                                       "speed": 1e-3}]), FLY, clairvoyant=False)
+    rows = {u: len(r) for u, r in result.tracks.items()}
+    assert sum(rows.values()) < 5000, rows
+    assert result.tracks["B"][-1, 0] <= result.engine.horizon
+    (replan,) = result.engine.replans
+    assert "T3" in replan.policy["released"]
+    assert any("past the flight horizon" in note for note in replan.notes)
+    doc = result.to_json()
+    assert "T3" in doc["achieved"]["unserved"]
+
+
+def test_a_target_walled_off_in_flight_is_unserved_with_the_reason() -> None:
+    # T5 pops up beside A's start, reachable from it; a ring closes round both when A has
+    # long left: no UAV can reach T5 any more.
+    ring = [{"t": 20.0, "kind": "obstacle_appears", "obstacle": o}
+            for o in _ring((160.0, 160.0), radius=150.0)]
+    popup = {"t": 10.0, "kind": "target_appears", "target": {
+        "id": "T5", "position": [200.0, 220.0], "requirement": [1, 0], "value": 50.0}}
+    doc = simulate_mission(_small([popup, *ring]), FLY, clairvoyant=False).to_json()
+    assert "is enclosed by obstacles: no UAV can reach it" in doc["achieved"]["unserved"]["T5"]
+    assert doc["achieved"]["targets"]
+
+
+def test_a_failed_replan_names_the_file_and_event_and_keeps_the_flight(
+        tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    from missionopt.dynamic.engine import Engine
+
+    def fail(self: Engine, tau: float, notes: list[str]) -> list[str]:
+        raise ScenarioError("<scenario>", "targets[0].position", "something unplannable")
+
+    monkeypatch.setattr(Engine, "_residual", fail)
+    path, out = tmp_path / "m.toml", tmp_path / "out" / "m.json"
+    events = [{"t": 9.0, "kind": "target_value", "target": "T1", "value": 3.0},
+              {"t": 8.0, "kind": "uav_lost", "uav": "B"}]
+    doc = tomllib.loads(SMALL.read_text()) | {"events": events}
+    path.write_text(_toml(doc))
+    code = main(["simulate", str(path), "--estimator", "straight", "--allocator",
+                 "negotiation", "--seed", "3", "--no-clairvoyant", "--json", str(out)])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert captured.err == (f"missionopt: error: {path}: events[1]: the replan at t = 8 s "
+                            "(uav_lost B) failed: something unplannable\n")
+    flown = json.loads(out.read_text())
+    assert flown["achieved"]["stopped"]["t"] == 8.0
+    assert max(row[0] for rows in flown["tracks"].values() for row in rows) <= 8.0 + 1e-9
+    assert flown["events"][0]["kind"] == "uav_lost"
+
+
+def _toml(doc: dict[str, Any]) -> str:
+    from missionopt.scenario.io import _to_toml
+
+    return _to_toml(doc)

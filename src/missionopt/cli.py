@@ -203,7 +203,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .dynamic import simulate_mission
+    from .dynamic import FlightError, simulate_mission
     from .dynamic import summary_text as flight_summary
     from .pipeline import SolveOptions, summary_text
 
@@ -220,8 +220,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                            estimator_options=given["estimator"],
                            planner_options=given["planner"])
     with _solve_errors(args.scenario):
-        result = simulate_mission(scenario, options, tracking=args.tracking,
-                                  clairvoyant=not args.no_clairvoyant)
+        try:
+            result = simulate_mission(scenario, options, tracking=args.tracking,
+                                      clairvoyant=not args.no_clairvoyant)
+        except FlightError as exc:
+            _flight_stopped(args, exc)
     print(summary_text(result.initial))
     print(flight_summary(result))
     doc = result.to_json()
@@ -239,6 +242,20 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             frames = animate(doc, scenario, args.animate, frames=args.frames)
         print(f"wrote {args.animate} ({frames} frames)")
     return EXIT_OK if result.initial.feasible else EXIT_INFEASIBLE
+
+
+def _flight_stopped(args: argparse.Namespace, exc: Any) -> NoReturn:
+    """A replan failed mid-flight: the flight so far goes to --json, and the error names the
+    file and the (first) event of that time as written in it."""
+    from .scenario.io import event_index
+
+    if args.json and exc.partial is not None:
+        with _writing(args.json):
+            exc.partial.write_json(args.json)
+        print(f"wrote {args.json} (the flight until t = {exc.t:g} s)")
+    k = event_index(args.scenario, exc.events[0])
+    raise ScenarioError(args.scenario, "events" if k is None else f"events[{k}]",
+                        exc.problem) from None
 
 
 def _load_plugins(modules: Sequence[str]) -> None:

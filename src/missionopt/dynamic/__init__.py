@@ -5,9 +5,9 @@ at each event, and what was achieved against a plan that knew the events in adva
 ``[[events]]``; ``animate(result_doc, out_gif)`` draws the flight.
 """
 
-from .engine import TRACKING, Commitment, Engine, MissionState, Replan
+from .engine import TRACKING, Commitment, Engine, FlightError, MissionState, Replan
 from .flight import Piece
 from .result import DynamicResult, hindsight_scenario, simulate_mission, summary_text
 
-__all__ = ["TRACKING", "Commitment", "DynamicResult", "Engine", "MissionState", "Piece",
-           "Replan", "hindsight_scenario", "simulate_mission", "summary_text"]
+__all__ = ["TRACKING", "Commitment", "DynamicResult", "Engine", "FlightError", "MissionState",
+           "Piece", "Replan", "hindsight_scenario", "simulate_mission", "summary_text"]

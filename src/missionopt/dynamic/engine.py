@@ -31,12 +31,40 @@ from typing import Any
 import numpy as np
 
 from ..geometry import World
-from ..pipeline import MissionPlan, SolveOptions, plan
+from ..limits import SizeLimitError
+from ..pipeline import MissionPlan, SolveInputError, SolveOptions, plan
 from ..pipeline.core import ScenarioGeometryError
-from ..scenario import UAV, Event, Obstacle, Scenario, Target
+from ..scenario import UAV, Event, Obstacle, Scenario, ScenarioError, Target
+from ..scenario.io import unreachable_targets
 from .flight import Piece
 
 TRACKING = ("replay", "nmpc")
+# The flight horizon, as a multiple of the time the slowest UAV (at its speed at t = 0) takes
+# to fly the region's diagonal, and at least HORIZON_MIN seconds: no replan sends a UAV to
+# arrive later, so a UAV slowed to a crawl costs neither holding loops for its partners nor
+# track rows in proportion to the inverse of its speed.
+HORIZON_CROSSINGS = 10.0
+HORIZON_MIN = 3600.0
+
+
+class FlightError(ValueError):
+    """A replan met a state it cannot plan (input the checks on load could not rule out):
+    ``t``, the ``events`` applied then, the ``problem``, and ``partial``, the result of the
+    flight until t (set by ``simulate_mission``)."""
+
+    def __init__(self, t: float, events: Sequence[Event], problem: str) -> None:
+        self.t = t
+        self.events = tuple(events)
+        self.problem = problem
+        self.partial: Any = None
+        super().__init__(problem)
+
+
+def flight_horizon(scenario: Scenario) -> float:
+    """Seconds from t = 0 past which no replan schedules an arrival (``docs/dynamic.md``)."""
+    xmin, ymin, xmax, ymax = scenario.region
+    slowest = min(u.speed for u in scenario.uavs)
+    return max(HORIZON_MIN, HORIZON_CROSSINGS * math.hypot(xmax - xmin, ymax - ymin) / slowest)
 
 
 @dataclass
@@ -209,6 +237,12 @@ def _cover(requirement: np.ndarray, members: Sequence[str], left: Mapping[str, n
     return {i: tuple(int(a) for a in v) for i, v in out.items()}
 
 
+def _trigger(events: Sequence[Event]) -> str:
+    return ", ".join(
+        f"{e.kind} {e.uav or e.target or (e.obstacle and e.obstacle.id) or ''}".strip()
+        for e in events)
+
+
 class Engine:
     """Runs one dynamic mission (``simulate_mission`` is the public face)."""
 
@@ -221,6 +255,7 @@ class Engine:
         self.tracking = tracking
         self.capture_radius = capture_radius
         self.state = MissionState.initial(scenario)
+        self.horizon = flight_horizon(scenario)
         self.replans: list[Replan] = []
         self.applied: list[dict[str, Any]] = []
         self.initial: MissionPlan | None = None
@@ -250,7 +285,13 @@ class Engine:
         for tau, events in groups.items():
             self._fly_until(tau)
             self._serve_until(tau)
-            self._replan(tau, events)
+            try:
+                self._replan(tau, events)
+            except (ScenarioError, SolveInputError, SizeLimitError) as exc:
+                self._stop(tau)
+                problem = exc.problem if isinstance(exc, ScenarioError) else str(exc)
+                raise FlightError(tau, events, f"the replan at t = {tau:g} s "
+                                  f"({_trigger(events)}) failed: {problem}") from None
         self._fly_until(math.inf)
         self._serve_until(math.inf)
 
@@ -417,20 +458,41 @@ class Engine:
                 policy["repaired" if len(alive) < len(c.members) else "kept"].append(tid)
         self._trim_routes(tau, keep_chain, retime)
         for c in retime:
-            if self._retime(tau, c):
+            why = self._retime(tau, c)
+            if why is None:
                 policy["retimed"].append(c.target)
             else:
-                notes.append(f"{c.target}: no flyable re-timed paths: re-negotiated")
+                notes.append(f"{c.target}: {why}: re-negotiated")
                 del state.pending[c.target]
                 policy["released"].append(c.target)
+                for u in c.members:
+                    if u in changed["sped"]:  # its path was planned at the old speed
+                        self._depart(u, tau)
         policy["new"] = self._residual(tau, notes)
-        trigger = ", ".join(
-            f"{e.kind} {e.uav or e.target or (e.obstacle and e.obstacle.id) or ''}".strip()
-            for e in events)
         self.replans.append(Replan(
-            t=tau, trigger=trigger, coalitions=self.coalitions(), sequences=self.sequences(),
+            t=tau, trigger=_trigger(events), coalitions=self.coalitions(),
+            sequences=self.sequences(),
             runtime=time.perf_counter() - tic, planned_utility=self.planned_utility(),
             policy=policy, notes=notes))
+
+    def _stop(self, tau: float) -> None:
+        """End the flight at tau: every route cut there, nothing left committed."""
+        state = self.state
+        for uav, route in state.routes.items():
+            out: list[Piece] = []
+            for piece in route:
+                if piece.t1 <= tau + 1e-9:
+                    out.append(piece)
+                    continue
+                before, _ = piece.split(tau)
+                if before is not None:
+                    out.append(before)
+                break
+            state.routes[uav] = out
+        for tid in state.targets:
+            if tid not in state.served:
+                state.reasons[tid] = f"not served: the flight stopped at t = {tau:g} s"
+        state.pending.clear()
 
     def _trim_routes(self, tau: float, keep_chain: Mapping[str, list[str]],
                      retime: Sequence[Commitment]) -> None:
@@ -485,9 +547,10 @@ class Engine:
                                       speed=uav.speed, min_turn_radius=uav.min_turn_radius))
         return states
 
-    def _retime(self, tau: float, c: Commitment) -> bool:
-        """Plan ``c``'s members anew from their poses to a common arrival; False if no
-        planner finds flyable paths."""
+    def _retime(self, tau: float, c: Commitment) -> str | None:
+        """Plan ``c``'s members anew from their poses to a common arrival; None when done,
+        else why not (no planner finds flyable paths, or a member cannot arrive within the
+        flight horizon)."""
         from ..paths import get_planner, spawn_seeds
         from ..paths.tables import arrival_sector
 
@@ -497,6 +560,12 @@ class Engine:
                                                            False))
         members = self._member_states(tau, c.members)
         starts = {m.uav: self._free_at(self.scenario.uavs[m.uav].id, tau)[1] for m in members}
+        for m in members:  # the straight line is the shortest any path can be
+            earliest = starts[m.uav] + math.dist(m.position, target.position) / m.speed
+            if earliest > self.horizon:
+                return (f"{self.scenario.uavs[m.uav].id} at {m.speed:g} m/s cannot arrive "
+                        f"before t = {earliest:.4g} s, past the flight horizon "
+                        f"({self.horizon:g} s)")
         radius = max(m.min_turn_radius for m in members)
         seed = spawn_seeds(self._seed(tau), 1)[0]
         for name in dict.fromkeys([self.options.planner, "cpso"]):
@@ -510,14 +579,18 @@ class Engine:
             if result.feasible and all(m.uav in result.paths for m in members):
                 break
         else:
-            return False
+            return "no flyable re-timed paths"
+        arrival = max(tau + float(t) for t in result.arrival_times.values())
+        if arrival > self.horizon:
+            return (f"its re-timed arrival t = {arrival:.4g} s is past the flight horizon "
+                    f"({self.horizon:g} s)")
         for m in members:
             uav = self.scenario.uavs[m.uav].id
             self._depart(uav, tau)
             self.state.routes[uav].append(Piece(result.paths[m.uav], starts[m.uav], m.speed,
                                                 c.target, planned_at=tau))
-        c.arrival = max(tau + float(t) for t in result.arrival_times.values())
-        return True
+        c.arrival = arrival
+        return None
 
     def _seed(self, tau: float) -> int | None:
         if self.options.seed is None:
@@ -551,17 +624,27 @@ class Engine:
                 continue
             committed_length = uav.speed * (t_free - tau)
             range_left = uav.max_range - state.flown(uav.id, t_free)
-            if range_left <= 0:
+            if range_left <= 0 or t_free >= self.horizon:
                 continue
+            # No new arrival past the horizon: the range caps the time, as for Eq. 8.
             uavs.append(replace(uav, position=(x, y), heading=heading,
                                 resources=tuple(int(a) for a in left),
-                                max_range=range_left + committed_length))
+                                max_range=min(range_left + committed_length,
+                                              uav.speed * (self.horizon - tau))))
             start_lengths[uav.id] = committed_length
         if not clear_targets or not uavs:
             for t in clear_targets:
                 state.reasons[t.id] = "no UAV with resources left"
             return []
         residual = state.current_scenario(uavs, clear_targets, False)
+        walled = dict(unreachable_targets(residual))
+        if walled:  # where the UAVs are now, obstacles cut them off from these targets
+            for n, why in walled.items():
+                state.reasons[clear_targets[n].id] = f"at t = {tau:g} s it {why}"
+            clear_targets = [t for n, t in enumerate(clear_targets) if n not in walled]
+            if not clear_targets:
+                return []
+            residual = state.current_scenario(uavs, clear_targets, False)
         options = replace(self.options, seed=self._seed(tau), follow=False)
         try:
             mission = plan(residual, options, start_lengths=start_lengths)

@@ -28,6 +28,10 @@ FloatArray = NDArray[np.float64]
 # Spacing of the rows of a track in the result, seconds (on a grid fixed from t = 0, so a row
 # never moves when a later replan changes what follows it).
 TRACK_DT = 0.1
+# A slow piece keeps every k-th grid row, k the fewest that puts rows TRACK_DS metres apart
+# (k depends on the speed alone, so a later cut leaves the rows before it in place): rows
+# grow with the metres flown, not with the inverse of the speed.
+TRACK_DS = 0.5
 # Within this many seconds of a piece's end a cut keeps the whole piece.
 _CUT_TOL = 1e-9
 
@@ -84,11 +88,14 @@ def path_states(path: PHPath, s: FloatArray) -> tuple[FloatArray, FloatArray, Fl
 
 def replay_rows(pieces: Sequence[Piece], dt: float = TRACK_DT) -> FloatArray:
     """(n, 5) rows [t, x, y, heading, omega] of the pieces: every grid time k dt inside a
-    piece, and each piece's end (an arrival or a cut) exactly."""
+    piece (every stride-th one on a piece slower than TRACK_DS / dt), and each piece's end
+    (an arrival or a cut) exactly."""
     parts = []
     for piece in pieces:
-        first, last = math.ceil(piece.t0 / dt - 1e-9), math.floor(piece.t1 / dt + 1e-9)
-        times = dt * np.arange(first, last + 1)
+        stride = max(1, math.ceil(TRACK_DS / (piece.speed * dt) - 1e-9))
+        first = stride * math.ceil(piece.t0 / (stride * dt) - 1e-9)
+        last = math.floor(piece.t1 / dt + 1e-9)
+        times = dt * np.arange(first, last + 1, stride)
         times = times[(times >= piece.t0 - 1e-9) & (times < piece.t1 - 1e-9)]
         times = np.append(times, piece.t1)
         xy, heading, kappa = path_states(piece.path, piece.speed * (times - piece.t0))

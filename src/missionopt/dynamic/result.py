@@ -13,7 +13,7 @@ import numpy as np
 from ..jsonsafe import finite
 from ..pipeline import SolveInputError, SolveOptions, plan
 from ..scenario import UAV, Event, Obstacle, Scenario, Target, write_atomic
-from .engine import TRACKING, Engine
+from .engine import TRACKING, Engine, FlightError
 
 # Kinds a static plan made at t = 0 can know exactly when they happen after the start: a lost
 # UAV is a UAV whose range ends where it is lost, a pop-up target one known from t = 0 (valid
@@ -75,7 +75,8 @@ def simulate_mission(scenario: Scenario, options: SolveOptions | None = None, *,
 
     ``tracking``: ``replay`` (the plan's exact kinematics) or ``nmpc`` (the following
     layer's controller). ``clairvoyant``: also plan with all events known in advance, for
-    ``achieved.clairvoyant_utility`` and ``regret``.
+    ``achieved.clairvoyant_utility`` and ``regret``. A replan that cannot be made raises
+    :class:`FlightError`, whose ``partial`` is the result of the flight until then.
     """
     options = options or SolveOptions()
     if options.planner == "none":
@@ -84,7 +85,16 @@ def simulate_mission(scenario: Scenario, options: SolveOptions | None = None, *,
     if tracking not in TRACKING:
         raise SolveInputError(f"unknown tracking {tracking!r} (one of {', '.join(TRACKING)})")
     engine = Engine(scenario, replace(options, follow=False), tracking)
-    engine.run()
+    try:
+        engine.run()
+    except FlightError as exc:
+        tracks = engine.tracks()
+        achieved = _achieved(engine, tracks)
+        achieved.update(clairvoyant_utility=None, regret=None,
+                        clairvoyant_notes=[f"the flight stopped at t = {exc.t:g} s"],
+                        stopped={"t": exc.t, "problem": exc.problem})
+        exc.partial = DynamicResult(engine, tracks, achieved)
+        raise
     tracks = engine.tracks()
     achieved = _achieved(engine, tracks)
     best, notes = (None, ["not asked for"]) if not clairvoyant else _clairvoyant(scenario,

@@ -981,6 +981,23 @@ def event_to_dict(event: Event) -> dict[str, Any]:
     return doc
 
 
+def event_index(path: str | os.PathLike[str], event: Event) -> int | None:
+    """The zero-based index of ``event`` in the ``[[events]]`` of the scenario file ``path``
+    as written (the loaded scenario holds them in time order); None if the file no longer
+    holds it."""
+    source = os.fspath(path)
+    read = _Reader(source)
+    try:
+        doc = parse_document(read_input(source), source, Path(source).suffix.lower()[1:])
+        raw = doc.get("events", []) if isinstance(doc, Mapping) else []
+        for k, item in enumerate(raw if isinstance(raw, list) else []):
+            if _read_event(read, item, k) == event:
+                return k
+    except ScenarioError:
+        pass
+    return None
+
+
 def check_scenario(scenario: Any, source: str = "<scenario>") -> None:
     """Validate a :class:`Scenario` built in Python exactly as :func:`load_scenario` validates
     a file: ``TypeError`` for records of the wrong class, :class:`ScenarioError` (naming the
