@@ -606,6 +606,7 @@ def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Eve
     in_force = list(scenario.obstacles)
     placed: dict[str, str] = {}  # target id -> field of the event at this time that placed it
     grown: list[int] = []  # file indices of the obstacle_appears events at this time
+    reach: dict[int, _Reach] = {}  # by the number of obstacles in force
 
     def check_point(field: str, point: tuple[float, float]) -> None:
         x, y = point
@@ -670,7 +671,7 @@ def _check_events(read: _Reader, scenario: Scenario, events: list[tuple[int, Eve
             in_force.append(event.obstacle)
             grown.append(k)
         if n + 1 == len(events) or events[n + 1][1].t != event.t:
-            _check_reach(read, scenario, event.t, present, placed, in_force, grown)
+            _check_reach(read, scenario, event.t, present, placed, in_force, grown, reach)
             placed, grown = {}, []
 
 
@@ -681,7 +682,8 @@ def _moved(target: Target, position: tuple[float, float]) -> Target:
 
 
 def _check_reach(read: _Reader, scenario: Scenario, t: float, present: Mapping[str, Target],
-                 placed: Mapping[str, str], obstacles: list[Obstacle], grown: list[int]) -> None:
+                 placed: Mapping[str, str], obstacles: list[Obstacle], grown: list[int],
+                 reach: dict[int, _Reach]) -> None:
     """After the events at time t: the targets they placed (or, if obstacles appeared, every
     present target) are reachable around the obstacles then in force, as the static check
     judges it, from the UAVs' starts (where a UAV is at t depends on the plan). The error
@@ -693,8 +695,10 @@ def _check_reach(read: _Reader, scenario: Scenario, t: float, present: Mapping[s
         return
 
     def first(shapes: list[Obstacle], targets: list[Target]) -> tuple[int, str] | None:
-        now = replace(scenario, targets=tuple(targets), obstacles=tuple(shapes), events=())
-        return next(iter(unreachable_targets(now)), None)
+        if len(shapes) not in reach:  # obstacles only ever add up: their count is the key
+            reach[len(shapes)] = _Reach(replace(scenario, obstacles=tuple(shapes), events=()))
+        xy = np.array([t.position for t in targets], dtype=float)
+        return next(iter(reach[len(shapes)].unreachable(xy)), None) if shapes else None
 
     bad = first(obstacles, checked)
     if bad is None:
@@ -755,35 +759,73 @@ def unreachable_targets(scenario: Scenario) -> list[tuple[int, str]]:
     placement check, the check of the events along the timeline and the replanning engine."""
     if not scenario.obstacles or not scenario.targets:
         return []
-    uav_xy = np.array([u.position for u in scenario.uavs], dtype=float).reshape(-1, 2)
-    target_xy = np.array([t.position for t in scenario.targets], dtype=float)
-    reachable = _reachable(scenario.region, [o.shape() for o in scenario.obstacles], uav_xy,
-                           target_xy)
-    out = [(int(n), "is enclosed by obstacles: no UAV can reach it")
-           for n in np.flatnonzero(~reachable)]
-    margin = scenario.params.safety_margin
-    if margin > 0:
-        wide = reachable_with_margin(scenario)
-        out += [(int(n), f"can be reached only through gaps narrower than the safety margin "
-                 f"({margin:g} m, params.safety_margin) allows: no UAV can fly to it")
-                for n in np.flatnonzero(reachable & ~wide)]
-    return out
+    return _Reach(scenario).unreachable(
+        np.array([t.position for t in scenario.targets], dtype=float))
 
 
-def _reachable(region: tuple[float, float, float, float], shapes: list[Any],
-               uav_xy: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
-    """Per target: it shares a part of the region minus ``shapes`` with some UAV."""
+class _Reach:
+    """The parts of the region the UAVs of a scenario reach around its obstacles, as they
+    are and grown by the safety margin (``None``: all of it), built once to be asked about
+    any points."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        import shapely
+
+        self.margin = margin = scenario.params.safety_margin
+        uav_xy = np.array([u.position for u in scenario.uavs], dtype=float).reshape(-1, 2)
+        self.plain = _reached(scenario.region, [o.shape() for o in scenario.obstacles], uav_xy)
+        self.grown: Any = None
+        self.wide: list[Any] | None = None
+        if margin > 0 and scenario.obstacles:
+            ordered = ([o for o in scenario.obstacles if not o.is_circle]
+                       + [o for o in scenario.obstacles if o.is_circle])  # the World's order
+            self.grown = shapely.union_all([o.planning_shape(margin) for o in ordered])
+            free_uavs = uav_xy[~shapely.intersects_xy(self.grown, uav_xy[:, 0], uav_xy[:, 1])]
+            if len(free_uavs):
+                self.wide = _reached(scenario.region, [self.grown], free_uavs)
+
+    def with_margin(self, xy: np.ndarray) -> np.ndarray:
+        """Per point: reachable around the grown obstacles (points within the margin count
+        as reachable: they are the solve's clearance check's)."""
+        import shapely
+
+        if self.wide is None:
+            return np.ones(len(xy), dtype=bool)
+        return shapely.intersects_xy(self.grown, xy[:, 0], xy[:, 1]) | _within(self.wide, xy)
+
+    def unreachable(self, xy: np.ndarray) -> list[tuple[int, str]]:
+        reachable = np.ones(len(xy), dtype=bool) if self.plain is None else _within(self.plain,
+                                                                                    xy)
+        out = [(int(n), "is enclosed by obstacles: no UAV can reach it")
+               for n in np.flatnonzero(~reachable)]
+        if self.margin > 0:
+            wide = self.with_margin(xy)
+            out += [(int(n), "can be reached only through gaps narrower than the safety margin "
+                     f"({self.margin:g} m, params.safety_margin) allows: no UAV can fly to it")
+                    for n in np.flatnonzero(reachable & ~wide)]
+        return out
+
+
+def _reached(region: tuple[float, float, float, float], shapes: list[Any],
+             uav_xy: np.ndarray) -> list[Any] | None:
+    """The parts of the region minus ``shapes`` that hold some UAV; None when that free space
+    is in one piece (every point of it is reached)."""
     import shapely
 
     free = shapely.box(*region).difference(shapely.union_all(shapes))
     components = list(getattr(free, "geoms", [free]))
     if len(components) <= 1:
-        return np.ones(len(target_xy), dtype=bool)
-    reachable = np.zeros(len(target_xy), dtype=bool)
-    for component in components:
-        if shapely.intersects_xy(component, uav_xy[:, 0], uav_xy[:, 1]).any():
-            reachable |= shapely.intersects_xy(component, target_xy[:, 0], target_xy[:, 1])
-    return reachable
+        return None
+    return [c for c in components if shapely.intersects_xy(c, uav_xy[:, 0], uav_xy[:, 1]).any()]
+
+
+def _within(parts: list[Any], xy: np.ndarray) -> np.ndarray:
+    import shapely
+
+    inside = np.zeros(len(xy), dtype=bool)
+    for part in parts:
+        inside |= shapely.intersects_xy(part, xy[:, 0], xy[:, 1])
+    return inside
 
 
 def reachable_with_margin(scenario: Scenario) -> np.ndarray:
@@ -791,22 +833,8 @@ def reachable_with_margin(scenario: Scenario) -> np.ndarray:
     path planners see them (``Obstacle.planning_shape``). Shared by ``validate`` and ``solve``.
     UAVs and targets within the margin itself are left to the solve's clearance check (they
     are valid for straight-line methods) and count as reachable here."""
-    import shapely
-
-    margin = scenario.params.safety_margin
-    ordered = ([o for o in scenario.obstacles if not o.is_circle]
-               + [o for o in scenario.obstacles if o.is_circle])  # the World's order
-    shapes = [o.planning_shape(margin) for o in ordered]
-    uav_xy = np.array([u.position for u in scenario.uavs], dtype=float)
-    target_xy = np.array([t.position for t in scenario.targets], dtype=float)
-    if not shapes:
-        return np.ones(len(target_xy), dtype=bool)
-    union = shapely.union_all(shapes)
-    free_uavs = uav_xy[~shapely.intersects_xy(union, uav_xy[:, 0], uav_xy[:, 1])]
-    within = shapely.intersects_xy(union, target_xy[:, 0], target_xy[:, 1])
-    if not len(free_uavs):
-        return np.ones(len(target_xy), dtype=bool)
-    return within | _reachable(scenario.region, [union], free_uavs, target_xy)
+    return _Reach(scenario).with_margin(
+        np.array([t.position for t in scenario.targets], dtype=float).reshape(-1, 2))
 
 
 def read_input(path: str | os.PathLike[str]) -> bytes:
