@@ -292,3 +292,14 @@ def _toml(doc: dict[str, Any]) -> str:
     from missionopt.scenario.io import _to_toml
 
     return _to_toml(doc)
+
+
+def test_a_pop_up_after_the_horizon_is_unserved_and_has_no_clairvoyant_value() -> None:
+    late = {"t": 20000.0, "kind": "target_appears", "target": {
+        "id": "T5", "position": [500.0, 500.0], "requirement": [1, 0], "value": 50.0}}
+    result = simulate_mission(_small([late]), FLY)  # e^(0.05 * 20000) overflows a float
+    achieved = result.achieved
+    assert "free before the flight horizon (3600 s)" in achieved["unserved"]["T5"]
+    assert achieved["clairvoyant_utility"] is None
+    assert "would be worth more than 1e+12 at t = 0" in achieved["clairvoyant_notes"][0]
+    assert set(achieved["targets"]) == {"T1", "T2", "T3"}

@@ -617,6 +617,7 @@ class Engine:
                     -p.beta * (tau - state.appeared[t.id]))))
         uavs: list[UAV] = []
         start_lengths: dict[str, float] = {}
+        late = False  # a UAV with resources left is free only after the horizon
         for uav in state.uavs.values():
             left = state.resources_left(uav.id)
             (x, y, heading), t_free = self._free_at(uav.id, tau)
@@ -625,6 +626,7 @@ class Engine:
             committed_length = uav.speed * (t_free - tau)
             range_left = uav.max_range - state.flown(uav.id, t_free)
             if range_left <= 0 or t_free >= self.horizon:
+                late = late or t_free >= self.horizon
                 continue
             # No new arrival past the horizon: the range caps the time, as for Eq. 8.
             uavs.append(replace(uav, position=(x, y), heading=heading,
@@ -634,7 +636,9 @@ class Engine:
             start_lengths[uav.id] = committed_length
         if not clear_targets or not uavs:
             for t in clear_targets:
-                state.reasons[t.id] = "no UAV with resources left"
+                state.reasons[t.id] = (f"no UAV with resources left is free before the flight "
+                                       f"horizon ({self.horizon:g} s)" if late
+                                       else "no UAV with resources left")
             return []
         residual = state.current_scenario(uavs, clear_targets, False)
         walled = dict(unreachable_targets(residual))

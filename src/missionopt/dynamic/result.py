@@ -13,6 +13,7 @@ import numpy as np
 from ..jsonsafe import finite
 from ..pipeline import SolveInputError, SolveOptions, plan
 from ..scenario import UAV, Event, Obstacle, Scenario, Target, write_atomic
+from ..scenario.io import MAX_VALUE
 from .engine import TRACKING, Engine, FlightError
 
 # Kinds a static plan made at t = 0 can know exactly when they happen after the start: a lost
@@ -189,6 +190,10 @@ def hindsight_scenario(scenario: Scenario) -> tuple[Scenario | None, str]:
             uavs[u.id] = replace(u, max_range=min(u.max_range, u.speed * event.t))
         elif event.kind == "target_appears" and event.new_target is not None:
             t = event.new_target
+            if t.value > 0 and math.log(t.value) + beta * event.t > math.log(MAX_VALUE):
+                return None, (f"pop-up {t.id} would be worth more than {MAX_VALUE:g} at t = 0 "
+                              f"(its value {t.value:g} grown by e^(beta t) for t = "
+                              f"{event.t:g} s)")
             targets[t.id] = replace(t, value=t.value * math.exp(beta * event.t))
         else:
             apply_event(uavs, targets, obstacles, event)
