@@ -303,3 +303,15 @@ def test_a_pop_up_after_the_horizon_is_unserved_and_has_no_clairvoyant_value() -
     assert achieved["clairvoyant_utility"] is None
     assert "would be worth more than 1e+12 at t = 0" in achieved["clairvoyant_notes"][0]
     assert set(achieved["targets"]) == {"T1", "T2", "T3"}
+
+
+def test_simulate_refuses_an_unflyable_event_before_flying(tmp_path: Path, capsys) -> None:
+    path, out = tmp_path / "ring.json", tmp_path / "out.json"
+    path.write_text(json.dumps(_ringed([{"t": 25.0, "kind": "target_appears",
+                                         "target": POPUP}])))
+    assert main(["simulate", str(path), "--json", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and not out.exists()
+    assert captured.err == (f"missionopt: error: {path}: events[0].target.position: "
+                            "(1200.0, 2700.0) is enclosed by obstacles: no UAV can reach it "
+                            "(obstacles in force at t = 25 s)\n")
