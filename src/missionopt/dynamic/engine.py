@@ -491,7 +491,7 @@ class Engine:
             state.routes[uav] = out
         for tid in state.targets:
             if tid not in state.served:
-                state.reasons[tid] = f"not served: the flight stopped at t = {tau:g} s"
+                state.reasons[tid] = f"the flight stopped at t = {tau:g} s"
         state.pending.clear()
 
     def _trim_routes(self, tau: float, keep_chain: Mapping[str, list[str]],
