@@ -414,7 +414,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
             written = generate_suite(args.out, uavs=args.uavs, targets=args.targets,
                                      count=args.count, seed=args.seed,
                                      obstacles=args.obstacles, coalitions=args.coalitions,
-                                     events=args.events,
+                                     events=args.events, constraints=args.constraints,
                                      event_kinds=tuple(k.strip() for k in
                                                        args.event_kinds.split(",") if k.strip()))
     except ValueError as exc:
@@ -670,6 +670,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add K random [[events]] (for missionopt simulate and bench)")
     p.add_argument("--event-kinds", default=",".join(EVENT_KINDS), metavar="KINDS",
                    help="comma-separated kinds the random events are drawn from (default all)")
+    p.add_argument("--constraints", action="store_true",
+                   help="add random time windows, service times, precedences and rules that "
+                        "a witness plan meets (docs/benchmarks.md)")
     p.add_argument("--out", required=True, type=_output_folder)
 
     p = command("bench", _cmd_bench, "benchmark allocators against exact solutions")

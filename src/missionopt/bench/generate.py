@@ -21,10 +21,21 @@ import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..scenario import EVENT_KINDS, UAV, Event, Obstacle, Params, Scenario, Target, save_scenario
+from ..scenario import (
+    EVENT_KINDS,
+    UAV,
+    Event,
+    Obstacle,
+    Params,
+    Rule,
+    Scenario,
+    Target,
+    save_scenario,
+)
 
 DISTRIBUTIONS = ("paper-mc", "coalition")
 REGION_SIDE = 3200.0
@@ -52,6 +63,15 @@ EVENT_WINDOW = (5.0, 40.0)
 EVENT_RADIUS = (60.0, 150.0)
 TARGET_SHIFT = 400.0
 SPEED_FACTOR = (0.7, 1.2)
+# Constrained instances (--constraints): about half the targets get an earliest time this
+# factor after the witness plan's arrival, about half a service time, about a third a latest
+# time this many seconds after the witness's constrained arrival; precedences have gaps here.
+EARLIEST_FACTOR = (1.05, 1.3)
+SERVICE_RANGE = (1.0, 5.0)
+LATEST_SLACK = (10.0, 30.0)
+GAP_RANGE = (2.0, 10.0)
+# Largest instances whose unconstrained optimum brute force finds to make the rules cut it.
+BRUTE_CHECK = (4, 3)
 
 
 def _integers(rng: np.random.Generator, bounds: tuple[int, int], size: int | tuple[int, ...]
@@ -269,10 +289,12 @@ def random_events(rng: np.random.Generator, scenario: Scenario, count: int,
 def generate_scenario(rng: np.random.Generator, *, uavs: int, targets: int, obstacles: int = 4,
                       coalitions: bool = False, name: str = "random",
                       meta: dict[str, str] | None = None, events: int = 0,
-                      event_kinds: Sequence[str] = EVENT_KINDS) -> Scenario:
+                      event_kinds: Sequence[str] = EVENT_KINDS,
+                      constraints: bool = False) -> Scenario:
     """One random scenario from the paper's Monte Carlo (default) or the coalition-forcing
     distribution, with ``events`` random events (drawn after the rest, so the scenario
-    itself is the same with or without them)."""
+    itself is the same with or without them) and, with ``constraints``, random windows,
+    services and rules (:func:`constrain_scenario`, drawn last)."""
     if uavs < 1 or targets < 1 or obstacles < 0:
         raise ValueError("generate needs uavs >= 1, targets >= 1 and obstacles >= 0")
     region = (0.0, 0.0, REGION_SIDE, REGION_SIDE)
@@ -299,21 +321,23 @@ def generate_scenario(rng: np.random.Generator, *, uavs: int, targets: int, obst
         meta=tuple(sorted({"generator": "missionopt generate", "distribution": distribution,
                            **(meta or {})}.items())),
     )
-    if not events:
-        return scenario
     from dataclasses import replace
 
-    return replace(scenario, events=random_events(rng, scenario, events, coalitions,
-                                                  event_kinds))
+    if events:
+        scenario = replace(scenario, events=random_events(rng, scenario, events, coalitions,
+                                                          event_kinds))
+    return constrain_scenario(rng, scenario) if constraints else scenario
 
 
 def generate_suite(out: str | os.PathLike[str], *, uavs: int, targets: int, count: int = 1,
                    seed: int = 0, obstacles: int = 4, coalitions: bool = False,
-                   events: int = 0, event_kinds: Sequence[str] = EVENT_KINDS) -> list[Path]:
+                   events: int = 0, event_kinds: Sequence[str] = EVENT_KINDS,
+                   constraints: bool = False) -> list[Path]:
     """Write ``count`` scenarios to ``out`` (TOML, atomically) and return their paths.
 
     Files are named ``{mc|cf}-{uavs}x{targets}-s{seed}-{k}.toml`` (``-e{events}`` before the
-    index with events); each records its generator, distribution, seed and index in ``meta``.
+    index with events, ``-c`` with constraints); each records its generator, distribution,
+    seed and index in ``meta``.
     """
     if events < 0:
         raise ValueError(f"generate needs events >= 0, got {events}")
@@ -334,12 +358,118 @@ def generate_suite(out: str | os.PathLike[str], *, uavs: int, targets: int, coun
     for k in range(count):
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(k,)))
         name = f"{tag}-{uavs}x{targets}-s{seed}-" + (f"e{events}-" if events else "") + (
-            f"{k:0{width}d}")
+            "c-" if constraints else "") + f"{k:0{width}d}"
         scenario = generate_scenario(rng, uavs=uavs, targets=targets, obstacles=obstacles,
                                      coalitions=coalitions, name=name,
                                      meta={"seed": str(seed), "index": str(k)}, events=events,
-                                     event_kinds=tuple(event_kinds))
+                                     event_kinds=tuple(event_kinds), constraints=constraints)
         path = out / f"{name}.toml"
         save_scenario(scenario, path)
         written.append(path)
     return written
+
+
+def constrain_scenario(rng: np.random.Generator, scenario: Scenario) -> Scenario:
+    """``scenario`` with random windows, services, precedences and rules that a known plan
+    meets, so the instance stays feasible: the *witness*, the negotiation's plan of the
+    unconstrained instance on straight legs (``docs/benchmarks.md``, Constrained instances).
+
+    Drawn around the witness W: earliest times after its arrivals (they delay it), services,
+    one or two precedences in W's time order (no cycle) with gaps, a ``forbid`` of a UAV W
+    does not send there, a ``require`` of one W sends, a ``max_coalition`` and a
+    ``max_targets`` at W's own sizes, then latest times after W's constrained arrivals. On
+    instances of at most BRUTE_CHECK UAVs x targets the unconstrained optimum (brute force) is
+    known too: the forbid is then drawn from its memberships outside W's and the require
+    from W's memberships outside its own, where it has any, and the rules are redrawn (up to
+    50 times) until the optimum breaks one of them. Raises ``ValueError`` when the witness is
+    not feasible."""
+    from dataclasses import replace
+
+    from ..allocation import AllocationProblem, allocate, evaluate
+    from ..allocation.timing import arrival_times
+    from ..pipeline.core import estimate_legs
+
+    legs = estimate_legs(scenario, "straight", None)
+    plain = AllocationProblem.from_scenario(scenario, legs)
+    witness = allocate(plain, "negotiation", seed=0).allocation
+    if not evaluate(plain, witness).feasible:
+        raise ValueError(f"{scenario.name}: the negotiation finds no feasible plan of the "
+                         "unconstrained instance to draw constraints around")
+    optimum = None
+    if plain.n_uavs <= BRUTE_CHECK[0] and plain.n_targets <= BRUTE_CHECK[1]:
+        optimum = allocate(plain, "brute").allocation
+    plain_times = evaluate(plain, witness).arrival_times
+    candidate = scenario
+    for _ in range(50):
+        candidate = _draw_rules(rng, scenario, witness, optimum, plain_times)
+        problem = AllocationProblem.from_scenario(candidate, legs)
+        times = arrival_times(problem, tuple(witness.sequences))
+        assert times is not None  # precedences follow the witness's time order
+        targets = list(candidate.targets)
+        for j, t in sorted(times.items()):
+            if rng.random() < 1 / 3:
+                targets[j] = replace(targets[j], latest=math.ceil(
+                    (t + float(rng.uniform(*LATEST_SLACK))) * 10) / 10)
+        candidate = replace(candidate, targets=tuple(targets))
+        problem = AllocationProblem.from_scenario(candidate, legs)
+        if not evaluate(problem, witness).feasible:
+            continue  # e.g. a delay beyond a UAV's range
+        if optimum is None or not evaluate(problem, optimum).feasible:
+            break
+    return replace(candidate, meta=tuple(sorted({**dict(candidate.meta),
+                                                  "constraints": "witnessed"}.items())))
+
+
+def _draw_rules(rng: np.random.Generator, scenario: Scenario, witness: Any,
+                optimum: Any, plain_times: dict[int, float]) -> Scenario:
+    """Windows' earliest times, services and rules met by ``witness`` (see
+    :func:`constrain_scenario`); latest times are added by the caller."""
+    from dataclasses import replace
+
+    uids = [u.id for u in scenario.uavs]
+    tids = [t.id for t in scenario.targets]
+    coalitions = {j: set(c) for j, c in witness.coalitions.items()}
+    targets = []
+    for j, t in enumerate(scenario.targets):
+        earliest = 0.0
+        if j in plain_times and rng.random() < 0.5:
+            earliest = round(plain_times[j] * float(rng.uniform(*EARLIEST_FACTOR)), 1)
+        service = round(float(rng.uniform(*SERVICE_RANGE)), 1) if rng.random() < 0.5 else 0.0
+        targets.append(replace(t, earliest=earliest, service=service))
+    rules: list[Rule] = []
+    order = sorted(plain_times, key=lambda j: (plain_times[j], j))
+    pairs = [(a, b) for n, a in enumerate(order) for b in order[n + 1:]
+             if plain_times[b] > plain_times[a]]
+    for k in rng.permutation(len(pairs))[: 1 if len(order) < 4 else 2].tolist():
+        a, b = pairs[k]
+        rules.append(Rule("precedence", before=tids[a], after=tids[b],
+                          gap=round(float(rng.uniform(*GAP_RANGE)), 1)))
+    outside = [(i, j) for j in sorted(coalitions) for i in range(len(uids))
+               if i not in coalitions[j]]
+    if optimum is not None:
+        cut = [(i, j) for j, c in optimum.coalitions.items() for i in c
+               if i not in coalitions.get(j, set())]
+        outside = cut or outside
+    if outside:
+        i, j = outside[int(rng.integers(len(outside)))]
+        rules.append(Rule("forbid", uav=uids[i], target=tids[j]))
+    served = sorted(coalitions)
+    if served:
+        inside = [(i, j) for j in served for i in sorted(coalitions[j])]
+        if optimum is not None:
+            inside = [(i, j) for i, j in inside
+                      if i not in optimum.coalitions.get(j, ())] or inside
+        i, j = inside[int(rng.integers(len(inside)))]
+        rules.append(Rule("require", uav=uids[i], target=tids[j]))
+        if rng.random() < 0.5:
+            rules.append(Rule("max_coalition", size=max(len(c) for c in coalitions.values())))
+        else:
+            j = served[int(rng.integers(len(served)))]
+            rules.append(Rule("max_coalition", size=len(coalitions[j]), target=tids[j]))
+    counts = [len(seq) for seq in witness.sequences]
+    if rng.random() < 0.5:
+        rules.append(Rule("max_targets", count=max(max(counts), 1)))
+    else:
+        i = int(rng.integers(len(uids)))
+        rules.append(Rule("max_targets", count=max(counts[i], 1), uav=uids[i]))
+    return replace(scenario, targets=tuple(targets), constraints=tuple(rules))

@@ -62,7 +62,8 @@ class Estimator(Protocol):
 class MemberState:
     """A coalition member about to fly to the target: its current pose (start, or previous
     target's arrival pose), the planned length flown so far ``length_before`` (L_before of
-    Eq. 29), its speed and turning radius."""
+    Eq. 29: with service times, V times the moment it leaves its previous target, so the
+    loiter while serving counts as flown), its speed and turning radius."""
 
     uav: int
     position: tuple[float, float]
@@ -96,14 +97,17 @@ class CoalitionPlan:
 
 
 class CoalitionPlanner(Protocol):
-    """Plans simultaneous-arrival paths for a coalition into ``goal``."""
+    """Plans simultaneous-arrival paths for a coalition into ``goal``. ``not_before`` (s, on
+    the members' clock (L_before + L) / V) is the earliest common arrival allowed: a target's
+    window, or a precedence's wait; the pipeline passes it only when it is above 0, so a
+    planner for the paper's model alone need not take it."""
 
     name: str
 
     def plan(self, target: int, goal: tuple[float, float], members: Sequence[MemberState],
              world: World, *, goal_sector: tuple[float, float] | None = None,
              smooth_weight: float = 0.8, seed: int | None = None,
-             time_limit: float | None = None) -> CoalitionPlan: ...
+             time_limit: float | None = None, not_before: float = 0.0) -> CoalitionPlan: ...
 
 
 # Planner is the name the registries and the top-level package use.

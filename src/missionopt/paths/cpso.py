@@ -4,7 +4,8 @@
    J_length = (L_before + L) / (L_before + L_ref), Eq. 29) gives its earliest arrival
    t_i = (L_before_i + L_i) / V_i. A member cannot arrive earlier than that, so the member
    arriving last is the reference and T = max t_i is the earliest common arrival: member i must
-   fly L*_i = V_i T - L_before_i >= L_i.
+   fly L*_i = V_i T - L_before_i >= L_i. With ``not_before`` (a window's earliest time) later
+   than every natural arrival, T = not_before and every member lengthens.
 2. *Reachable lengths.* Every member's reachable interval is [L_i, large), reached
    continuously by three mechanisms tried in order, each a 1-D family of decision vectors that
    starts at a feasible path and is scanned for a feasible bracket of L*_i, then bisected
@@ -116,7 +117,7 @@ class CPSOPlanner:
     def plan(self, target: int, goal: tuple[float, float], members: Sequence[MemberState],
              world: World, *, goal_sector: tuple[float, float] | None = None,
              smooth_weight: float = 0.8, seed: int | None = None,
-             time_limit: float | None = None) -> CoalitionPlan:
+             time_limit: float | None = None, not_before: float = 0.0) -> CoalitionPlan:
         check_members(members)
         t0 = time.perf_counter()
         seeds = spawn_seeds(seed, (1 + len(_REACH_FACTORS)) * len(members))
@@ -150,8 +151,10 @@ class CPSOPlanner:
             bad = [m.uav for m, e in zip(members, natural, strict=True) if not e.feasible]
             return self._report(target, members, legs, f"no flyable path for UAVs {bad}",
                                 world, time.perf_counter() - t0)
-        t_ref = max((m.length_before + e.length) / m.speed
-                    for m, e in zip(members, natural, strict=True))
+        # A window's earliest time (or a precedence's wait) can come after every member's
+        # natural arrival: then the reference lengthens too.
+        t_ref = max(max((m.length_before + e.length) / m.speed
+                        for m, e in zip(members, natural, strict=True)), not_before)
         needed = [m.speed * t_ref - m.length_before for m in members]
 
         first = list(legs)

@@ -173,7 +173,8 @@ class IpoptCoalitionPlanner:
     """Simultaneous arrival (Eq. 28) by IPOPT.
 
     1. Each member's shortest flyable leg (the ph-ipopt estimate) gives its earliest arrival
-       (L_before + L_min) / V; T0 = the latest of them (the reference member's).
+       (L_before + L_min) / V; T0 = the latest of them (the reference member's), or
+       ``not_before`` (a window's earliest time) when that is later.
     2. Reachable lengths are checked: every other member must reach L_i = V_i T0 - L_before_i.
        It is asked first with its own layout (moduli and waypoints lengthen a path a little),
        then with an excursion node (a detour, or an out-and-back loop when far), solving the
@@ -206,7 +207,7 @@ class IpoptCoalitionPlanner:
     def plan(self, target: int, goal: tuple[float, float], members: Sequence[MemberState],
              world: World, *, goal_sector: tuple[float, float] | None = None,
              smooth_weight: float = 0.8, seed: int | None = None,
-             time_limit: float | None = None) -> CoalitionPlan:
+             time_limit: float | None = None, not_before: float = 0.0) -> CoalitionPlan:
         check_members(members)
         deadline = math.inf if time_limit is None else time.perf_counter() + time_limit
         crew: list[_Member] = []
@@ -230,7 +231,7 @@ class IpoptCoalitionPlanner:
             return self._report(target, crew, "no flyable leg for members " + str(failed))
         earliest = [(c.state.length_before + c.shortest.path.length()) / c.state.speed
                     for c in crew if c.shortest.path is not None]
-        t0 = max(earliest)
+        t0 = max(*earliest, not_before)  # a window's earliest time can come later
         latest = [t + reachable_extra(c.shortest.path, world) / c.state.speed
                   for c, t in zip(crew, earliest, strict=True)]
         info: dict[str, Any] = {
@@ -253,7 +254,7 @@ class IpoptCoalitionPlanner:
                        if c.result is not None and c.result.path is not None)
         if self.polish and len(crew) > 1 and segments <= POLISH_MAX_SEGMENTS \
                 and time.perf_counter() < deadline:
-            polished = self._polish(crew, world, t0, deadline)
+            polished = self._polish(crew, world, t0, deadline, not_before)
             info["polish_status"] = polished
             status = "optimal" if polished == "optimal" else status
         return self._report(target, crew, "", info, status)
@@ -292,7 +293,8 @@ class IpoptCoalitionPlanner:
         return LegResult(looped, "optimal", 0, 0, check, {"mechanism": "loop"}) \
             if check.ok else None
 
-    def _polish(self, crew: list[_Member], world: World, t0: float, deadline: float) -> str:
+    def _polish(self, crew: list[_Member], world: World, t0: float, deadline: float,
+                not_before: float = 0.0) -> str:
         """The joint NLP over all members with the arrival time T free."""
         opti = ca.Opti()
         tau = opti.variable()  # T / T0
@@ -316,7 +318,7 @@ class IpoptCoalitionPlanner:
             opti.subject_to(arrival / t0 - tau == 0)
             total = total + block.cost
             blocks.append((c, block, frame))
-        opti.subject_to(tau >= 0.5)
+        opti.subject_to(tau >= max(0.5, not_before / t0))
         opti.set_initial(tau, 1.0)
         opti.minimize(total + self.time_weight * tau)
         wall = max(0.1, min(self.max_wall_time, deadline - time.perf_counter()))

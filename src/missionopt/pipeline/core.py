@@ -8,7 +8,7 @@ import os
 import time
 import warnings
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -489,8 +489,9 @@ class _CoalitionPlanning:
                               else np.asarray(start_lengths, dtype=float))
         self.length_before = {i: float(a) for i, a in enumerate(self.start_lengths)}
         self.plans: dict[int, Any] = {}
-        # Each planned target's members' (pose, length flown) when it was planned.
-        self.inputs: dict[int, dict[int, Any]] = {}
+        # Each planned target's members' (pose, length flown) and earliest common arrival
+        # when it was planned.
+        self.inputs: dict[int, tuple[dict[int, Any], float]] = {}
         self.reused: list[int] = []
         self.elapsed = 0.0
         self.out_of_time = False
@@ -504,6 +505,20 @@ class _CoalitionPlanning:
         # the legs' fill instead of re-estimating whole rows.
         self.legs: Any = None
         self.arrivals: dict[tuple[int, int], float] = {}
+        # The model's timing (windows, services, waits) once the problem exists; each
+        # planned (or advanced) target's common arrival time, read by the waits after it.
+        self.timing: AllocationProblem | None = None
+        self.times: dict[int, float] = {}
+
+    def not_before(self, j: int) -> float:
+        """The earliest common arrival at j the model allows: its window's earliest time and
+        t_a + gap for each wait a -> j on a target already planned (0 on the paper's model)."""
+        problem = self.timing
+        if problem is None or not problem.timed:
+            return 0.0
+        return max([float(problem.earliest[j]),
+                    *(self.times[a] + gap for a, b, gap in problem.waits
+                      if b == j and a in self.times)])
 
     def plan_target(self, j: int, coalition: tuple[int, ...], budget: float | None) -> Any:
         """The coalition's plan, or None (recorded in ``failed``) when no planner finds paths
@@ -522,7 +537,9 @@ class _CoalitionPlanning:
                                min_turn_radius=self.scenario.uavs[i].min_turn_radius)
                    for i in sorted(coalition)]  # the plan must not depend on the members' order
         seed = None if self.seed is None else spawn_seeds(self.seed + 7919 * j, 1)[0]
-        self.inputs[j] = self._state(coalition)
+        self.inputs[j] = self._state(coalition, j)
+        not_before = self.not_before(j)
+        timed = {"not_before": not_before} if not_before > 0 else {}
         tic = time.perf_counter()
         planners = [self.planner] + ([self.backup] if self.backup is not None else [])
         unflyable = None  # the first plan whose paths exist but break curvature or clearance
@@ -534,7 +551,7 @@ class _CoalitionPlanning:
                 plan = planner.plan(j, target.position, members, self.world,
                                     goal_sector=arrival_sector(target, self.world, radius),
                                     smooth_weight=self.scenario.params.smooth_weight,
-                                    seed=seed, time_limit=budget)
+                                    seed=seed, time_limit=budget, **timed)
                 missing, message = [i for i in coalition if i not in plan.paths], plan.message
             except NoPathError as exc:  # a planner that raises instead of reporting
                 missing, message = list(coalition), str(exc)
@@ -568,8 +585,8 @@ class _CoalitionPlanning:
         self._adopt(j, coalition, plan)
         return plan
 
-    def _state(self, coalition: tuple[int, ...]) -> dict[int, Any]:
-        return {i: (self.pose[i], self.length_before[i]) for i in coalition}
+    def _state(self, coalition: tuple[int, ...], j: int) -> tuple[dict[int, Any], float]:
+        return {i: (self.pose[i], self.length_before[i]) for i in coalition}, self.not_before(j)
 
     def _stand_at(self, j: int, coalition: tuple[int, ...]) -> None:
         """Members of a coalition nobody could fly stand at the target, heading along their
@@ -585,6 +602,16 @@ class _CoalitionPlanning:
         for i in coalition:
             self.length_before[i] += float(plan.leg_lengths[i])
             self.pose[i] = (self.scenario.targets[j].position, float(plan.arrival_headings[i]))
+        self.times[j] = plan.arrival_time
+        self._leave(j, coalition)
+
+    def _leave(self, j: int, coalition: tuple[int, ...]) -> None:
+        """Members loiter (fly) while they serve j: the service counts as flown before their
+        next leg, which is not lengthened by it (the recursion adds the service itself)."""
+        service = 0.0 if self.timing is None else float(self.timing.service[j])
+        if service > 0:
+            for i in coalition:
+                self.length_before[i] += self.scenario.uavs[i].speed * service
 
     def reuse(self, earlier: _CoalitionPlanning, j: int, coalition: tuple[int, ...]) -> bool:
         """Take ``earlier``'s plan of target ``j`` when it was made for the same members
@@ -592,7 +619,7 @@ class _CoalitionPlanning:
         again would give. False otherwise (a coalition nobody could fly is planned again: how
         far its members got depends on the caller's estimate)."""
         plan = earlier.plans.get(j)
-        state = self._state(coalition)
+        state = self._state(coalition, j)
         if plan is None or set(plan.paths) != set(coalition) or earlier.inputs.get(j) != state:
             return False
         if j in earlier.failed:  # flown, but not flyable: the mission still fails on it
@@ -602,14 +629,20 @@ class _CoalitionPlanning:
         self.reused.append(j)
         return True
 
-    def advance_unplanned(self, coalition: tuple[int, ...], legs: Mapping[int, float]
+    def advance_unplanned(self, j: int, coalition: tuple[int, ...], legs: Mapping[int, float]
                           ) -> dict[int, float]:
-        """Members fly estimated ``legs`` to a synchronised arrival: the lengths flown."""
+        """Members fly estimated ``legs`` into j to a synchronised arrival, not before the
+        model allows: the lengths flown."""
         speed = {i: self.scenario.uavs[i].speed for i in coalition}
         arrival = max((self.length_before[i] + legs[i]) / speed[i] for i in coalition)
+        not_before = self.not_before(j)
+        if not_before > arrival:
+            arrival = not_before
         grown = {i: float(speed[i] * arrival - self.length_before[i]) for i in coalition}
         for i in coalition:
             self.length_before[i] += grown[i]
+        self.times[j] = arrival
+        self._leave(j, coalition)
         return grown
 
     def estimated_leg(self, problem: AllocationProblem, i: int, previous: int | None,
@@ -621,6 +654,7 @@ class _CoalitionPlanning:
     def feedback(self, problem: AllocationProblem):
         """Algorithm 1 line 12. Once the budget is spent, rounds get synchronised estimates
         instead of planned paths, and the pipeline reports those coalitions as unplanned."""
+        self.timing = problem
 
         def estimated_leg(i: int, previous: int | None, target: int) -> float:
             if self.legs is not None:
@@ -641,7 +675,7 @@ class _CoalitionPlanning:
             else:
                 plan = self.plan_target(target, tuple(coalition), budget)
             if plan is None:
-                return self.advance_unplanned(tuple(coalition), {
+                return self.advance_unplanned(target, tuple(coalition), {
                     i: estimated_leg(i, previous[i], target) for i in coalition})
             lengths = {i: float(plan.leg_lengths[i]) for i in coalition}
             if self.legs is not None:
@@ -685,15 +719,22 @@ def _previous(sequence: tuple[int, ...], j: int) -> int | None:
     return sequence[k - 1] if k else None
 
 
-def flight_order(allocation: Allocation, times: Mapping[int, float]) -> list[int]:
-    """Served targets in an order every member's sequence respects, earliest first."""
+def flight_order(allocation: Allocation, times: Mapping[int, float],
+                 waits: Sequence[tuple[int, int, float]] = ()) -> list[int]:
+    """Served targets in an order every member's sequence and every wait ``(before, after,
+    gap)`` among them respects, earliest first."""
     order: list[int] = []
     done: set[int] = set()
     pending = sorted(allocation.coalitions, key=lambda j: (times.get(j, math.inf), j))
+    after: dict[int, set[int]] = {}
+    for a, b, _ in waits:
+        if a in allocation.coalitions and b in allocation.coalitions:
+            after.setdefault(b, set()).add(a)
     while pending:
         for j in pending:
-            if all(seq.index(j) == 0 or seq[seq.index(j) - 1] in done
-                   for seq in allocation.sequences if j in seq):
+            if after.get(j, set()) <= done and all(
+                    seq.index(j) == 0 or seq[seq.index(j) - 1] in done
+                    for seq in allocation.sequences if j in seq):
                 order.append(j)
                 done.add(j)
                 pending.remove(j)
@@ -936,9 +977,10 @@ def _plan_paths(mission: MissionPlan, rounds: _CoalitionPlanning, seed: int | No
     allocator's rounds already planned from the same member states is taken as it is, so
     only coalitions that changed are replanned."""
     problem, allocation = mission.problem, mission.allocation
-    order = flight_order(allocation, mission.estimated.arrival_times)
+    order = flight_order(allocation, mission.estimated.arrival_times, problem.waits)
     planning = _CoalitionPlanning(mission.scenario, mission.options, seed, clock, rounds.world,
                                   own)
+    planning.timing = problem
     planning.notes, planning.elapsed = list(rounds.notes), rounds.elapsed
     for n, j in enumerate(order):
         coalition = allocation.coalitions[j]
@@ -949,7 +991,7 @@ def _plan_paths(mission: MissionPlan, rounds: _CoalitionPlanning, seed: int | No
             planning.out_of_time = True  # later legs start from this one's pose
             continue
         if planning.plan_target(j, coalition, budget) is None:
-            planning.advance_unplanned(coalition, {
+            planning.advance_unplanned(j, coalition, {
                 i: planning.estimated_leg(problem, i, _previous(allocation.sequences[i], j), j)
                 for i in coalition})
     mission.unplanned = [j for j in order if j not in planning.plans]
