@@ -116,11 +116,13 @@ def _regenerate(command: str, out: Path) -> list[Path]:
                           obstacles=int(flags["--obstacles"]),
                           coalitions="--coalitions" in words,
                           events=int(flags.get("--events", 0)),
+                          constraints="--constraints" in words,
                           event_kinds=tuple(flags.get("--event-kinds", ",".join(EVENT_KINDS))
                                             .split(",")))
 
 
-@pytest.mark.parametrize("suite", ["small", "paper-mc", "paper-mc-20", "dynamic"])
+@pytest.mark.parametrize("suite", ["small", "paper-mc", "paper-mc-20", "dynamic",
+                                   "constrained"])
 def test_shipped_suites_match_their_manifests(tmp_path, suite):
     manifest = tomllib.loads((BENCHMARKS / suite / "suite.toml").read_text())
     made = [p for c in manifest["generate"]["commands"] for p in _regenerate(c, tmp_path)]
@@ -186,3 +188,35 @@ def test_uavs_near_a_wall_do_not_head_out_of_the_region():
                     seen += 1
                     assert towards <= 1e-3, (u.id, u.position, u.heading)
     assert seen >= 5
+
+
+def test_constrained_instances_are_feasible_and_their_rules_cut_the_unconstrained_optimum(
+        tmp_path):
+    from dataclasses import replace
+
+    from missionopt.allocation import allocate, evaluate
+    from missionopt.pipeline.core import estimate_legs
+
+    paths = [*generate_suite(tmp_path, uavs=3, targets=3, count=3, seed=33, obstacles=2,
+                             coalitions=True, constraints=True),
+             *generate_suite(tmp_path, uavs=4, targets=3, count=3, seed=43, obstacles=2,
+                             coalitions=True, constraints=True)]
+    again = generate_suite(tmp_path / "again", uavs=3, targets=3, count=3, seed=33,
+                           obstacles=2, coalitions=True, constraints=True)
+    assert [p.read_bytes() for p in again] == [p.read_bytes() for p in paths[:3]]
+    cut = 0
+    for path in paths:
+        scenario = load_scenario(path)  # validates every window and rule
+        kinds = {r.kind for r in scenario.constraints}
+        assert {"require", "max_coalition", "max_targets", "precedence"} <= kinds
+        assert any(t.earliest > 0 for t in scenario.targets)
+        assert any(t.service > 0 for t in scenario.targets)
+        legs = estimate_legs(scenario, "straight", None)
+        problem = AllocationProblem.from_scenario(scenario, legs)
+        best = allocate(problem, "brute")
+        assert evaluate(problem, best.allocation).feasible
+        plain = replace(scenario, constraints=(), targets=tuple(
+            replace(t, earliest=0.0, latest=math.inf, service=0.0) for t in scenario.targets))
+        optimum = allocate(AllocationProblem.from_scenario(plain, legs), "brute").allocation
+        cut += not evaluate(problem, optimum).feasible
+    assert cut >= 4  # of 6: the rules bind

@@ -429,13 +429,18 @@ def _draw_rules(rng: np.random.Generator, scenario: Scenario, witness: Any,
     uids = [u.id for u in scenario.uavs]
     tids = [t.id for t in scenario.targets]
     coalitions = {j: set(c) for j, c in witness.coalitions.items()}
-    targets = []
-    for j, t in enumerate(scenario.targets):
-        earliest = 0.0
-        if j in plain_times and rng.random() < 0.5:
-            earliest = round(plain_times[j] * float(rng.uniform(*EARLIEST_FACTOR)), 1)
-        service = round(float(rng.uniform(*SERVICE_RANGE)), 1) if rng.random() < 0.5 else 0.0
-        targets.append(replace(t, earliest=earliest, service=service))
+    # About half the targets, and at least one, get an earliest time; the same for services.
+    served = sorted(plain_times)
+    windowed = [j for j in served if rng.random() < 0.5] or [
+        served[int(rng.integers(len(served)))]]
+    serviced = [j for j in served if rng.random() < 0.5] or [
+        served[int(rng.integers(len(served)))]]
+    targets = list(scenario.targets)
+    for j in windowed:
+        targets[j] = replace(targets[j], earliest=round(
+            plain_times[j] * float(rng.uniform(*EARLIEST_FACTOR)), 1))
+    for j in serviced:
+        targets[j] = replace(targets[j], service=round(float(rng.uniform(*SERVICE_RANGE)), 1))
     rules: list[Rule] = []
     order = sorted(plain_times, key=lambda j: (plain_times[j], j))
     pairs = [(a, b) for n, a in enumerate(order) for b in order[n + 1:]
@@ -453,7 +458,6 @@ def _draw_rules(rng: np.random.Generator, scenario: Scenario, witness: Any,
     if outside:
         i, j = outside[int(rng.integers(len(outside)))]
         rules.append(Rule("forbid", uav=uids[i], target=tids[j]))
-    served = sorted(coalitions)
     if served:
         inside = [(i, j) for j in served for i in sorted(coalitions[j])]
         if optimum is not None:
