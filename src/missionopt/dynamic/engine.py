@@ -34,7 +34,7 @@ from ..geometry import World
 from ..limits import SizeLimitError
 from ..pipeline import MissionPlan, SolveInputError, SolveOptions, plan
 from ..pipeline.core import ScenarioGeometryError
-from ..scenario import UAV, Event, Obstacle, Scenario, ScenarioError, Target
+from ..scenario import UAV, Event, Obstacle, Rule, Scenario, ScenarioError, Target
 from ..scenario.io import unreachable_targets
 from .flight import Piece
 
@@ -130,14 +130,99 @@ class MissionState:
                 left -= np.asarray(record.consumption[uav], dtype=np.int64)
         return left
 
+    def service(self, target: str) -> float:
+        """Seconds a coalition stays at ``target`` (its window's record as it stands)."""
+        record = self.targets.get(target)
+        if record is None:
+            record = next((t for t in self.scenario.targets if t.id == target), None)
+        return 0.0 if record is None else float(record.service)
+
     def flown(self, uav: str, until: float) -> float:
-        """Metres of ``uav``'s route flown by time ``until``."""
+        """Metres of ``uav``'s route flown by time ``until``; members fly (loiter) while they
+        serve a target, so a service counts too."""
         total = 0.0
         for piece in self.routes[uav]:
             if piece.t0 >= until:
                 break
             total += piece.speed * (min(until, piece.t1) - piece.t0)
+            service = self.service(piece.target) if not piece.cut else 0.0
+            if service > 0 and until > piece.t1:
+                total += piece.speed * (min(until, piece.t1 + service) - piece.t1)
         return total
+
+    def rules_from(self, tau: float, uavs: Sequence[UAV], targets: Sequence[Target],
+                   notes: list[str]) -> tuple[list[Target], tuple[Rule, ...]]:
+        """The residual problem's windows and rules at tau (its time origin): windows shifted
+        by tau (a target whose latest time has passed is left out, with its reason), each
+        precedence whose ``before`` is served or committed turned into an earliest time of
+        ``after`` (t_before + gap - tau), one whose ``before`` can no longer be served
+        leaving ``after`` out, and the other rules kept where they name only UAVs and
+        targets of the residual problem (``max_targets`` counts less what a UAV has served
+        or committed to)."""
+        uav_ids = {u.id for u in uavs}
+        done = {**{t: s.time for t, s in self.served.items()},
+                **{t: c.arrival for t, c in self.pending.items()}}
+        shifted: dict[str, Target] = {}
+        for t in targets:
+            if t.latest < tau:
+                self.reasons[t.id] = f"its latest arrival time {t.latest:g} s passed"
+                continue
+            shifted[t.id] = replace(t, earliest=max(0.0, t.earliest - tau),
+                                    latest=t.latest - tau)
+        rules: list[Rule] = []
+        precedences = [r for r in self.scenario.constraints if r.kind == "precedence"]
+        changed = True
+        while changed:  # leaving out an ``after`` can leave out its own successors
+            changed = False
+            for r in precedences:
+                if r.after in shifted and r.before not in shifted and r.before not in done:
+                    self.reasons[r.after] = f"needs {r.before} served first, which can no " \
+                                            "longer be"
+                    del shifted[r.after]
+                    changed = True
+        for r in precedences:
+            if r.after not in shifted:
+                continue
+            if r.before in done:
+                t = shifted[r.after]
+                wait = done[r.before] + r.gap - tau
+                if wait > t.earliest:
+                    if wait > t.latest:
+                        self.reasons[r.after] = (f"must follow {r.before} by {r.gap:g} s, "
+                                                 "after its latest arrival time")
+                        del shifted[r.after]
+                        continue
+                    shifted[r.after] = replace(t, earliest=wait)
+            else:
+                rules.append(r)
+        busy = {u: sum(u in record.members for record in [*self.served.values(),
+                                                          *self.pending.values()])
+                for u in uav_ids}
+        capped: dict[str, int] = {}
+        for r in self.scenario.constraints:
+            if r.kind == "max_targets":
+                for u in ([r.uav] if r.uav is not None else sorted(uav_ids)):
+                    if u in uav_ids:
+                        left = int(r.count or 0) - busy[u]
+                        capped[u] = min(capped[u], left) if u in capped else left
+        required: dict[str, int] = {}  # requires kept per UAV, within what it may still serve
+        for r in self.scenario.constraints:
+            if r.kind == "forbid" and r.uav in uav_ids and (r.target is None
+                                                            or r.target in shifted):
+                rules.append(r)
+            elif r.kind == "require" and r.target in shifted:
+                if r.uav in uav_ids and required.get(r.uav, 0) < capped.get(r.uav, len(shifted)):
+                    required[r.uav] = required.get(r.uav, 0) + 1
+                    rules.append(r)
+                else:
+                    notes.append(f"{r.target}: {r.uav} can no longer be a member, as a "
+                                 "require rule asked")
+            elif r.kind == "max_coalition" and (r.target is None or r.target in shifted):
+                rules.append(r)
+        for u, left in sorted(capped.items()):
+            rules.append(Rule("max_targets", count=left, uav=u) if left >= 1
+                         else Rule("forbid", uav=u))
+        return list(shifted.values()), tuple(rules)
 
     def pose(self, uav: str, t: float) -> tuple[float, float, float]:
         """Where ``uav`` is at t on its route (holding at the end of its last piece)."""
@@ -376,6 +461,16 @@ class Engine:
             elif event.kind == "obstacle_appears" and event.obstacle is not None:
                 state.obstacles.append(event.obstacle)
                 new_obstacles.append(event.obstacle)
+            elif event.kind == "target_window" and event.target in state.targets:
+                old = state.targets[event.target]
+                new = replace(old, earliest=old.earliest if event.earliest is None
+                              else float(event.earliest),
+                              latest=old.latest if event.latest is None else float(event.latest))
+                state.targets[event.target] = new
+                pending = state.pending.get(event.target)
+                if pending is not None and not (new.earliest - 1e-9 <= pending.arrival
+                                                <= new.latest + 1e-9):
+                    changed["moved"].add(event.target)  # re-timed into the new window
         if new_obstacles:
             changed["blocked"] = self._blocked(tau, new_obstacles)
         return changed
@@ -530,8 +625,10 @@ class Engine:
         """Pose and time at which ``uav`` has flown its route as it stands (its kept
         commitments): the end of its last piece, or where it is at tau."""
         route = self.state.routes[uav]
-        if route and route[-1].t1 > tau + 1e-9 and not route[-1].cut:
-            return route[-1].end_pose(), route[-1].t1
+        if route and not route[-1].cut:
+            free = route[-1].t1 + self.state.service(route[-1].target)
+            if free > tau + 1e-9:  # still flying to it, or serving it
+                return route[-1].end_pose(), free
         return self._pose(uav, tau), tau
 
     def _member_states(self, tau: float, members: Sequence[str]):
@@ -568,12 +665,14 @@ class Engine:
                         f"({self.horizon:g} s)")
         radius = max(m.min_turn_radius for m in members)
         seed = spawn_seeds(self._seed(tau), 1)[0]
+        not_before = self._not_before(tau, c.target)
+        timed = {"not_before": not_before} if not_before > 0 else {}
         for name in dict.fromkeys([self.options.planner, "cpso"]):
             try:
                 result = get_planner(name).plan(
                     0, target.position, members, world,
                     goal_sector=arrival_sector(target, world, radius),
-                    smooth_weight=self.scenario.params.smooth_weight, seed=seed)
+                    smooth_weight=self.scenario.params.smooth_weight, seed=seed, **timed)
             except ValueError:
                 continue
             if result.feasible and all(m.uav in result.paths for m in members):
@@ -581,6 +680,9 @@ class Engine:
         else:
             return "no flyable re-timed paths"
         arrival = max(tau + float(t) for t in result.arrival_times.values())
+        if arrival > target.latest + 1e-9:
+            return (f"its re-timed arrival t = {arrival:.4g} s is after its latest arrival "
+                    f"time ({target.latest:g} s)")
         if arrival > self.horizon:
             return (f"its re-timed arrival t = {arrival:.4g} s is past the flight horizon "
                     f"({self.horizon:g} s)")
@@ -591,6 +693,16 @@ class Engine:
                                                 c.target, planned_at=tau))
         c.arrival = arrival
         return None
+
+    def _not_before(self, tau: float, tid: str) -> float:
+        """The earliest arrival at ``tid`` the model allows, from tau: its window, and each
+        precedence after a target served or committed (t_before + gap)."""
+        state = self.state
+        done = {**{t: s.time for t, s in state.served.items()},
+                **{t: c.arrival for t, c in state.pending.items() if t != tid}}
+        return max([state.targets[tid].earliest - tau,
+                    *(done[r.before] + r.gap - tau for r in self.scenario.constraints
+                      if r.kind == "precedence" and r.after == tid and r.before in done), 0.0])
 
     def _seed(self, tau: float) -> int | None:
         if self.options.seed is None:
@@ -648,7 +760,14 @@ class Engine:
             clear_targets = [t for n, t in enumerate(clear_targets) if n not in walled]
             if not clear_targets:
                 return []
-            residual = state.current_scenario(uavs, clear_targets, False)
+        rules: tuple[Rule, ...] = ()
+        if self.scenario.constraints or any(t.earliest > 0 or t.latest < math.inf
+                                            for t in clear_targets):
+            clear_targets, rules = state.rules_from(tau, uavs, clear_targets, notes)
+            if not clear_targets:
+                return []
+        residual = replace(state.current_scenario(uavs, clear_targets, False),
+                           constraints=rules)
         options = replace(self.options, seed=self._seed(tau), follow=False)
         try:
             mission = plan(residual, options, start_lengths=start_lengths)

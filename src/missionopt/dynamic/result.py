@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..allocation import UnsupportedModel
 from ..jsonsafe import finite
 from ..pipeline import SolveInputError, SolveOptions, plan
 from ..scenario import UAV, Event, Obstacle, Scenario, Target, write_atomic
@@ -157,6 +158,11 @@ def apply_event(uavs: dict[str, UAV], targets: dict[str, Target], obstacles: lis
                                               value=float(event.value or 0.0))
     elif event.kind == "obstacle_appears" and event.obstacle is not None:
         obstacles.append(event.obstacle)
+    elif event.kind == "target_window" and (event.target or "") in targets:
+        old = targets[event.target or ""]
+        targets[old.id] = replace(
+            old, earliest=old.earliest if event.earliest is None else float(event.earliest),
+            latest=old.latest if event.latest is None else float(event.latest))
 
 
 def scenario_at(scenario: Scenario, t: float, *, keep_lost: bool = True) -> Scenario:
@@ -254,7 +260,7 @@ def _clairvoyant(scenario: Scenario, options: SolveOptions) -> tuple[float | Non
                 own = options.allocator_options if name == options.allocator else {}
                 mission = plan(world, replace(options, allocator=name, follow=False,
                                               allocator_options=own))
-            except SolveInputError as exc:
+            except (SolveInputError, UnsupportedModel) as exc:  # e.g. the MILP on rules
                 notes.append(f"{name}: {exc}")
                 break
             if mission.planned is None or mission.planned.utility is None or mission.failed:
