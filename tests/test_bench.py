@@ -379,7 +379,8 @@ def test_default_solvers_run_the_exact_method_at_every_paper_mc_size():
     assert {s.n_targets for s in exact} == {10, 15, 20, 25, 30}
     assert len(exact) == 10 and all(s.skip is None for s in exact)
     sweep = plan_runs(discover(BENCHMARKS), BenchOptions(instances=BENCHMARKS))
-    assert {s.suite for s in sweep if s.solver == "milp-cg" and s.skip is None} == {"paper-mc"}
+    assert {s.suite for s in sweep if s.solver == "milp-cg" and s.skip is None} == {
+        "paper-mc", "constrained"}
 
 
 def test_a_malformed_scheduler_address_names_the_flag() -> None:
