@@ -212,24 +212,29 @@ def hindsight_scenario(scenario: Scenario) -> tuple[Scenario | None, str]:
 
 def released_utility(mission: Any, release: dict[str, float]) -> tuple[float, list[str]]:
     """Eq. 6 of a plan flown so that no coalition arrives before its target appears
-    (``release``: target id -> time): its members hold (flying) until then, and their later
-    targets shift. Also the UAVs whose range that breaks (the utility then means nothing)."""
+    (``release``: target id -> time) nor before the model allows (windows, services,
+    precedence waits): its members hold (flying) until then, and their later targets shift.
+    Also the UAVs whose range that breaks (the utility then means nothing)."""
     from ..allocation import term_utility
     from ..pipeline import flight_order, planned_problem
 
     problem = planned_problem(mission.problem, mission.allocation, mission.coalition_plans)
     allocation = mission.allocation
     times: dict[int, float] = {}
-    for j in flight_order(allocation, mission.planned.arrival_times):
+    for j in flight_order(allocation, mission.planned.arrival_times, problem.waits):
         ready = []
         for i in allocation.coalitions[j]:
             seq = allocation.sequences[i]
             k = seq.index(j)
-            before = times[seq[k - 1]] if k else 0.0
-            ready.append(before + problem.travel_time(i, seq[k - 1] if k else None, j))
+            previous = seq[k - 1] if k else None
+            ready.append(problem.ready_time(i, previous, times[previous] if k else 0.0, j))
+        if problem.timed:  # windows and precedence waits delay it as in the evaluator
+            ready += [float(problem.earliest[j]), *(times[a] + gap for a, b, gap in problem.waits
+                                                    if b == j and a in times)]
         times[j] = max(release.get(problem.target_ids[j], 0.0), *ready)
     broken = [problem.uav_ids[i] for i, seq in enumerate(allocation.sequences)
-              if seq and problem.speed[i] * times[seq[-1]] > problem.max_range[i] * (1 + 1e-9)]
+              if seq and problem.speed[i] * (times[seq[-1]] + float(problem.service[seq[-1]]))
+              > problem.max_range[i] * (1 + 1e-9)]
     return float(sum(term_utility(problem, j, t, allocation.coalitions[j])
                      for j, t in times.items())), broken
 
