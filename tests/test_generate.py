@@ -15,7 +15,7 @@ from missionopt.allocation import AllocationProblem, assign_consumption
 from missionopt.bench import discover, generate_scenario, generate_suite
 from missionopt.bench import generate as gen
 from missionopt.cli import main
-from missionopt.scenario import EVENT_KINDS, load_scenario
+from missionopt.scenario import load_scenario
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -117,7 +117,8 @@ def _regenerate(command: str, out: Path) -> list[Path]:
                           coalitions="--coalitions" in words,
                           events=int(flags.get("--events", 0)),
                           constraints="--constraints" in words,
-                          event_kinds=tuple(flags.get("--event-kinds", ",".join(EVENT_KINDS))
+                          event_kinds=tuple(flags.get("--event-kinds",
+                                                      ",".join(gen.DEFAULT_EVENT_KINDS))
                                             .split(",")))
 
 
@@ -220,3 +221,13 @@ def test_constrained_instances_are_feasible_and_their_rules_cut_the_unconstraine
         optimum = allocate(AllocationProblem.from_scenario(plain, legs), "brute").allocation
         cut += not evaluate(problem, optimum).feasible
     assert cut >= 4  # of 6: the rules bind
+
+
+def test_target_window_events_are_drawn_only_when_asked_for(tmp_path):
+    assert "target_window" not in gen.DEFAULT_EVENT_KINDS
+    paths = generate_suite(tmp_path, uavs=3, targets=3, count=3, seed=4, events=3,
+                           event_kinds=("target_window",))
+    for path in paths:
+        for event in load_scenario(path).events:  # load checks every window
+            assert event.kind == "target_window" and event.latest is None
+            assert event.earliest is not None and event.earliest >= event.t + 5.0

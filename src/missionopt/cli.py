@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from . import __version__
-from .scenario import EVENT_KINDS, ScenarioError, load_scenario
+from .scenario import ScenarioError, load_scenario
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
 
@@ -408,6 +408,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 def _cmd_generate(args: argparse.Namespace) -> int:
     from .bench import generate_suite
+    from .bench.generate import DEFAULT_EVENT_KINDS
 
     try:
         with _writing(args.out):
@@ -415,8 +416,10 @@ def _cmd_generate(args: argparse.Namespace) -> int:
                                      count=args.count, seed=args.seed,
                                      obstacles=args.obstacles, coalitions=args.coalitions,
                                      events=args.events, constraints=args.constraints,
-                                     event_kinds=tuple(k.strip() for k in
-                                                       args.event_kinds.split(",") if k.strip()))
+                                     event_kinds=DEFAULT_EVENT_KINDS
+                                     if args.event_kinds is None else
+                                     tuple(k.strip() for k in args.event_kinds.split(",")
+                                           if k.strip()))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     print(f"wrote {len(written)} scenarios to {args.out}")
@@ -668,8 +671,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="coalition-forcing distribution (requirements above one UAV's load)")
     p.add_argument("--events", type=_nonnegative_int, default=0, metavar="K",
                    help="add K random [[events]] (for missionopt simulate and bench)")
-    p.add_argument("--event-kinds", default=",".join(EVENT_KINDS), metavar="KINDS",
-                   help="comma-separated kinds the random events are drawn from (default all)")
+    p.add_argument("--event-kinds", default=None, metavar="KINDS",
+                   help="comma-separated kinds the random events are drawn from (default all "
+                        "but target_window)")
     p.add_argument("--constraints", action="store_true",
                    help="add random time windows, service times, precedences and rules that "
                         "a witness plan meets (docs/benchmarks.md)")

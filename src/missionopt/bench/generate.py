@@ -63,6 +63,11 @@ EVENT_WINDOW = (5.0, 40.0)
 EVENT_RADIUS = (60.0, 150.0)
 TARGET_SHIFT = 400.0
 SPEED_FACTOR = (0.7, 1.2)
+# The kinds drawn by default: every kind but target_window, which is drawn only when asked
+# for (--event-kinds), so that the files of a seed stay what they were before it existed.
+DEFAULT_EVENT_KINDS = tuple(k for k in EVENT_KINDS if k != "target_window")
+# A target_window event moves the target's earliest time to this many seconds after the event.
+WINDOW_DELAY = (5.0, 30.0)
 # Constrained instances (--constraints): about half the targets get an earliest time this
 # factor after the witness plan's arrival, about half a service time, about a third a latest
 # time this many seconds after the witness's constrained arrival; precedences have gaps here.
@@ -196,7 +201,8 @@ def coalition_resources(rng: np.random.Generator, uavs: int, targets: int
 
 
 def random_events(rng: np.random.Generator, scenario: Scenario, count: int,
-                  coalitions: bool, kinds: Sequence[str] = EVENT_KINDS) -> tuple[Event, ...]:
+                  coalitions: bool, kinds: Sequence[str] = DEFAULT_EVENT_KINDS
+                  ) -> tuple[Event, ...]:
     """``count`` events of ``kinds`` drawn uniformly, at times uniform in EVENT_WINDOW, each valid
     where it happens: it names a UAV still flying (at most a third of the UAVs are lost, so
     the mission stays worth replanning) or a target still there,
@@ -251,7 +257,8 @@ def random_events(rng: np.random.Generator, scenario: Scenario, count: int,
                 present[target.id] = target.position
                 events.append(Event(t=t, kind=kind, target=target.id, new_target=target))
                 break
-            if kind in ("target_removed", "target_moves", "target_value") and present:
+            if kind in ("target_removed", "target_moves", "target_value",
+                        "target_window") and present:
                 ids = sorted(present)
                 target_id = ids[int(rng.integers(len(ids)))]
                 if kind == "target_removed":
@@ -260,6 +267,9 @@ def random_events(rng: np.random.Generator, scenario: Scenario, count: int,
                 elif kind == "target_value":
                     events.append(Event(t=t, kind=kind, target=target_id,
                                         value=round(float(rng.uniform(*VALUE_RANGE)), 1)))
+                elif kind == "target_window":
+                    events.append(Event(t=t, kind=kind, target=target_id, earliest=round(
+                        t + float(rng.uniform(*WINDOW_DELAY)), 1)))
                 else:
                     angle, shift = rng.uniform(0, 2 * math.pi), rng.uniform(0, TARGET_SHIFT)
                     xy = np.round(np.asarray(present[target_id])
@@ -289,7 +299,7 @@ def random_events(rng: np.random.Generator, scenario: Scenario, count: int,
 def generate_scenario(rng: np.random.Generator, *, uavs: int, targets: int, obstacles: int = 4,
                       coalitions: bool = False, name: str = "random",
                       meta: dict[str, str] | None = None, events: int = 0,
-                      event_kinds: Sequence[str] = EVENT_KINDS,
+                      event_kinds: Sequence[str] = DEFAULT_EVENT_KINDS,
                       constraints: bool = False) -> Scenario:
     """One random scenario from the paper's Monte Carlo (default) or the coalition-forcing
     distribution, with ``events`` random events (drawn after the rest, so the scenario
@@ -331,7 +341,7 @@ def generate_scenario(rng: np.random.Generator, *, uavs: int, targets: int, obst
 
 def generate_suite(out: str | os.PathLike[str], *, uavs: int, targets: int, count: int = 1,
                    seed: int = 0, obstacles: int = 4, coalitions: bool = False,
-                   events: int = 0, event_kinds: Sequence[str] = EVENT_KINDS,
+                   events: int = 0, event_kinds: Sequence[str] = DEFAULT_EVENT_KINDS,
                    constraints: bool = False) -> list[Path]:
     """Write ``count`` scenarios to ``out`` (TOML, atomically) and return their paths.
 
