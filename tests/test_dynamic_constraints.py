@@ -41,6 +41,11 @@ def test_a_target_window_event_retimes_the_coalition_into_the_window() -> None:
     for t in served["arrivals"].values():
         assert t == pytest.approx(45.0, abs=1e-6)
     assert doc["events"][0]["kind"] == "target_window"
+    # Members fly (loiter) while they serve T3: its 2 s count as flown.
+    state = result.engine.state
+    for uav, t in doc["achieved"]["targets"]["T3"]["arrivals"].items():
+        speed = state.scenario.uav(uav).speed
+        assert state.flown(uav, t + 2.0) - state.flown(uav, t) == pytest.approx(2.0 * speed)
     # Replayed events (the figures' scenario at t) change the window too.
     assert scenario_at(scenario, 4.0).targets[0].earliest == 0.0
     assert scenario_at(scenario, 6.0).targets[0].earliest == 45.0
