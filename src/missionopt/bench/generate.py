@@ -409,7 +409,7 @@ def constrain_scenario(rng: np.random.Generator, scenario: Scenario) -> Scenario
     if plain.n_uavs <= BRUTE_CHECK[0] and plain.n_targets <= BRUTE_CHECK[1]:
         optimum = allocate(plain, "brute").allocation
     plain_times = evaluate(plain, witness).arrival_times
-    candidate = scenario
+    chosen = None
     for _ in range(50):
         candidate = _draw_rules(rng, scenario, witness, optimum, plain_times)
         problem = AllocationProblem.from_scenario(candidate, legs)
@@ -424,10 +424,14 @@ def constrain_scenario(rng: np.random.Generator, scenario: Scenario) -> Scenario
         problem = AllocationProblem.from_scenario(candidate, legs)
         if not evaluate(problem, witness).feasible:
             continue  # e.g. a delay beyond a UAV's range
+        chosen = candidate
         if optimum is None or not evaluate(problem, optimum).feasible:
             break
-    return replace(candidate, meta=tuple(sorted({**dict(candidate.meta),
-                                                  "constraints": "witnessed"}.items())))
+    if chosen is None:
+        raise ValueError(f"{scenario.name}: no constraints drawn in 50 tries keep the witness "
+                         "plan feasible")
+    return replace(chosen, meta=tuple(sorted({**dict(chosen.meta),
+                                               "constraints": "witnessed"}.items())))
 
 
 def _draw_rules(rng: np.random.Generator, scenario: Scenario, witness: Any,
