@@ -21,7 +21,8 @@ def test_examples_run(page: str, monkeypatch: pytest.MonkeyPatch) -> None:
     assert blocks, f"docs/{page} has no python examples"
     namespace: dict[str, object] = {"__name__": f"docs_{page}"}
     for block in blocks:
-        exec(compile(block, f"docs/{page}", "exec"), namespace)
+        # dont_inherit: the examples run as a user runs them, without this file's __future__
+        exec(compile(block, f"docs/{page}", "exec", dont_inherit=True), namespace)
 
 
 def test_no_document_carries_a_path_of_the_machine_it_was_written_on() -> None:
