@@ -36,8 +36,9 @@ _LAZY = {
                     "missionopt.paths"),
     **dict.fromkeys(("Results", "Termination", "SolutionStatus", "relative_gap"),
                     "missionopt.results"),
-    **dict.fromkeys(("Option", "Registration", "SizeLimit", "load_plugin"),
+    **dict.fromkeys(("Option", "OptionValueError", "Registration", "SizeLimit", "load_plugin"),
                     "missionopt.registry"),
+    "SolverFault": "missionopt.faults",
     **dict.fromkeys(("BenchOptions", "run_bench"), "missionopt.bench"),
     "LegTable": "missionopt.legs",
 }
@@ -59,6 +60,7 @@ if TYPE_CHECKING:
         register_allocator,
     )
     from .bench import BenchOptions, run_bench
+    from .faults import SolverFault
     from .legs import LegTable
     from .paths import (
         CoalitionPlan,
@@ -71,7 +73,7 @@ if TYPE_CHECKING:
         register_planner,
     )
     from .pipeline import MissionPlan, SolveInputError, SolveOptions, plan
-    from .registry import Option, Registration, SizeLimit, load_plugin
+    from .registry import Option, OptionValueError, Registration, SizeLimit, load_plugin
     from .results import Results, SolutionStatus, Termination, relative_gap
 
 
@@ -104,6 +106,7 @@ __all__ = [
     "MemberState",
     "MissionPlan",
     "Option",
+    "OptionValueError",
     "PlanView",
     "Planner",
     "Registration",
@@ -116,6 +119,7 @@ __all__ = [
     "SolutionStatus",
     "SolveInputError",
     "SolveOptions",
+    "SolverFault",
     "Termination",
     "UnsupportedModel",
     "__version__",

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from . import __version__
+from .faults import SolverFault
 from .scenario import ScenarioError, load_scenario
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
@@ -744,6 +745,9 @@ def _run(args: argparse.Namespace) -> int:
     except Terminated:
         print("missionopt: terminated", file=sys.stderr)
         return EXIT_TERMINATED
+    except SolverFault as exc:  # the solver's fault, not missionopt's: no traceback
+        print(f"missionopt: solver fault: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
     except Exception as exc:
         if os.environ.get("MISSIONOPT_DEBUG"):
             raise

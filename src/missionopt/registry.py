@@ -167,8 +167,10 @@ class Registration:
     arrival headings), ``time_budget`` (takes a per-batch ``time_limit`` option the pipeline
     sets from a solve's budget). Planners: ``backup`` (the planner tried when this one finds
     no flyable paths). Every kind: ``limits`` (documented size limits, checked before work
-    starts) and ``options`` (the schema of its keyword options; None when undeclared, then
-    options are passed through unchecked). Allocators: ``honours``, the model features
+    starts), ``options`` (the schema of its keyword options; None when undeclared, then
+    options are passed through unchecked) and ``validate`` (checks option values without
+    running, raising :class:`OptionValueError` for a value the solver refuses, so that the
+    pipeline and the bench refuse it up front). Allocators: ``honours``, the model features
     beyond the paper's it honours (``earliest``, ``latest``, ``service``, the rule kinds
     ``precedence``, ``forbid``, ``require``, ``max_coalition``, ``max_targets``, and ``custom``
     for rules of a user's own class); a model with any other feature is refused before it
@@ -190,6 +192,7 @@ class Registration:
     time_budget: bool = False
     backup: str | None = None
     honours: frozenset[str] = frozenset()
+    validate: Callable[[Mapping[str, Any]], None] | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.honours) - set(ALL_FEATURES)
@@ -202,20 +205,27 @@ class Registration:
         return next((o for o in self.options or () if o.name == name), None)
 
     def check_options(self, options: Mapping[str, Any]) -> dict[str, Any]:
-        """The options validated against the schema; ValueError naming the solver and the
-        option for an unknown key or a bad value."""
-        if self.options is None:
-            return dict(options)
-        checked = {}
-        for key, value in options.items():
-            option = self.option(key)
-            if option is None:
-                raise ValueError(f"{self.kind} {self.name!r} has no option {key!r} "
-                                 f"(options: {self.option_names()})")
+        """The options validated against the schema and the solver's ``validate``;
+        OptionValueError naming the solver and the option for an unknown key or a bad
+        value."""
+        checked = dict(options)
+        if self.options is not None:
+            for key, value in options.items():
+                option = self.option(key)
+                if option is None:
+                    raise OptionValueError(f"{self.kind} {self.name!r} has no option {key!r} "
+                                           f"(options: {self.option_names()})")
+                try:
+                    checked[key] = option.check(value)
+                except ValueError as exc:
+                    raise OptionValueError(f"{self.kind} {self.name!r} option {key!r}: "
+                                           f"{exc}") from None
+        if self.validate is not None:
             try:
-                checked[key] = option.check(value)
+                self.validate(checked)
             except ValueError as exc:
-                raise ValueError(f"{self.kind} {self.name!r} option {key!r}: {exc}") from None
+                text = str(exc).removeprefix(f"{self.name}: ")
+                raise OptionValueError(f"{self.kind} {self.name!r}: {text}") from None
         return checked
 
     def parse_option(self, key: str, text: str) -> Any:
@@ -224,13 +234,13 @@ class Registration:
             return _literal(text)
         option = self.option(key)
         if option is None:
-            raise ValueError(f"{self.kind} {self.name!r} has no option {key!r} "
-                             f"(options: {self.option_names()})")
+            raise OptionValueError(f"{self.kind} {self.name!r} has no option {key!r} "
+                                   f"(options: {self.option_names()})")
         try:
             return option.parse(text)
         except ValueError as exc:
-            raise ValueError(f"{self.kind} {self.name!r} option {key!r} "
-                             f"({option.type_name}): {exc}") from None
+            raise OptionValueError(f"{self.kind} {self.name!r} option {key!r} "
+                                   f"({option.type_name}): {exc}") from None
 
     def option_names(self) -> str:
         return ", ".join(o.name for o in self.options or ()) or "none"
@@ -325,9 +335,25 @@ class Registry:
     # name -> bare factory, as the registries held before capabilities (still read by users)
     factories: dict[str, Callable[..., Any]] = field(default_factory=dict)
     _entry_points_loaded: bool = False
+    _replaced: set[str] = field(default_factory=set)  # built-in names a plugin replaced
 
-    def register(self, name: str, factory: Callable[..., Any], **capabilities: Any
-                 ) -> Registration:
+    def register(self, name: str, factory: Callable[..., Any], *, replace: bool = False,
+                 **capabilities: Any) -> Registration:
+        """Register ``factory`` as ``name``. A built-in name is refused unless ``replace``
+        (a plugin must mean to replace the built-in solver)."""
+        if not isinstance(name, str) or not name.strip():
+            raise TypeError(_bad_name(self.kind, name))
+        if not callable(factory):
+            raise TypeError(f"{self.kind} {name!r}: the registered object must be callable "
+                            f"(a function or factory), got {type(factory).__name__}")
+        own_module = getattr(factory, "__module__", None) == self.builtin.get(name)
+        if name in self.builtin and not own_module and not replace:
+            raise ValueError(f"{self.kind} {name!r} is built in; register under another name, "
+                             "or pass replace=True to replace the built-in one")
+        if own_module and name in self._replaced:
+            return self.entries[name]  # the built-in imported after its replacement
+        if replace and name in self.builtin:
+            self._replaced.add(name)
         if "options" not in capabilities:
             capabilities["options"] = options_from(factory, self.kind)
         elif capabilities["options"] is not None:
@@ -353,7 +379,9 @@ class Registry:
         if name not in self.entries and name not in self.factories:
             self.load_entry_points(name)
         if name not in self.entries and name not in self.factories:
-            self.load_entry_points()  # a plugin module may register names of its own
+            # A plugin module may register names of its own; a broken other plugin does not
+            # stand in the way (it is reported when its own name is asked for).
+            self.load_entry_points(skip_broken=True)
         if name not in self.entries and name in self.factories:
             # Put into the bare dict directly: registered with default capabilities.
             self.register(name, self.factories[name])
@@ -361,7 +389,9 @@ class Registry:
             return self.entries[name]
         except KeyError:
             raise ValueError(f"unknown {self.kind} {name!r} (known: "
-                             f"{', '.join(self.names())})") from None
+                             f"{', '.join(self.names())}; a plugin's solvers need their module "
+                             "imported first: --plugin MODULE, or load_plugin in Python)"
+                             ) from None
 
     def names(self) -> list[str]:
         """Registered names, the built-ins present and the plugins' entry points."""
@@ -370,22 +400,45 @@ class Registry:
         names |= {ep.name for ep in entry_points(group=ENTRY_POINT_GROUPS[self.kind])}
         return sorted(names)
 
-    def load_entry_points(self, wanted: str | None = None) -> None:
-        """Load this kind's plugin entry points: those named ``wanted``, or all of them."""
+    def load_entry_points(self, wanted: str | None = None, skip_broken: bool = False) -> None:
+        """Load this kind's plugin entry points: those named ``wanted``, or all of them. A
+        plugin that cannot be loaded is a ValueError naming its entry point (skipped with
+        ``skip_broken``)."""
         if wanted is None and self._entry_points_loaded:
             return
         for ep in entry_points(group=ENTRY_POINT_GROUPS[self.kind]):
             if ep.name in self.entries or (wanted is not None and ep.name != wanted):
                 continue
             try:
-                loaded = ep.load()
-            except Exception as exc:
-                raise ValueError(f"cannot load {self.kind} plugin {ep.name!r} ({ep.value}) "
-                                 f"from entry point group {ep.group}: "
-                                 f"{type(exc).__name__}: {exc}") from None
-            if ep.name not in self.entries and callable(loaded):
-                self.register(ep.name, loaded)
+                self._load_entry_point(ep)
+            except ValueError:
+                if not skip_broken:
+                    raise
         self._entry_points_loaded = self._entry_points_loaded or wanted is None
+
+    def _load_entry_point(self, ep: Any) -> None:
+        where = f"{self.kind} plugin {ep.name!r} ({ep.value}) from entry point group {ep.group}"
+        try:
+            loaded = ep.load()
+        except SystemExit as exc:
+            raise ValueError(f"cannot load {where}: it called sys.exit({exc.code!r}) on "
+                             "import") from None
+        except Exception as exc:
+            raise ValueError(f"cannot load {where}: {type(exc).__name__}: {exc}") from None
+        if ep.name in self.entries or isinstance(loaded, types.ModuleType):
+            return  # importing it registered the solvers (or this one was already)
+        if not callable(loaded):
+            raise ValueError(f"cannot load {where}: it names a {type(loaded).__name__}, "
+                             "neither a solver (a function or factory) nor a module")
+        try:
+            self.register(ep.name, loaded)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"cannot load {where}: {exc}") from None
+
+
+def _bad_name(kind: str, name: Any) -> str:
+    return (f"the name of a solver ({kind}) must be a non-empty str, got "
+            f"{type(name).__name__} {name!r:.40}")
 
 
 def _findable(module: str) -> bool:
@@ -414,7 +467,9 @@ NO_PLANNER = "none"  # --planner none: score on estimated legs, plan no paths
 def registrar(registry: Registry, name: str, factory: Callable[..., Any] | None,
               capabilities: dict[str, Any]) -> Any:
     """``register_x(name, **caps)(factory)`` (decorator form) or ``register_x(name, factory,
-    **caps)``; both return the factory."""
+    **caps)``; both return the factory. The name is checked at once, in both forms."""
+    if not isinstance(name, str) or not name.strip():
+        raise TypeError(_bad_name(registry.kind, name))
     if factory is not None:
         registry.register(name, factory, **capabilities)
         return factory
@@ -431,6 +486,9 @@ def load_plugin(module: str) -> None:
     line) when it cannot be imported."""
     try:
         importlib.import_module(module)
+    except SystemExit as exc:
+        raise ValueError(f"cannot import plugin {module!r}: it called sys.exit({exc.code!r}) "
+                         "on import") from None
     except Exception as exc:
         raise ValueError(f"cannot import plugin {module!r}: {type(exc).__name__}: {exc}"
                          ) from None

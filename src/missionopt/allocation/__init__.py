@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ..faults import check_allocator_result, solver_call
 from ..legs import LegsOnDemand
 from ..registry import ALLOCATORS as _REGISTRY
 from ..registry import Registration
@@ -83,8 +84,12 @@ def allocate(problem: AllocationProblem, name: str = "negotiation", *, seed: int
         if not entry.legs_on_demand:
             raise ValueError(f"allocator {name!r} does not take legs on demand")
         checked["legs"] = legs
-    return entry.factory(problem, seed=seed, time_limit=time_limit, feedback=feedback,
-                         **checked)
+    # What the solver returns is checked here, where it comes back into missionopt.
+    with solver_call("allocator", name, entry.factory):
+        result = entry.factory(problem, seed=seed, time_limit=time_limit, feedback=feedback,
+                               **checked)
+    return check_allocator_result(name, entry.factory, result, problem.n_uavs,
+                                  problem.n_targets)
 
 
 __all__ = [

@@ -50,6 +50,7 @@ from .comms import (
     REAL_BYTES,
     Message,
     Network,
+    comms_options_check,
     comms_settings,
     components,
     neighbours_of,
@@ -280,7 +281,7 @@ class _Run:
         self.agents = [_Agent(self, i) for i in range(problem.n_uavs)]
 
 
-@register_allocator("cbba", limits=(
+@register_allocator("cbba", validate=comms_options_check("cbba"), limits=(
     SizeLimit("bundle-scoring cells (UAVs x targets x targets)", cells, 100_000,
               "use --allocator negotiation"),))
 def cbba(problem: AllocationProblem, *, seed: int | None = None,

@@ -53,6 +53,28 @@ def comms_settings(solver: str, base: Comms | None, uav_ids: Sequence[str],
         raise OptionValueError(f"{solver}: option {exc.field}: {exc.problem}") from None
 
 
+def comms_options_check(solver: str, own: Mapping[str, Callable[[Any], str | None]] | None = None
+                        ) -> Callable[[Mapping[str, Any]], None]:
+    """A registration's ``validate`` for a decentralised allocator: its ``[comms]`` options
+    checked without the problem (UAV ids named in ``edges`` are taken as known, and a graph
+    needing a radius or edges the scenario may give is accepted). ``own`` maps the solver's
+    other options to a check returning the problem with a value, or None."""
+    own = own or {}
+
+    def validate(options: Mapping[str, Any]) -> None:
+        for key, check in own.items():
+            problem = check(options[key]) if key in options else None
+            if problem:
+                raise OptionValueError(f"{solver}: option {key}: {problem}")
+        settings = {k: v for k, v in options.items() if k not in own}
+        edges = settings.get("edges")
+        ids = ([end for pair in edges if isinstance(pair, list | tuple) for end in pair
+                if isinstance(end, str)] if isinstance(edges, list | tuple) else [])
+        comms_settings(solver, Comms(radius=1.0, edges=(("", " "),)), ids, settings)
+
+    return validate
+
+
 def traffic(network: Network, component: Sequence[frozenset[int]]) -> dict[str, Any]:
     """The part of a ``comms`` report every decentralised allocator shares."""
     n = len(network.neighbours)

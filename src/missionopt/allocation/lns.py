@@ -78,7 +78,7 @@ from typing import Any
 import numpy as np
 
 from ..deadline import left as solve_deadline_left
-from ..registry import Option, options_from
+from ..registry import Option, OptionValueError, options_from
 from ..results import SolutionStatus, Termination
 from ._anneal import ResourceCheck, anneal, exchange_targets, small_enough, trade_members
 from ._exact import candidate_members
@@ -671,8 +671,9 @@ class _MilpRepair:
 
 @dataclass(frozen=True)
 class LnsOptions:
-    """lns's options, validated once (``LnsOptions(**kwargs)`` raises ``ValueError`` naming the
-    option); ``str()`` lists them. ``allocate(problem, "lns", **kwargs)`` takes the same names.
+    """lns's options, validated once (``LnsOptions(**kwargs)`` raises ``OptionValueError``
+    naming the option); ``str()`` lists them. ``allocate(problem, "lns", **kwargs)`` takes
+    the same names.
 
     * ``iterations``: destroy-repair iterations at most (None: until the time budget or the
       stall criterion).
@@ -716,25 +717,25 @@ class LnsOptions:
 
     def __post_init__(self) -> None:
         if self.destroy_min < 1 or self.destroy_max < self.destroy_min:
-            raise ValueError(f"lns needs 1 <= destroy_min <= destroy_max, got "
+            raise OptionValueError(f"lns needs 1 <= destroy_min <= destroy_max, got "
                              f"{self.destroy_min}, {self.destroy_max}")
         for name in ("iterations", "max_stall", "restart_after"):
             value = getattr(self, name)
             if value is not None and value < 0:
-                raise ValueError(f"lns: {name} must be >= 0, got {value}")
+                raise OptionValueError(f"lns: {name} must be >= 0, got {value}")
         for name in ("anneal_steps", "neighbourhood_uavs", "swap_candidates"):
             if getattr(self, name) < 0:
-                raise ValueError(f"lns: {name} must be >= 0, got {getattr(self, name)}")
+                raise OptionValueError(f"lns: {name} must be >= 0, got {getattr(self, name)}")
         for name in ("milp_share", "kick_share", "stall_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"lns: {name} must be in [0, 1], got {getattr(self, name)}")
+                raise OptionValueError(f"lns: {name} must be in [0, 1], got {getattr(self, name)}")
         if self.milp_share + self.kick_share > 1.0:
-            raise ValueError(f"lns: milp_share + kick_share must be <= 1, got "
+            raise OptionValueError(f"lns: milp_share + kick_share must be <= 1, got "
                              f"{self.milp_share} + {self.kick_share}")
         if not self.accept_within >= 0.0:
-            raise ValueError(f"lns: accept_within must be >= 0, got {self.accept_within}")
+            raise OptionValueError(f"lns: accept_within must be >= 0, got {self.accept_within}")
         if not self.repair_time_limit > 0.0:
-            raise ValueError(f"lns: repair_time_limit must be > 0, got "
+            raise OptionValueError(f"lns: repair_time_limit must be > 0, got "
                              f"{self.repair_time_limit}")
 
     @classmethod
@@ -742,14 +743,22 @@ class LnsOptions:
         """The options from keyword arguments; an unknown name is an error."""
         unknown = sorted(set(options) - {f.name for f in fields(cls)})
         if unknown:
-            raise ValueError(f"lns: unknown options {', '.join(unknown)}")
+            raise OptionValueError(f"lns: unknown options {', '.join(unknown)}")
         return cls(**options)
 
     def __str__(self) -> str:
         return "\n".join(f"{f.name} = {getattr(self, f.name)!r}" for f in fields(self))
 
 
-@register_allocator("lns", takes_feedback=True, anytime=True, options=(
+def _check_lns_options(options: Mapping[str, Any]) -> None:
+    """lns's option values checked without running (the registration's ``validate``)."""
+    given = options.get("options")
+    LnsOptions.from_kwargs({**(asdict(given) if isinstance(given, LnsOptions) else {}),
+                            **{k: v for k, v in options.items() if k != "options"}})
+
+
+@register_allocator("lns", takes_feedback=True, anytime=True, validate=_check_lns_options,
+                    options=(
     *options_from(LnsOptions, "allocator"),
     Option("options", object, None, "an LnsOptions (its fields given as options override it)",
            nullable=True)))

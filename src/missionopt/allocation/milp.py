@@ -934,7 +934,16 @@ _DEFAULT_BLOCKS: dict[str, BlockBuilder] = {
     "resources": resources_block, "cuts": cuts_block, "reward": reward_block}
 
 
-@register_allocator("milp", exact=True, anytime=True, limits=(
+def _check_milp_options(options: Mapping[str, Any]) -> None:
+    if options.get("initial_segments", 1) < 1:
+        raise OptionValueError(f"initial_segments must be >= 1, got "
+                               f"{options['initial_segments']}")
+    if not options.get("chord_tolerance", 0.0) >= 0:
+        raise OptionValueError(f"chord_tolerance must be >= 0, got "
+                               f"{options['chord_tolerance']}")
+
+
+@register_allocator("milp", exact=True, anytime=True, validate=_check_milp_options, limits=(
     SizeLimit("sequencing arcs (UAVs x targets x targets)", cells, 20_000,
               "use --allocator negotiation"),))
 def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,

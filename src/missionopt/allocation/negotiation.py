@@ -343,7 +343,14 @@ class NegotiationFormation:
             candidates=choice.candidates)
 
 
-@register_allocator("negotiation", round_planning=True, legs_on_demand=True, options=(
+def _check_negotiation_options(options: Mapping[str, Any]) -> None:
+    size = options.get("max_coalition_size")
+    if size is not None and size < 1:
+        raise OptionValueError(f"max_coalition_size must be at least 1, got {size}")
+
+
+@register_allocator("negotiation", round_planning=True, legs_on_demand=True,
+                    validate=_check_negotiation_options, options=(
     Option("max_coalition_size", int, None, "members per coalition at most (none: no cap)",
            nullable=True),))
 def negotiation(problem: AllocationProblem, *, seed: int | None = None,
@@ -361,7 +368,7 @@ def negotiation(problem: AllocationProblem, *, seed: int | None = None,
     the leg lengths on demand instead of the problem's table (``run_rounds``).
     """
     if options:
-        raise ValueError(f"negotiation: unknown options {', '.join(sorted(options))}")
+        raise OptionValueError(f"negotiation: unknown options {', '.join(sorted(options))}")
     return run_rounds(problem, NegotiationFormation(max_coalition_size), solver="negotiation",
                       seed=seed, time_limit=time_limit, feedback=feedback,
                       info={"max_coalition_size": max_coalition_size}, legs=legs)

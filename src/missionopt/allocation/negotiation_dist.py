@@ -77,6 +77,7 @@ from .comms import (
     REAL_BYTES,
     Message,
     Network,
+    comms_options_check,
     comms_settings,
     components,
     neighbours_of,
@@ -738,7 +739,16 @@ def _assemble(sim: _Simulation
     return allocation, unallocated, {j: ident for j, (ident, _) in kept.items()}
 
 
-@register_allocator("negotiation-dist", round_planning=True, limits=(
+def _coalition_size(value: Any) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        return f"must be a whole number >= 1 or none, got {value!r}"
+    return None
+
+
+@register_allocator("negotiation-dist", round_planning=True, validate=comms_options_check(
+    "negotiation-dist", {"max_coalition_size": _coalition_size}), limits=(
     SizeLimit("consensus hops to simulate (targets x UAVs^3)", consensus_hops, 5_000_000,
               "use --allocator negotiation"),))
 def negotiation_dist(problem: AllocationProblem, *, seed: int | None = None,

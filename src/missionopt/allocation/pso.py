@@ -15,7 +15,9 @@ arithmetic so the numbers agree with :func:`evaluate`; the returned plan is scor
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -194,7 +196,12 @@ def _initial_positions(rng: np.random.Generator, shape: tuple[int, ...], n_targe
     return np.clip(value + rng.uniform(-0.5, 0.5, size=shape), 0, n_targets)
 
 
-@register_allocator("pso", anytime=True, limits=(
+def _check_pso_options(options: Mapping[str, Any]) -> None:
+    if options.get("population", 1) < 1 or options.get("iterations", 0) < 0:
+        raise OptionValueError("pso needs population >= 1 and iterations >= 0")
+
+
+@register_allocator("pso", anytime=True, validate=_check_pso_options, limits=(
     SizeLimit("particle cells (UAVs x targets x targets)", cells, 200_000,
               "use --allocator negotiation"),))
 def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
@@ -215,8 +222,7 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
     del feedback
     started = time.perf_counter()
     n, m = problem.n_uavs, problem.n_targets
-    if population < 1 or iterations < 0:
-        raise OptionValueError("pso needs population >= 1 and iterations >= 0")
+    _check_pso_options({"population": population, "iterations": iterations})
     short = problem.shortfall() if problem.serve_all else {}
     if m == 0 or short.get("short_types") or short.get("unservable_targets"):
         allocation = Allocation.empty(problem)

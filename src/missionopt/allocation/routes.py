@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,6 +32,7 @@ import numba
 import numpy as np
 from pyomo.common.tee import capture_output
 
+from ..registry import OptionValueError
 from ..results import relative_gap
 from ._exact import arrival_time_bounds, candidate_members, check_objective_signs, travel_times
 from .evaluate import evaluate
@@ -716,7 +718,15 @@ class _Master:
         return objective, point, dual[rows:rows + uavs]
 
 
-@register_allocator("milp-cg", exact=True, anytime=True)
+def _check_shares(options: Mapping[str, Any]) -> None:
+    """milp-cg's shares, each in [0, 1] (the registration's ``validate``)."""
+    for name in ("lns_share", "bound_share", "plan_share"):
+        share = options.get(name, 0.0)
+        if not 0.0 <= share <= 1.0:
+            raise OptionValueError(f"milp-cg: {name} must be in [0, 1], got {share}")
+
+
+@register_allocator("milp-cg", exact=True, anytime=True, validate=_check_shares)
 def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             time_limit: float | None = None, feedback: Any = None, lns_share: float = 0.1,
             bound_share: float = 0.35, plan_share: float = 0.1,
@@ -737,10 +747,8 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     further plan to start from. ``feedback`` is accepted for the common signature and
     unused."""
     del feedback
-    for name, share in (("lns_share", lns_share), ("bound_share", bound_share),
-                        ("plan_share", plan_share)):
-        if not 0.0 <= share <= 1.0:
-            raise ValueError(f"milp-cg: {name} must be in [0, 1], got {share}")
+    _check_shares({"lns_share": lns_share, "bound_share": bound_share,
+                   "plan_share": plan_share})
     check_objective_signs(problem)
     started = time.perf_counter()
     deadline = None if time_limit is None else started + max(0.0, time_limit)

@@ -31,15 +31,17 @@ another strategy for :func:`~missionopt.allocation.rounds.run_rounds`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from itertools import combinations
+from typing import Any
 
 import numpy as np
 from scipy.sparse import csr_matrix
 
 from ..legs import LegsOnDemand
 from ..limits import SizeLimit, targets, uavs
+from ..registry import OptionValueError
 from .problem import (
     RANGE_TOLERANCE,
     AllocationProblem,
@@ -191,7 +193,13 @@ class WelfareFormation:
             record={"welfare": welfare[best]})
 
 
-@register_allocator("welfare", round_planning=True, legs_on_demand=True, limits=(
+def _check_welfare_options(options: Mapping[str, Any]) -> None:
+    if options.get("max_applicants", 1) < 1 or options.get("extra_members", 0) < 0:
+        raise OptionValueError("welfare needs max_applicants >= 1 and extra_members >= 0")
+
+
+@register_allocator("welfare", round_planning=True, legs_on_demand=True,
+                    validate=_check_welfare_options, limits=(
     SizeLimit("targets", targets, 1_000, "use --allocator negotiation"),
     SizeLimit("UAVs", uavs, 100, "use --allocator negotiation")))
 def welfare_allocate(problem: AllocationProblem, *, seed: int | None = None,
@@ -203,8 +211,7 @@ def welfare_allocate(problem: AllocationProblem, *, seed: int | None = None,
     ``feedback(target, coalition, previous)`` returns the members' planned leg lengths into the
     target, added to their real flown length (L_before of later rounds). ``legs`` supplies the
     leg lengths on demand instead of the problem's table (``run_rounds``)."""
-    if max_applicants < 1 or extra_members < 0:
-        raise ValueError("welfare needs max_applicants >= 1 and extra_members >= 0")
+    _check_welfare_options({"max_applicants": max_applicants, "extra_members": extra_members})
     return run_rounds(problem, WelfareFormation(max_applicants, extra_members), solver="welfare",
                       seed=seed, time_limit=time_limit, feedback=feedback,
                       no_coalition_reason="no candidate coalition can serve it",

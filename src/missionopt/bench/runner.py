@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..faults import table_legs
 from ..jsonsafe import finite
 from ..limits import SizeLimitError, check_size
 from ..parallel import signals_deferred, spawn_pool
@@ -196,7 +197,7 @@ def _legs(scenario: Any, estimator: str, seed: int) -> Any:
 
     entry = ESTIMATORS.get(estimator)
     if entry.table is not None:
-        return entry.table(scenario)
+        return table_legs(entry, scenario)
     from ..paths.tables import leg_table
 
     table = leg_table(scenario, estimator, seed=seed)
@@ -515,11 +516,26 @@ def _resolve_solvers(options: BenchOptions) -> BenchOptions:
         if options.solvers != (ALL_SOLVERS,):
             raise ValueError(f"bench: --solvers {ALL_SOLVERS} stands alone, got "
                              f"{','.join(options.solvers)}")
-        options = replace(options, solvers=tuple(ALLOCATORS.names()))
+        options = replace(options, solvers=_loadable_allocators())
     for solver in options.solvers:
         ALLOCATORS.get(solver)
     ESTIMATORS.get(options.estimator)
     return options
+
+
+def _loadable_allocators() -> tuple[str, ...]:
+    """Every registered allocator; an installed plugin that cannot be loaded is left out
+    with a warning naming it, so that one broken plugin does not stop ``--solvers all``."""
+    names = []
+    for name in ALLOCATORS.names():
+        try:
+            ALLOCATORS.get(name)
+        except ValueError as exc:
+            print(f"missionopt: warning: bench: --solvers all leaves out allocator {name!r}: "
+                  f"{exc}", file=sys.stderr)
+            continue
+        names.append(name)
+    return tuple(names)
 
 
 @contextlib.contextmanager

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..faults import solver_call
 from ..registry import ESTIMATORS as _ESTIMATOR_REGISTRY
 from ..registry import PLANNERS as _PLANNER_REGISTRY
 from ..registry import Registration
@@ -46,13 +47,17 @@ def planner_info(name: str) -> Registration:
 def get_estimator(name: str, **options: Any) -> Estimator:
     """A fresh estimator registered as ``name``, its options checked against its schema."""
     entry = _ESTIMATOR_REGISTRY.get(name)
-    return entry.factory(**entry.check_options(options))
+    checked = entry.check_options(options)
+    with solver_call("estimator", name, entry.factory):
+        return entry.factory(**checked)
 
 
 def get_planner(name: str, **options: Any) -> CoalitionPlanner:
     """A fresh coalition planner registered as ``name``, its options checked."""
     entry = _PLANNER_REGISTRY.get(name)
-    return entry.factory(**entry.check_options(options))
+    checked = entry.check_options(options)
+    with solver_call("planner", name, entry.factory):
+        return entry.factory(**checked)
 
 
 __all__ = [

@@ -47,7 +47,7 @@ import numpy as np
 
 from ..geometry import NoPathError, PHPath, World
 from ..limits import SizeLimit, targets, uavs
-from ..registry import options_from
+from ..registry import OptionValueError, options_from
 from .base import (
     CoalitionPlan,
     LegQuery,
@@ -488,5 +488,5 @@ def make_cpso(**options: Any) -> CPSOPlanner:
              "samples_per_segment", "freespace"}
     unknown = set(options) - known
     if unknown:
-        raise ValueError(f"unknown cpso options {sorted(unknown)} (known: {sorted(known)})")
+        raise OptionValueError(f"unknown cpso options {sorted(unknown)} (known: {sorted(known)})")
     return CPSOPlanner(**options)

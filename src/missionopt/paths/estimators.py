@@ -33,7 +33,7 @@ from .. import deadline
 from ..geometry import NoPathError, World
 from ..legs import straight_legs
 from ..limits import PH_PSO_LEGS, SizeLimit, distinct_legs, visgraph_legs
-from ..registry import options_from
+from ..registry import OptionValueError, options_from
 from .base import LegEstimate, LegQuery, register_estimator, spawn_seeds
 from .pso import PSOOptions, minimize
 from .shape import LegGroup, LegSpec, leg_spec
@@ -293,7 +293,7 @@ def finish(group: LegGroup, p: int, candidates: np.ndarray,
 @register_estimator("straight", table=straight_legs, options=())
 def make_straight(**options: Any) -> StraightEstimator:
     if options:
-        raise ValueError(f"straight estimator takes no options, got {sorted(options)}")
+        raise OptionValueError(f"straight estimator takes no options, got {sorted(options)}")
     return StraightEstimator()
 
 
@@ -302,7 +302,7 @@ def make_straight(**options: Any) -> StraightEstimator:
               "use --estimator straight"),))
 def make_visgraph(**options: Any) -> VisgraphEstimator:
     if options:
-        raise ValueError(f"visgraph estimator takes no options, got {sorted(options)}")
+        raise OptionValueError(f"visgraph estimator takes no options, got {sorted(options)}")
     return VisgraphEstimator()
 
 
@@ -314,5 +314,5 @@ def make_ph_pso(**options: Any) -> PHPSOEstimator:
              "samples_per_segment", "batch_size", "verify", "freespace"}
     unknown = set(options) - known
     if unknown:
-        raise ValueError(f"unknown ph-pso options {sorted(unknown)} (known: {sorted(known)})")
+        raise OptionValueError(f"unknown ph-pso options {sorted(unknown)} (known: {sorted(known)})")
     return PHPSOEstimator(**options)

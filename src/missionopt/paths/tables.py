@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import deadline
+from ..faults import check_estimates, solver_call
 from ..geometry import NoPathError, World
 from ..legs import LegRequest, LegsOnDemand, LegTable, straight_legs
 from . import get_estimator
@@ -87,10 +88,13 @@ def estimate_legs(queries: Sequence[LegQuery], estimator: str | Estimator, world
     todo = list(dict.fromkeys(k for k in keys if k not in cache))
     if todo:
         todo_queries, todo_seeds = [k[1] for k in todo], [k[2] for k in todo]
-        if jobs > 1 and len(todo) >= 2 * MIN_CHUNK:
-            answers = _estimate_parallel(est, world, todo_queries, todo_seeds, jobs)
-        else:
-            answers = _estimate_seeded(est, world, todo_queries, todo_seeds)
+        name = str(getattr(est, "name", type(est).__name__))
+        with solver_call("estimator", name, est):
+            if jobs > 1 and len(todo) >= 2 * MIN_CHUNK:
+                answers = _estimate_parallel(est, world, todo_queries, todo_seeds, jobs)
+            else:
+                answers = _estimate_seeded(est, world, todo_queries, todo_seeds)
+        answers = check_estimates(name, est, answers, len(todo))
         for key, answer in zip(todo, answers, strict=True):
             cache[key] = answer
     return [cache[k] for k in keys]

@@ -25,6 +25,7 @@ from ..allocation import (
     allocate,
     evaluate,
 )
+from ..faults import check_coalition_plan, solver_call, table_legs
 from ..jsonsafe import finite
 from ..legs import LegsOnDemand
 from ..limits import SizeLimitError, check_obstacles, check_size
@@ -430,7 +431,7 @@ def estimate_legs(scenario: Scenario, estimator: str, seed: int | None,
     (ph-pso) answer legs in clear corridors from its free-space table."""
     entry = ESTIMATORS.get(estimator)
     if entry.table is not None:
-        return entry.table(scenario)
+        return table_legs(entry, scenario)
     from ..limits import distinct_legs, instance_size
     from ..paths.tables import leg_table
 
@@ -548,10 +549,13 @@ class _CoalitionPlanning:
             if planner is not self.planner and deadline.passed():
                 continue  # no time for the backup: the coalition counts as not planned
             try:
-                plan = planner.plan(j, target.position, members, self.world,
-                                    goal_sector=arrival_sector(target, self.world, radius),
-                                    smooth_weight=self.scenario.params.smooth_weight,
-                                    seed=seed, time_limit=budget, **timed)
+                name = str(getattr(planner, "name", type(planner).__name__))
+                with solver_call("planner", name, planner):
+                    plan = planner.plan(j, target.position, members, self.world,
+                                        goal_sector=arrival_sector(target, self.world, radius),
+                                        smooth_weight=self.scenario.params.smooth_weight,
+                                        seed=seed, time_limit=budget, **timed)
+                plan = check_coalition_plan(name, planner, plan, j, coalition)
                 missing, message = [i for i in coalition if i not in plan.paths], plan.message
             except NoPathError as exc:  # a planner that raises instead of reporting
                 missing, message = list(coalition), str(exc)

@@ -101,14 +101,18 @@ def read_comms(raw: Any, uav_ids: Sequence[str], base: Comms | None = None) -> C
             if not isinstance(pair, list | tuple) or len(pair) != 2:
                 raise CommsError(f"edges[{n}]", "must be a pair [uav id, uav id]")
             for end in pair:
+                if not isinstance(end, str):
+                    raise CommsError(f"edges[{n}]", f"a UAV id must be a string, got {end!r}"[:80])
                 if end not in known:
                     raise CommsError(f"edges[{n}]", f"unknown UAV id {end!r}"[:80])
             if pair[0] == pair[1]:
                 raise CommsError(f"edges[{n}]", f"links {pair[0]!r} to itself")
             pairs.append((str(pair[0]), str(pair[1])))
         edges = tuple(pairs)
-    if graph == "edges" and "edges" not in raw and not edges:
-        raise CommsError("edges", 'missing: graph = "edges" needs the list of linked pairs')
+    if graph == "edges" and not edges:
+        problem = "empty" if "edges" in raw else "missing"
+        raise CommsError("edges", f'{problem}: graph = "edges" needs at least one linked pair '
+                         '(use graph = "complete" for every pair)')
 
     delay = base.delay
     if "delay" in raw:

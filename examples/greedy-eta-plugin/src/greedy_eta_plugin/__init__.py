@@ -20,6 +20,7 @@ from missionopt import (
     LegEstimate,
     LegQuery,
     Option,
+    OptionValueError,
     register_allocator,
     register_estimator,
 )
@@ -82,5 +83,5 @@ class DetourEstimator:
     Option("factor", float, 1.2, "length = factor x straight-line distance (>= 1)")])
 def make_detour(factor: float = 1.2) -> DetourEstimator:
     if factor < 1:
-        raise ValueError(f"detour: factor must be >= 1, got {factor}")
+        raise OptionValueError(f"detour: factor must be >= 1, got {factor}")
     return DetourEstimator(factor)
