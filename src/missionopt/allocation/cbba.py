@@ -339,6 +339,11 @@ def cbba(problem: AllocationProblem, *, seed: int | None = None,
                             if not any(a.can_serve[j] for a in run.agents)],
     }
     status, message = outcome(finished, unallocated, p.serve_all)
+    if report["needs_coalition"]:
+        message = (f"cbba assigns single UAVs, and {', '.join(report['needs_coalition'])} "
+                   "need a coalition of several (no single UAV holds the requirement); a "
+                   "coalition allocator such as negotiation serves them"
+                   + (f"; {message}" if status != "infeasible" and message else ""))
     return AllocatorResult(allocation=allocation, status=status, solver="cbba", seed=seed,
                            timings={"allocate": time.perf_counter() - started},
                            info={"comms": report, "dropped": dict(unallocated)},

@@ -771,11 +771,16 @@ def negotiation_dist(problem: AllocationProblem, *, seed: int | None = None,
             record["outcome"] = "not kept"
         elif allocation.coalitions[ident.target] != sim.awards[ident].members:
             record["outcome"] = "served by the members who committed"
+    now = sim.network.now
+    # Stopped by the limit: a UAV still negotiating has spent until now (simulated time).
+    spent = [a.consensus_spent + (now - a.consensus_started if a.phase == CONSENSUS and
+                                  not finished else 0.0) for a in sim.agents]
     report = {
         **traffic(sim.network, sim.component),
         "rounds": len(sim.rounds_held),  # rounds whose consensus ran at some UAV
-        "consensus_time": float(np.mean([a.consensus_spent for a in sim.agents])),
-        "decision_time": max(a.finished_at for a in sim.agents),
+        "consensus_time": float(np.mean(spent)),
+        "decision_time": max(a.finished_at if a.phase == DONE or finished else now
+                             for a in sim.agents),
         "late_messages": sim.late,
         "retries": sim.retries,
         "conflicts": sim.conflicts,

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..registry import ALLOCATORS
 from ..scenario import ScenarioError, load_scenario
 
 MANIFEST = "suite.toml"
@@ -172,6 +173,7 @@ def _load_suite(root: Path, only: Path | None = None) -> Suite:
         limits[solver] = dict(table)
     options = {solver: dict(_table(raw, where, f"bench.options.{solver}"))
                for solver, raw in _table(bench.get("options", {}), where, "bench.options").items()}
+    _check_solvers(where, solvers or [], limits, options)
 
     if only is not None:
         files = [only]
@@ -197,6 +199,22 @@ def _load_suite(root: Path, only: Path | None = None) -> Suite:
                  solvers=tuple(solvers) if solvers is not None else None, limits=limits,
                  options=options, description=description,
                  manifest=manifest if manifest.is_file() else None)
+
+
+def _check_solvers(where: str, solvers: list[str], limits: Mapping[str, Any],
+                   options: Mapping[str, Mapping[str, Any]]) -> None:
+    """Every solver the manifest names is registered, and its options are ones it takes
+    (checked up front, for solvers this sweep runs or not)."""
+    named = [*((f"bench.solvers[{k}]", s) for k, s in enumerate(solvers)),
+             *((f"bench.limits.{s}", s) for s in limits),
+             *((f"bench.options.{s}", s) for s in options)]
+    for field_name, solver in named:
+        try:
+            entry = ALLOCATORS.get(solver)
+            if solver in options and field_name.startswith("bench.options."):
+                entry.check_options(options[solver])
+        except ValueError as exc:
+            raise ValueError(f"{where}: {field_name}: {exc}") from None
 
 
 def _bench_output(path: Path) -> bool:

@@ -80,6 +80,9 @@ def simulate_mission(scenario: Scenario, options: SolveOptions | None = None, *,
     ``achieved.clairvoyant_utility`` and ``regret``. A replan that cannot be made raises
     :class:`FlightError`, whose ``partial`` is the result of the flight until then.
     """
+    if options is not None and not isinstance(options, SolveOptions):
+        raise TypeError(f"options must be a SolveOptions, e.g. SolveOptions(allocator="
+                        f"'negotiation'), got {type(options).__name__} {options!r:.40}")
     options = options or SolveOptions()
     if options.planner == "none":
         raise SolveInputError("simulate flies planned paths: choose a path planner "

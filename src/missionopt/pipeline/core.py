@@ -346,6 +346,8 @@ class MissionPlan:
         if self.feasible:
             return ""
         why = _infeasibility_reason(self.problem, self.estimated, list(self.failed.values()))
+        if self.result.termination == Termination.INFEASIBLE and self.result.message:
+            why = f"{self.result.message}; {why}"  # the allocator says why first
         if self.timed_out_without_plan:
             return (f"allocator {self.result.solver} stopped at its time limit without a "
                     f"feasible plan ({self.result.message or 'no incumbent'}): {why}")
@@ -829,6 +831,7 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, *,
         raise TypeError(f"options must be a SolveOptions, got {type(options).__name__}")
     options = replace(options or SolveOptions(), **overrides)
     check_options(scenario, options)
+    check_start_lengths(scenario, start_lengths)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         mission = _plan(scenario, options, start_lengths, entered)
@@ -837,6 +840,26 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, *,
     mission.warnings.extend(f"python warning: {text}" + (f" ({n} times)" if n > 1 else "")
                             for text, n in counts.items())
     return mission
+
+
+def check_start_lengths(scenario: Scenario, start_lengths: Any) -> None:
+    """Refuse ``start_lengths`` that are not {uav id: metres >= 0} for the scenario's UAVs:
+    ValueError naming the key (TypeError for a value that is not a mapping)."""
+    if start_lengths is None:
+        return
+    if not isinstance(start_lengths, Mapping):
+        raise TypeError(f"start_lengths must map UAV ids to metres, got "
+                        f"{type(start_lengths).__name__}")
+    known = {u.id for u in scenario.uavs}
+    for key, value in start_lengths.items():
+        if key not in known:
+            raise ValueError(f"start_lengths[{key!r}]: no UAV {key!r} in the scenario "
+                             f"(UAVs: {', '.join(sorted(known))})")
+        if (isinstance(value, bool) or not isinstance(value, int | float | np.integer
+                                                      | np.floating)
+                or not math.isfinite(value) or value < 0):
+            raise ValueError(f"start_lengths[{key!r}]: must be a finite number of metres "
+                             f">= 0, got {value!r}")
 
 
 def _plan(scenario: Scenario, options: SolveOptions,
