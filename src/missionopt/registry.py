@@ -350,7 +350,7 @@ class Registry:
         if name in self.builtin and not own_module and not replace:
             raise ValueError(f"{self.kind} {name!r} is built in; register under another name, "
                              "or pass replace=True to replace the built-in one")
-        if own_module and name in self._replaced:
+        if own_module and name in self._replaced and not replace:
             return self.entries[name]  # the built-in imported after its replacement
         if replace and name in self.builtin:
             self._replaced.add(name)

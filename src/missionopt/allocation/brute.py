@@ -27,12 +27,13 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from ..limits import SizeLimit, SizeLimitError, targets, uavs
-from ..registry import ALL_FEATURES
+from ..registry import ALL_FEATURES, OptionValueError
 from ._exact import (
     candidate_members,
     check_objective_signs,
@@ -57,7 +58,13 @@ def count_joint_plans(problem: AllocationProblem, prune: bool = True) -> int:
     return math.prod(count_ordered_subsets(int(c)) for c in cand.sum(axis=1))
 
 
-@register_allocator("brute", exact=True, anytime=True, honours=ALL_FEATURES, limits=(
+def _check_brute_options(options: Mapping[str, Any]) -> None:
+    if options.get("max_plans", 1) < 1:
+        raise OptionValueError(f"brute needs max_plans >= 1, got {options['max_plans']}")
+
+
+@register_allocator("brute", exact=True, anytime=True, honours=ALL_FEATURES,
+                    validate=_check_brute_options, limits=(
     SizeLimit("UAVs", uavs, 8, "use --allocator milp"),
     SizeLimit("targets", targets, 6, "use --allocator milp")))
 def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
@@ -71,6 +78,7 @@ def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
     unused: the search is deterministic and sees only the leg table.
     """
     del feedback
+    _check_brute_options({"max_plans": max_plans})
     started = time.perf_counter()
     if prune:
         check_objective_signs(problem)

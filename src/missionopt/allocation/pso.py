@@ -199,6 +199,11 @@ def _initial_positions(rng: np.random.Generator, shape: tuple[int, ...], n_targe
 def _check_pso_options(options: Mapping[str, Any]) -> None:
     if options.get("population", 1) < 1 or options.get("iterations", 0) < 0:
         raise OptionValueError("pso needs population >= 1 and iterations >= 0")
+    if options.get("v_max") is not None and not options["v_max"] > 0:
+        raise OptionValueError(f"pso needs v_max > 0, got {options['v_max']}")
+    if options.get("init_density") is not None and not 0 <= options["init_density"] <= 1:
+        raise OptionValueError(f"pso needs init_density in [0, 1], got "
+                               f"{options['init_density']}")
 
 
 @register_allocator("pso", anytime=True, validate=_check_pso_options, limits=(
@@ -222,7 +227,8 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
     del feedback
     started = time.perf_counter()
     n, m = problem.n_uavs, problem.n_targets
-    _check_pso_options({"population": population, "iterations": iterations})
+    _check_pso_options({"population": population, "iterations": iterations, "v_max": v_max,
+                        "init_density": init_density})
     short = problem.shortfall() if problem.serve_all else {}
     if m == 0 or short.get("short_types") or short.get("unservable_targets"):
         allocation = Allocation.empty(problem)
