@@ -6,6 +6,7 @@ import csv
 import json
 from pathlib import Path
 
+import bench_plugins  # noqa: F401 - registers test-failing, which the suites' manifest lists
 import pytest
 
 from missionopt.bench import (
@@ -137,8 +138,6 @@ def test_errored_solver_is_a_row_and_a_nonzero_exit(tiny, tmp_path, capsys):
     assert report.errors == 2 and len(failed) == 2
     assert all(r["status"] == "error" and "deliberate failure" in r["message"] for r in failed)
     assert all(r["feasible"] for r in report.rows if r["solver"] == "negotiation")
-    import bench_plugins  # noqa: F401 - registers test-failing in this process for the CLI
-
     code = main(["bench", "--instances", str(folder), "--solvers", "negotiation,test-failing",
                  "--out", str(tmp_path / "out5"), "--no-progress"])
     assert code != 0

@@ -311,10 +311,10 @@ def _bench_option_values(items: Sequence[str], solvers: Sequence[str]
                          ) -> dict[str, dict[str, Any]]:
     """``--option SOLVER.key=value`` for one solver; ``--option key=value`` for every listed
     solver whose options schema has ``key`` (or, when none has, those declaring no schema)."""
-    from .registry import ALLOCATORS
+    from .bench.runner import loadable_allocators
 
-    if tuple(solvers) == ("all",):  # --solvers all: every registered allocator
-        solvers = ALLOCATORS.names() if items else []
+    if tuple(solvers) == ("all",):  # --solvers all: every allocator that loads (bench warns)
+        solvers = list(loadable_allocators(warn=False)) if items else []
     values: dict[str, dict[str, Any]] = {}
     for item in items:
         key, text = _split_option(item)

@@ -516,23 +516,24 @@ def _resolve_solvers(options: BenchOptions) -> BenchOptions:
         if options.solvers != (ALL_SOLVERS,):
             raise ValueError(f"bench: --solvers {ALL_SOLVERS} stands alone, got "
                              f"{','.join(options.solvers)}")
-        options = replace(options, solvers=_loadable_allocators())
+        options = replace(options, solvers=loadable_allocators())
     for solver in options.solvers:
         ALLOCATORS.get(solver)
     ESTIMATORS.get(options.estimator)
     return options
 
 
-def _loadable_allocators() -> tuple[str, ...]:
+def loadable_allocators(warn: bool = True) -> tuple[str, ...]:
     """Every registered allocator; an installed plugin that cannot be loaded is left out
-    with a warning naming it, so that one broken plugin does not stop ``--solvers all``."""
+    (with a warning naming it), so that one broken plugin does not stop ``--solvers all``."""
     names = []
     for name in ALLOCATORS.names():
         try:
             ALLOCATORS.get(name)
         except ValueError as exc:
-            print(f"missionopt: warning: bench: --solvers all leaves out allocator {name!r}: "
-                  f"{exc}", file=sys.stderr)
+            if warn:
+                print(f"missionopt: warning: bench: --solvers all leaves out allocator "
+                      f"{name!r}: {exc}", file=sys.stderr)
             continue
         names.append(name)
     return tuple(names)

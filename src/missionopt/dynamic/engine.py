@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from ..faults import check_coalition_plan, solver_call
 from ..geometry import World
 from ..limits import SizeLimitError
 from ..pipeline import MissionPlan, SolveInputError, SolveOptions, plan
@@ -668,13 +669,16 @@ class Engine:
         not_before = self._not_before(tau, c.target)
         timed = {"not_before": not_before} if not_before > 0 else {}
         for name in dict.fromkeys([self.options.planner, "cpso"]):
+            planner = get_planner(name)
             try:
-                result = get_planner(name).plan(
-                    0, target.position, members, world,
-                    goal_sector=arrival_sector(target, world, radius),
-                    smooth_weight=self.scenario.params.smooth_weight, seed=seed, **timed)
+                with solver_call("planner", name, planner):
+                    result = planner.plan(
+                        0, target.position, members, world,
+                        goal_sector=arrival_sector(target, world, radius),
+                        smooth_weight=self.scenario.params.smooth_weight, seed=seed, **timed)
             except ValueError:
                 continue
+            check_coalition_plan(name, planner, result, 0, [m.uav for m in members])
             if result.feasible and all(m.uav in result.paths for m in members):
                 break
         else:
