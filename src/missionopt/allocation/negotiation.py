@@ -44,7 +44,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 
 from ..legs import LegsOnDemand
-from ..registry import Option, OptionValueError
+from ..registry import ALL_FEATURES, Option, OptionValueError
 from .problem import (
     RANGE_TOLERANCE,
     AllocationProblem,
@@ -52,7 +52,7 @@ from .problem import (
     RoundFeedback,
     register_allocator,
 )
-from .rounds import FormedCoalition, run_rounds
+from .rounds import FormedCoalition, TargetRules, run_rounds, target_rules
 from .scoring import term_utility, term_value
 
 # The programme keeps one table of (size buckets x coverage states) per applicant so that the
@@ -76,7 +76,8 @@ class CoalitionChoice:
 
 def best_coalition(problem: AllocationProblem, target: int, eta: np.ndarray,
                    remaining: np.ndarray, applicants: Sequence[int], *,
-                   max_size: int | None = None) -> CoalitionChoice | None:
+                   max_size: int | None = None,
+                   rules: TargetRules | None = None) -> CoalitionChoice | None:
     """The feasible coalition of highest utility for ``target`` among ``applicants``.
 
     ``eta[i]`` is UAV i's ETA to the target and ``remaining[i]`` its resources left. A coalition
@@ -85,10 +86,34 @@ def best_coalition(problem: AllocationProblem, target: int, eta: np.ndarray,
     Returns None when no coalition is feasible. Ties in utility go to the coalition found first:
     the earliest latest member, then the dynamic programme's fixed order. ``candidates`` counts
     every feasible coalition (exactly, as a float sum while below 2**53).
+
+    With ``rules`` (a model beyond the paper's; ``max_size`` is then ``rules.max_size``) the
+    coalition holds every forced member, arrives by ``rules.latest``, keeps its members in
+    range through the service and passes ``problem.allows_coalition``: the forced members
+    join every subset (their resources and speeds counted first, their latest ETA a floor on
+    the arrival), so the programme stays exact.
     """
     if problem.w2 < 0:
         raise ValueError(f"negotiation needs w2 >= 0, got {problem.w2}")
     need = np.asarray(problem.requirement[target], dtype=np.int64)
+    forced: list[int] = []
+    base_speed, base_arrival = 0.0, -math.inf
+    if rules is not None:
+        forced = list(rules.forced)
+        if not set(forced) <= set(applicants):
+            return None
+        applicants = [i for i in applicants if i not in forced]
+        max_size = rules.max_size
+        if max_size is not None:
+            max_size -= len(forced)
+            if max_size < 0:
+                return None
+        if forced:
+            need = need - np.minimum(need, remaining[forced].sum(axis=0))
+            base_speed = float(sum(float(problem.speed[i]) for i in forced))
+            base_arrival = max(float(eta[i]) for i in forced)
+            if not need.any() or max_size == 0:
+                return _forced_only(problem, target, eta, forced, base_arrival, need, rules)
     needed_types = np.flatnonzero(need > 0)
     caps = need[needed_types]
     buckets = 1 if max_size is None else max_size
@@ -106,12 +131,19 @@ def best_coalition(problem: AllocationProblem, target: int, eta: np.ndarray,
                              f"target {problem.target_ids[target]}")
 
     def in_range(i: int, arrival: float) -> bool:
+        if rules is not None:
+            return rules.in_range(problem, i, arrival)
         return problem.speed[i] * arrival <= problem.max_range[i] * (1 + RANGE_TOLERANCE)
 
     best: tuple[float, float, list[int]] | None = None
     candidates = 0.0
     for latest in order:
         arrival = float(eta[latest])
+        if rules is not None:
+            # Arrivals only grow along the order: once late or out of range, always.
+            arrival = max(arrival, base_arrival)
+            if arrival > rules.latest or not all(in_range(i, arrival) for i in forced):
+                break
         if not in_range(latest, arrival):
             continue
         if any(not in_range(i, arrival) for i in table.items):
@@ -122,16 +154,32 @@ def best_coalition(problem: AllocationProblem, target: int, eta: np.ndarray,
         if cheapest is not None:
             speed_sum, bucket, state = cheapest
             total_speed = speed_sum + speeds[latest]
+            if forced:
+                total_speed += base_speed
             utility = term_value(problem, target, arrival, total_speed)
             if best is None or utility > best[0]:
-                best = (utility, arrival, [*table.members(bucket, state), latest])
+                best = (utility, arrival, [*table.members(bucket, state), latest, *forced])
         table.add(latest)
     if best is None:
         return None
     _, arrival, members = best
+    if rules is not None and not problem.allows_coalition(target, members):
+        return None
     ordered = tuple(sorted(members, key=lambda i: (float(eta[i]), i)))
     return CoalitionChoice(ordered, arrival, term_utility(problem, target, arrival, ordered),
                            int(candidates))
+
+
+def _forced_only(problem: AllocationProblem, target: int, eta: np.ndarray, forced: list[int],
+                 arrival: float, need: np.ndarray, rules: TargetRules) -> CoalitionChoice | None:
+    """The forced members alone, when they cover the requirement (any other member only adds
+    speed and delay) or no one else may join."""
+    if (need.any() or arrival > rules.latest
+            or not all(rules.in_range(problem, i, arrival) for i in forced)
+            or not problem.allows_coalition(target, forced)):
+        return None
+    ordered = tuple(sorted(forced, key=lambda i: (float(eta[i]), i)))
+    return CoalitionChoice(ordered, arrival, term_utility(problem, target, arrival, ordered), 1)
 
 
 class _CoverageTable(Protocol):
@@ -332,8 +380,12 @@ class NegotiationFormation:
 
     def form(self, problem: AllocationProblem, target: int, eta: np.ndarray,
              remaining: np.ndarray, applicants: Sequence[int]) -> FormedCoalition | None:
-        choice = best_coalition(problem, target, eta, remaining, applicants,
-                                max_size=self.max_size)
+        if problem.plain:
+            choice = best_coalition(problem, target, eta, remaining, applicants,
+                                    max_size=self.max_size)
+        else:
+            choice = best_coalition(problem, target, eta, remaining, applicants,
+                                    rules=target_rules(problem, target, self.max_size))
         if choice is None:
             return None
         return FormedCoalition(
@@ -350,7 +402,7 @@ def _check_negotiation_options(options: Mapping[str, Any]) -> None:
 
 
 @register_allocator("negotiation", round_planning=True, legs_on_demand=True,
-                    validate=_check_negotiation_options, options=(
+                    validate=_check_negotiation_options, honours=ALL_FEATURES, options=(
     Option("max_coalition_size", int, None, "members per coalition at most (none: no cap)",
            nullable=True),))
 def negotiation(problem: AllocationProblem, *, seed: int | None = None,

@@ -29,6 +29,17 @@ Each round:
 A target the strategy cannot serve is dropped for good and the round starts again without it;
 with ``serve_all = false`` so is a target whose chosen coalition has negative utility. When no
 UAV has resources left the open targets are dropped and the loop ends.
+
+Beyond the paper's model (windows, services, rules: ``docs/allocators.md``) the rounds run in
+the model: the ETA of Eq. 15 is the recursion's ready time (``problem.ready_time``, then at
+least the target's ``earliest`` and every precedence wait ``t_before + gap``); a target waits
+until every target it waits on is allocated (so the times already fixed never move: targets
+only join the ends of sequences), and is dropped when a precedence it needs is dropped; a UAV
+chooses and applies only for targets its rules allow (``allows_member``, ``allows_sequence``
+with room kept for its required targets) that it can reach by ``latest``; a coalition must
+pass ``allows_coalition``, hold every required member, arrive by ``latest`` and keep its
+members within range through the service. A required target is never dropped for negative
+utility. The finished plan is checked by the evaluator: one it rejects is ``infeasible``.
 """
 
 from __future__ import annotations
@@ -43,7 +54,16 @@ import numpy as np
 
 from ..legs import LegsOnDemand
 from ..results import SolutionStatus, Termination
-from .problem import Allocation, AllocationProblem, AllocatorResult, RoundFeedback, RoundPlan
+from .constraints import Precedence
+from .problem import (
+    RANGE_TOLERANCE,
+    Allocation,
+    AllocationProblem,
+    AllocatorResult,
+    RoundFeedback,
+    RoundPlan,
+)
+from .timing import LATEST_TOLERANCE
 
 NO_COALITION = "no coalition of the remaining resources covers its requirement"
 
@@ -60,6 +80,101 @@ class FormedCoalition:
     arrival_time: float
     candidates: int
     record: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TargetRules:
+    """What the model beyond the paper asks of a coalition for one target: the members it
+    must hold (``require``), the most members it may have (``max_coalition``; None: no cap),
+    the latest arrival accepted (the evaluator's, with its float slack) and the service time
+    its members fly through (range)."""
+
+    forced: tuple[int, ...]
+    max_size: int | None
+    latest: float
+    service: float
+
+    def in_range(self, problem: AllocationProblem, i: int, arrival: float) -> bool:
+        return bool(problem.speed[i] * (arrival + self.service)
+                    <= problem.max_range[i] * (1 + RANGE_TOLERANCE))
+
+
+def target_rules(problem: AllocationProblem, target: int,
+                 max_size: int | None = None) -> TargetRules:
+    """:class:`TargetRules` of ``target``, the size cap the least of ``max_size`` and the
+    rules' (built-in ``max_coalition``; other rules are checked by ``allows_coalition``)."""
+    from .constraints import MaxCoalition
+
+    forced = sorted({i for rule in problem.constraints for i, j in rule.required(problem)
+                     if j == target})
+    for rule in problem.constraints:
+        if isinstance(rule, MaxCoalition) and rule.target in (None, target):
+            max_size = rule.size if max_size is None else min(max_size, rule.size)
+    latest = float(problem.latest[target])
+    return TargetRules(tuple(forced), max_size,
+                       latest + LATEST_TOLERANCE * max(1.0, latest) if math.isfinite(latest)
+                       else math.inf,
+                       float(problem.service[target]))
+
+
+class _RuledRounds:
+    """The rounds' bookkeeping beyond the paper's model (module docstring)."""
+
+    def __init__(self, problem: AllocationProblem) -> None:
+        self.problem = problem
+        self.required_of: dict[int, set[int]] = {}
+        self.required_at: dict[int, set[int]] = {}
+        for rule in problem.constraints:
+            for i, j in rule.required(problem):
+                self.required_of.setdefault(i, set()).add(j)
+                self.required_at.setdefault(j, set()).add(i)
+        self.waits_on: dict[int, list[tuple[int, float]]] = {}
+        for before, after, gap in problem.waits:
+            self.waits_on.setdefault(after, []).append((before, gap))
+        self.needs: dict[int, set[int]] = {}
+        for rule in problem.constraints:
+            if isinstance(rule, Precedence):
+                self.needs.setdefault(rule.after, set()).add(rule.before)
+        self.rules = [target_rules(problem, j) for j in range(problem.n_targets)]
+        self.times: dict[int, float] = {}
+
+    def floor(self) -> np.ndarray:
+        """Per target the earliest arrival the window and the allocated waits allow."""
+        floor = self.problem.earliest.astype(float).copy()
+        for j, waits in self.waits_on.items():
+            for before, gap in waits:
+                if before in self.times:
+                    floor[j] = max(floor[j], self.times[before] + gap)
+        return floor
+
+    def waiting(self, j: int, open_set: set[int]) -> bool:
+        return any(before in open_set for before, _ in self.waits_on.get(j, ()))
+
+    def missing(self, j: int, open_set: set[int]) -> int | None:
+        """A target j's precedence needs that will never be served, if any."""
+        for before in sorted(self.needs.get(j, ())):
+            if before not in open_set and before not in self.times:
+                return before
+        return None
+
+    def allows(self, i: int, j: int, seq: Sequence[int]) -> bool:
+        """UAV i may add j to ``seq``, keeping room for its required targets still open."""
+        problem = self.problem
+        if not problem.allows_member(i, j):
+            return False
+        pending = sorted(self.required_of.get(i, set()) - {j} - set(seq))
+        return problem.allows_sequence(i, [*seq, j, *pending])
+
+    def accepts(self, target: int, eta: np.ndarray, members: Sequence[int],
+                sequences: Sequence[Sequence[int]]) -> bool:
+        """A formation's coalition passes every rule (guards strategies of users' own)."""
+        problem, rules = self.problem, self.rules[target]
+        arrival = max(float(eta[i]) for i in members)
+        return (set(rules.forced) <= set(members)
+                and problem.allows_coalition(target, members)
+                and arrival <= rules.latest
+                and all(self.allows(i, target, sequences[i])
+                        and rules.in_range(problem, i, arrival) for i in members))
 
 
 class CoalitionFormation(Protocol):
@@ -118,12 +233,20 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
     rounds: list[dict[str, Any]] = []
     stopped = False
 
-    lazy = None if legs is None else _LazyRewards(problem, legs)
+    ruled = None if problem.plain else _RuledRounds(problem)
+    # Beyond the paper's model every open leg is read each round (the rewards' bounds do not
+    # hold the windows and rules).
+    lazy = None if legs is None or ruled is not None else _LazyRewards(problem, legs)
     while open_targets:
         if time_limit is not None and time.perf_counter() - started > time_limit:
             stopped = True
             break
-        if lazy is None:
+        if ruled is not None:
+            eta = _ruled_eta(problem, legs, position, leg_from, flown, available, open_targets,
+                             feedback is not None)
+            eta = np.maximum(eta, ruled.floor()[None, :])
+            reward = problem.value[None, :] * np.exp(-problem.beta * eta)
+        elif lazy is None:
             rows = np.array([problem.start_leg[i] if position[i] is None
                              else leg_from.get(i, problem.leg[i, position[i]])
                              for i in range(n)])
@@ -134,13 +257,21 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         excluded: list[str] = []
         formed: FormedCoalition | None = None
         while open_targets:
+            if ruled is not None and _drop_unneeded(ruled, open_targets, dropped, excluded,
+                                                    len(rounds) + 1):
+                continue
             # A UAV with nothing left can still serve targets that require nothing.
             free = [j for j in open_targets if not problem.requirement[j].any()]
-            choices = {i: open_targets if remaining[i].any() else free for i in range(n)}
+            if ruled is None:
+                choices = {i: open_targets if remaining[i].any() else free for i in range(n)}
+            else:
+                choices = _ruled_choices(problem, ruled, open_targets, free, remaining, eta,
+                                         sequences)
             active = [i for i in range(n) if choices[i]]
             if not active:  # nobody holds resources and every open target needs some
                 for j in open_targets:
-                    dropped[tid[j]] = "no UAV has resources left"
+                    dropped[tid[j]] = ("no UAV has resources left" if ruled is None else
+                                       "no UAV may still serve it (resources, window or rules)")
                 open_targets.clear()
                 break
             if lazy is None:
@@ -151,15 +282,24 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
             manager = max(active, key=lambda i: (reward[i, pre[i]], -i))  # Eq. 17
             target = pre[manager]
             need = problem.requirement[target] > 0
-            applicants = ([i for i in active if (remaining[i][need] > 0).any()] if need.any()
-                          else active)
+            if ruled is None:
+                applicants = ([i for i in active if (remaining[i][need] > 0).any()]
+                              if need.any() else active)
+            else:
+                forced = ruled.required_at.get(target, set())
+                applicants = [i for i in active if target in choices[i] and (
+                    not need.any() or (remaining[i][need] > 0).any() or i in forced)]
             if lazy is None:
                 formed = formation.form(problem, target, eta[:, target], visible, applicants)
             else:
                 formed = lazy.form(formation, target, visible, applicants)
             if formed is None:
                 reason = no_coalition_reason
-            elif not problem.serve_all and formed.utility < 0:
+            elif ruled is not None and not ruled.accepts(target, eta[:, target],
+                                                         formed.members, sequences):
+                reason = "its coalition breaks the model's rules or window"
+            elif (not problem.serve_all and formed.utility < 0
+                  and (ruled is None or target not in ruled.required_at)):
                 reason = f"best coalition has negative utility {formed.utility:.6g}"
             else:
                 break
@@ -212,10 +352,20 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
                 flown[i] += float(length)
                 available[i] = flown[i] / speed[i]
             record["planned_lengths"] = {uid[i]: float(planned[i]) for i in members}
+            if ruled is not None:  # members fly on while serving
+                for i in members:
+                    flown[i] += speed[i] * float(problem.service[target])
+        elif ruled is not None:
+            arrival = max(float(eta[i, target]) for i in members)
+            for i in members:
+                available[i] = arrival
+                flown[i] = speed[i] * (arrival + float(problem.service[target]))
         else:
             for i in members:
                 available[i] = formed.arrival_time
                 flown[i] = speed[i] * formed.arrival_time
+        if ruled is not None:
+            ruled.times[target] = max(float(eta[i, target]) for i in members)
         for i in members:
             position[i] = target
         rounds.append(record)
@@ -241,6 +391,16 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         termination = Termination.OPTIMAL  # the rounds ran to the end, proving nothing
     else:
         status, message, termination = "feasible", "", Termination.OPTIMAL
+    if ruled is not None and feedback is None and solution == SolutionStatus.FEASIBLE:
+        from .evaluate import evaluate
+
+        checked = problem if legs is None else problem.with_legs(legs.table().start_leg,
+                                                                 legs.table().leg)
+        verdict = evaluate(checked, allocation)
+        if not verdict.feasible:
+            solution = SolutionStatus.NONE
+            if not stopped:
+                status, message = "infeasible", "; ".join(verdict.violations)
     return AllocatorResult(
         allocation=allocation,
         status=status,
@@ -256,6 +416,66 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         termination=termination,
         solution_status=solution,
     )
+
+
+def _ruled_eta(problem: AllocationProblem, legs: LegsOnDemand | None,
+               position: Sequence[int | None], leg_from: Mapping[int, np.ndarray],
+               flown: np.ndarray, available: np.ndarray, open_targets: Sequence[int],
+               planned: bool) -> np.ndarray:
+    """Every UAV's ready time at every target (open targets' legs fetched when on demand):
+    the recursion's ``problem.ready_time``, or with a planner hook the length flown so far
+    (through services) plus the leg."""
+    n = problem.n_uavs
+    if legs is None:
+        rows = np.array([problem.start_leg[i] if position[i] is None
+                         else leg_from.get(i, problem.leg[i, position[i]]) for i in range(n)])
+    else:
+        rows = np.array([legs.bound(i, position[i]) for i in range(n)], dtype=float)
+        asked = [(i, position[i], j) for i in range(n) if i not in leg_from for j in open_targets]
+        for (i, _, j), length in zip(asked, legs.get(asked), strict=True):
+            rows[i, j] = length
+        for i, row in leg_from.items():
+            rows[i] = row
+    speed = problem.speed.astype(float)
+    if planned:
+        return (flown[:, None] + rows) / speed[:, None]
+    service = np.array([0.0 if p is None else float(problem.service[p]) for p in position])
+    return (available + service)[:, None] + rows / speed[:, None]
+
+
+def _drop_unneeded(ruled: _RuledRounds, open_targets: list[int], dropped: dict[str, str],
+                   excluded: list[str], round_number: int) -> bool:
+    """Drop the open targets a precedence needs a dropped target for; True if any was."""
+    tid = ruled.problem.target_ids
+    gone = False
+    for j in list(open_targets):
+        before = ruled.missing(j, set(open_targets))
+        if before is not None:
+            dropped[tid[j]] = f"precedence: {tid[before]} is not served (round {round_number})"
+            excluded.append(tid[j])
+            open_targets.remove(j)
+            gone = True
+    return gone
+
+
+def _ruled_choices(problem: AllocationProblem, ruled: _RuledRounds, open_targets: list[int],
+                   free: list[int], remaining: np.ndarray, eta: np.ndarray,
+                   sequences: Sequence[Sequence[int]]) -> dict[int, list[int]]:
+    """Each UAV's candidate targets under the model: open, not waiting on an open target,
+    allowed by the rules, reachable by latest and within range through the service."""
+    open_set = set(open_targets)
+    ready = [j for j in open_targets if not ruled.waiting(j, open_set)]
+    free_set = set(free)
+    out: dict[int, list[int]] = {}
+    for i in range(problem.n_uavs):
+        holds = bool(remaining[i].any())
+        required = ruled.required_of.get(i, set())
+        out[i] = [j for j in ready
+                  if (holds or j in free_set or j in required)
+                  and eta[i, j] <= ruled.rules[j].latest
+                  and ruled.rules[j].in_range(problem, i, float(eta[i, j]))
+                  and ruled.allows(i, j, sequences[i])]
+    return out
 
 
 class _LazyRewards:

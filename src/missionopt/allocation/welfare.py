@@ -41,7 +41,7 @@ from scipy.sparse import csr_matrix
 
 from ..legs import LegsOnDemand
 from ..limits import SizeLimit, targets, uavs
-from ..registry import OptionValueError
+from ..registry import ALL_FEATURES, OptionValueError
 from .problem import (
     RANGE_TOLERANCE,
     AllocationProblem,
@@ -49,7 +49,7 @@ from .problem import (
     RoundFeedback,
     register_allocator,
 )
-from .rounds import FormedCoalition, run_rounds
+from .rounds import FormedCoalition, TargetRules, run_rounds, target_rules
 from .scoring import term_utility
 
 # The QP solution is trusted to this accuracy when seeding the exact integer repair.
@@ -58,15 +58,26 @@ _SOLVER_SLACK = 1e-6
 
 def candidate_coalitions(problem: AllocationProblem, target: int, eta: np.ndarray,
                          remaining: np.ndarray, applicants: Sequence[int], *,
-                         max_applicants: int = 10, extra_members: int = 1
-                         ) -> list[tuple[int, ...]]:
+                         max_applicants: int = 10, extra_members: int = 1,
+                         rules: TargetRules | None = None) -> list[tuple[int, ...]]:
     """Covering, in-range coalitions for ``target`` (see the module docstring for the bound),
-    each ordered by ascending ETA then index, in a fixed enumeration order."""
+    each ordered by ascending ETA then index, in a fixed enumeration order. With ``rules``
+    (a model beyond the paper's) only coalitions holding the forced members, of at most the
+    allowed size, arriving by latest, in range through the service and passing
+    ``problem.allows_coalition``; the forced members are always in the pool."""
     order = sorted(applicants, key=lambda i: (float(eta[i]), i))
+    if rules is not None:
+        if not set(rules.forced) <= set(order):
+            return []
+        order = sorted(rules.forced, key=lambda i: (float(eta[i]), i)) + [
+            i for i in order if i not in rules.forced]
     need = problem.requirement[target]
     pool_size = min(max_applicants, len(order))
     while pool_size < len(order) and np.any(remaining[order[:pool_size]].sum(axis=0) < need):
         pool_size += 1
+    if rules is not None:
+        pool_size = max(pool_size, len(rules.forced))
+        order = sorted(order[:pool_size], key=lambda i: (float(eta[i]), i)) + order[pool_size:]
     pool = np.array(order[:pool_size], dtype=np.int64)
     found: list[tuple[int, ...]] = []
     smallest: int | None = None
@@ -79,10 +90,23 @@ def candidate_coalitions(problem: AllocationProblem, target: int, eta: np.ndarra
         in_range = np.all(problem.speed[picks] * arrival[:, None]
                           <= problem.max_range[picks] * (1 + RANGE_TOLERANCE), axis=1)
         chosen = picks[covers & in_range]
+        if rules is not None:
+            chosen = np.array([row for row in chosen if _allowed(problem, target, eta, row, rules)],
+                              dtype=np.int64).reshape(-1, size)
         if len(chosen) and smallest is None:
             smallest = size
         found.extend(tuple(int(i) for i in row) for row in chosen)
     return found
+
+
+def _allowed(problem: AllocationProblem, target: int, eta: np.ndarray, members: np.ndarray,
+             rules: TargetRules) -> bool:
+    arrival = float(eta[members].max())
+    return (set(rules.forced) <= set(members.tolist())
+            and (rules.max_size is None or len(members) <= rules.max_size)
+            and arrival <= rules.latest
+            and all(rules.in_range(problem, int(i), arrival) for i in members)
+            and problem.allows_coalition(target, [int(i) for i in members]))
 
 
 def balanced_splits(problem: AllocationProblem, target: int,
@@ -168,14 +192,17 @@ class WelfareFormation:
 
     def form(self, problem: AllocationProblem, target: int, eta: np.ndarray,
              remaining: np.ndarray, applicants: Sequence[int]) -> FormedCoalition | None:
+        rules = None if problem.plain else target_rules(problem, target)
         found = candidate_coalitions(problem, target, eta, remaining, applicants,
                                      max_applicants=self.max_applicants,
-                                     extra_members=self.extra_members)
+                                     extra_members=self.extra_members,
+                                     rules=rules)
         scored = []
         for members in found:
             arrival = float(max(eta[i] for i in members))
             utility = term_utility(problem, target, arrival, members)
-            if problem.serve_all or utility >= 0:
+            # A target with required members is served whatever its utility.
+            if problem.serve_all or utility >= 0 or (rules is not None and rules.forced):
                 scored.append((members, arrival, utility))
         if not scored:
             return None
@@ -199,7 +226,7 @@ def _check_welfare_options(options: Mapping[str, Any]) -> None:
 
 
 @register_allocator("welfare", round_planning=True, legs_on_demand=True,
-                    validate=_check_welfare_options, limits=(
+                    validate=_check_welfare_options, honours=ALL_FEATURES, limits=(
     SizeLimit("targets", targets, 1_000, "use --allocator negotiation"),
     SizeLimit("UAVs", uavs, 100, "use --allocator negotiation")))
 def welfare_allocate(problem: AllocationProblem, *, seed: int | None = None,
