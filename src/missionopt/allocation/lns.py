@@ -59,6 +59,14 @@ iteration budget below ``max_stall`` (and a time limit that is not reached) the 
 only on the seed; when the wall budget or the stall criterion stops the search, or a MILP
 repair hits ``repair_time_limit``, the result can vary with machine speed.
 
+Beyond the paper's model (windows, services, rules) the search stays inside it: candidates are
+scored by the :class:`~missionopt.allocation.scoring.Scorer` (the evaluator's recursion and
+rules) and confirmed by the evaluator; the membership candidates honour the rules
+(``allows_member``, required members); the greedy repair inserts targets after the targets
+they wait on, times insertions with services, windows and waits, and chooses coalitions as the
+negotiation does in the model (``best_coalition`` with the target's rules, ``allows_sequence``);
+a MILP repair's plan is kept only if the evaluator accepts it.
+
 ``feedback`` (the pipeline's path-planning hook, Algorithm 1 line 12) goes to the negotiation
 start, which is then planned round by round; the pipeline replans after the search only the
 coalitions the search changed. The planning time is added to the default budget (not
@@ -78,13 +86,15 @@ from typing import Any
 import numpy as np
 
 from ..deadline import left as solve_deadline_left
-from ..registry import Option, OptionValueError, options_from
+from ..registry import ALL_FEATURES, Option, OptionValueError, options_from
 from ..results import SolutionStatus, Termination
 from ._anneal import ResourceCheck, anneal, exchange_targets, small_enough, trade_members
 from ._exact import candidate_members
+from .constraints import Precedence
 from .evaluate import arrival_times, evaluate
 from .negotiation import best_coalition, greedy_consumption, negotiation
 from .problem import Allocation, AllocationProblem, AllocatorResult, register_allocator
+from .rounds import target_rules
 from .scoring import Scorer
 
 DEFAULT_BASE_SECONDS = 10.0
@@ -156,6 +166,15 @@ class _Search:
         # The kernel's objective (None on deadlock or range excess; resources not checked).
         self.score = self.scorer.sequences
         self.cand = candidate_members(p)
+        if not p.plain:
+            # The pruning may drop a member that gives nothing; a required member gives
+            # nothing but must stay.
+            for i in range(p.n_uavs):
+                for j in range(p.n_targets):
+                    self.cand[i, j] = self.cand[i, j] and p.allows_member(i, j)
+            for rule in p.constraints:
+                for i, j in rule.required(p):
+                    self.cand[i, j] = p.allows_member(i, j)
         between = p.leg.min(axis=0) if p.n_uavs else np.zeros((p.n_targets,) * 2)
         self.closeness = between / max(float(between.max(initial=0.0)), 1e-12)
         self.evaluations = 0
@@ -491,28 +510,45 @@ class _Search:
         seqs = [[t for t in seq if t not in gone] for seq in plan.sequences]
         spare = self.spare(plan, gone)
         consumption = {j: row for j, row in plan.allocation.consumption.items() if j not in gone}
-        for j in self.rng.permutation(destroyed).tolist():
+        order = self.rng.permutation(destroyed).tolist()
+        if not p.plain:
+            order = _waits_first(p, order)
+        for j in order:
             frozen = tuple(tuple(s) for s in seqs)
             times = arrival_times(p, frozen)
             if times is None:
                 return None
+            rules = None if p.plain else target_rules(p, j)
+            forced = () if rules is None else rules.forced
+            if rules is not None and any(
+                    isinstance(rule, Precedence) and rule.after == j and rule.before not in times
+                    for rule in p.constraints):
+                if p.serve_all or forced:
+                    return None
+                continue
             eta = np.full(p.n_uavs, np.inf)
             where: dict[int, int] = {}
             for i in range(p.n_uavs):
-                if not self.cand[i, j] or (p.requirement[j].any() and not spare[i].any()):
+                if not self.cand[i, j] or (p.requirement[j].any() and not spare[i].any()
+                                           and i not in forced):
                     continue
                 eta[i], where[i] = self.insertion(frozen[i], i, j, times)
+                if rules is not None and not p.allows_sequence(
+                        i, (*frozen[i][:where[i]], j, *frozen[i][where[i]:])):
+                    del where[i]
             need = p.requirement[j] > 0
-            applicants = [i for i in where if not need.any() or (spare[i][need] > 0).any()]
+            applicants = [i for i in where if not need.any() or (spare[i][need] > 0).any()
+                          or i in forced]
             choice = None
             if dropout > 0:
                 keep = self.rng.random(len(applicants)) >= dropout
                 choice = best_coalition(p, j, eta, spare,
-                                        [i for i, k in zip(applicants, keep, strict=True) if k])
+                                        [i for i, k in zip(applicants, keep, strict=True) if k],
+                                        rules=rules)
             if choice is None:
-                choice = best_coalition(p, j, eta, spare, applicants)
-            if choice is None or (not p.serve_all and choice.utility < 0):
-                if p.serve_all:
+                choice = best_coalition(p, j, eta, spare, applicants, rules=rules)
+            if choice is None or (not p.serve_all and choice.utility < 0 and not forced):
+                if p.serve_all or forced:
                     return None
                 continue
             spent = greedy_consumption(p, j, choice.members, spare)
@@ -545,21 +581,45 @@ class _Search:
         """UAV i's earliest arrival at j over insertion positions, and that position, with
         the delay it pushes onto i's next target as the tie-breaker's price."""
         best: tuple[float, float, int] | None = None
+        p = self.problem
+        floor, service = 0.0, 0.0
+        if not p.plain:  # the window and the waits on targets already timed
+            floor = max([float(p.earliest[j]), *(times[a] + gap for a, b, gap in p.waits
+                                                 if b == j and a in times)])
+            service = float(p.service[j])
         for position in range(len(seq) + 1):
             before = seq[position - 1] if position > 0 else None
             ready = 0.0 if before is None else times[before]
-            eta = ready + (self.scorer.start_time[i][j] if before is None
-                           else self.scorer.leg_time[i][before][j])
+            if p.plain:
+                eta = ready + (self.scorer.start_time[i][j] if before is None
+                               else self.scorer.leg_time[i][before][j])
+            else:
+                eta = max(p.ready_time(i, before, ready, j), floor)
             delay = 0.0
             if position < len(seq):
                 nxt = seq[position]
-                delay = max(0.0, eta + self.scorer.leg_time[i][j][nxt] - times[nxt])
+                delay = max(0.0, eta + service + self.scorer.leg_time[i][j][nxt] - times[nxt])
             key = (eta + delay, eta, position)
             if best is None or key < best:
                 best = key
         assert best is not None
         return best[1], best[2]
 
+
+
+def _waits_first(problem: AllocationProblem, order: list[int]) -> list[int]:
+    """``order`` with every target after the targets of ``order`` it waits on (a stable
+    topological order; the waits are acyclic on a valid model)."""
+    waits_on: dict[int, set[int]] = {}
+    for before, after, _ in problem.waits:
+        waits_on.setdefault(after, set()).add(before)
+    pending, out = list(order), []
+    while pending:
+        left = set(pending)
+        ready = [j for j in pending if not (waits_on.get(j, set()) & left)] or pending[:1]
+        out.append(ready[0])
+        pending.remove(ready[0])
+    return out
 
 
 class _MilpRepair:
@@ -758,7 +818,7 @@ def _check_lns_options(options: Mapping[str, Any]) -> None:
 
 
 @register_allocator("lns", takes_feedback=True, anytime=True, validate=_check_lns_options,
-                    options=(
+                    honours=ALL_FEATURES, options=(
     *options_from(LnsOptions, "allocator"),
     Option("options", object, None, "an LnsOptions (its fields given as options override it)",
            nullable=True)))
@@ -819,6 +879,14 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
             current = search.confirm(found, None)
             if current is not None:
                 trajectory.append((time.perf_counter() - started, current.utility))
+
+    if current is None and search is not None and not problem.plain and not search.late():
+        # Beyond the paper's model the negotiation's greedy rounds may miss a feasible plan
+        # (a required member spent early, a window closed): a greedy construction may not.
+        empty = Allocation.from_sequences(problem, [()] * n, {})
+        current = search.greedy_repair(_Plan(empty, 0.0, {}), list(range(m)))
+        if current is not None:
+            trajectory.append((time.perf_counter() - started, current.utility))
 
     if current is not None and search is not None:
         current = _Iterations(search, opts, info, trajectory, started).run(current)

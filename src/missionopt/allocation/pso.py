@@ -9,7 +9,9 @@ Positions are continuous in [0, M] and rounded to the nearest integer to decode.
 utility of Eq. 6 for a feasible plan and -100 otherwise (Eqs. 8-13 violated), as in the paper.
 The whole population is scored at once (:func:`particle_fitness`), with the evaluator's
 arithmetic so the numbers agree with :func:`evaluate`; the returned plan is scored by
-:func:`evaluate` itself.
+:func:`evaluate` itself. Beyond the paper's model (windows, services, rules) a particle passing
+the batch checks is scored by the :class:`~missionopt.allocation.scoring.Scorer`, the
+evaluator's recursion and rules, so every feature is honoured through the fitness.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_flow
 
 from ..limits import SizeLimit, cells
-from ..registry import OptionValueError
+from ..registry import ALL_FEATURES, OptionValueError
 from ..results import SolutionStatus, Termination, legacy_status
 from .evaluate import evaluate
 from .problem import (
@@ -34,7 +36,7 @@ from .problem import (
     AllocatorResult,
     register_allocator,
 )
-from .scoring import batch_terms
+from .scoring import Scorer, batch_terms
 
 INFEASIBLE_FITNESS = -100.0
 
@@ -144,11 +146,13 @@ def _consumption_exists(problem: AllocationProblem, member: np.ndarray, k: int) 
 
 def particle_fitness(problem: AllocationProblem, entries: np.ndarray,
                      infeasible_fitness: float = INFEASIBLE_FITNESS,
-                     flow_cache: dict[tuple[int, bytes], bool] | None = None
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     flow_cache: dict[tuple[int, bytes], bool] | None = None,
+                     scorer: Scorer | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Fitness (P,) and feasibility (P,) of integer particles (P, N, M): the evaluator's utility
     where the decoded plan is feasible, ``infeasible_fitness`` elsewhere. ``flow_cache`` keeps
-    max-flow verdicts between calls (a converging swarm keeps meeting the same coalitions)."""
+    max-flow verdicts between calls (a converging swarm keeps meeting the same coalitions).
+    Beyond the paper's model the batch recursion (legs only) is a relaxation: the particles
+    passing its checks are timed and scored by ``scorer`` (made here if not given)."""
     cache = {} if flow_cache is None else flow_cache
     swarm = decode_swarm(entries)
     member = swarm.member
@@ -177,6 +181,16 @@ def particle_fitness(problem: AllocationProblem, entries: np.ndarray,
                 feasible[p] = False
                 break
 
+    if not problem.plain:
+        scorer = Scorer(problem) if scorer is None else scorer
+        utility = np.zeros(len(entries))
+        for p in np.nonzero(feasible)[0]:
+            value = scorer.sequences(decode_sequences(entries[p]))
+            if value is None:
+                feasible[p] = False
+            else:
+                utility[p] = value
+        return np.where(feasible, utility, infeasible_fitness), feasible
     speed_sum = np.zeros(times.shape)
     for i in range(problem.n_uavs):
         speed_sum = np.where(member[:, i, :], speed_sum + problem.speed[i], speed_sum)
@@ -206,7 +220,8 @@ def _check_pso_options(options: Mapping[str, Any]) -> None:
                                f"{options['init_density']}")
 
 
-@register_allocator("pso", anytime=True, validate=_check_pso_options, limits=(
+@register_allocator("pso", anytime=True, validate=_check_pso_options,
+                    honours=ALL_FEATURES, limits=(
     SizeLimit("particle cells (UAVs x targets x targets)", cells, 200_000,
               "use --allocator negotiation"),))
 def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
@@ -246,7 +261,9 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
     velocity = rng.uniform(-speed_cap, speed_cap, size=shape)
     entries = round_positions(positions, m)
     flow_cache: dict[tuple[int, bytes], bool] = {}
-    fitness, feasible = particle_fitness(problem, entries, infeasible_fitness, flow_cache)
+    scorer = None if problem.plain else Scorer(problem)
+    fitness, feasible = particle_fitness(problem, entries, infeasible_fitness, flow_cache,
+                                         scorer)
     personal, personal_fitness = positions.copy(), fitness.copy()
     leader = int(np.argmax(personal_fitness))
     best_entries, best_feasible = entries[leader].copy(), bool(feasible[leader])
@@ -265,7 +282,8 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
         velocity = np.clip(velocity, -speed_cap, speed_cap)
         positions = np.clip(positions + velocity, 0, m)
         entries = round_positions(positions, m)
-        fitness, feasible = particle_fitness(problem, entries, infeasible_fitness, flow_cache)
+        fitness, feasible = particle_fitness(problem, entries, infeasible_fitness, flow_cache,
+                                             scorer)
         better = fitness > personal_fitness
         personal[better], personal_fitness[better] = positions[better], fitness[better]
         leader = int(np.argmax(personal_fitness))
