@@ -44,9 +44,14 @@ ALLOCATORS: dict[str, dict] = {
 }
 
 
-def constrained_problem(seed: int) -> AllocationProblem:
+ALL_KINDS = frozenset({"precedence", "forbid", "require", "max_coalition", "max_targets"})
+# What the single-UAV and decentralised allocators honour besides windows and services.
+LOCAL_KINDS = frozenset({"forbid", "max_targets"})
+
+
+def constrained_problem(seed: int, kinds: frozenset[str] = ALL_KINDS) -> AllocationProblem:
     """A small random instance on straight legs with random windows, services, precedences
-    and rules (some of which bind)."""
+    and rules of ``kinds`` (some of which bind)."""
     rng = np.random.default_rng(seed)
     n, m, k = int(rng.integers(3, 6)), int(rng.integers(3, 7)), 2
     uavs, targets = rng.uniform(0, 3000, (n, 2)), rng.uniform(0, 3000, (m, 2))
@@ -75,6 +80,7 @@ def constrained_problem(seed: int) -> AllocationProblem:
         rules.append(MaxCoalition(int(rng.integers(2, 4))))
     if rng.random() < 0.3:
         rules.append(MaxTargets(int(rng.integers(1, 3)) + len(required)))
+    rules = [r for r in rules if r.kind in kinds]
     return AllocationProblem(
         uav_ids=tuple(f"U{i + 1}" for i in range(n)),
         target_ids=tuple(f"T{j + 1}" for j in range(m)),
@@ -86,19 +92,23 @@ def constrained_problem(seed: int) -> AllocationProblem:
 
 
 SEEDS = range(30)
+# Instances with only windows, services and the rules every heuristic honours (the first
+# family mostly has precedences or requires, which cbba and negotiation-dist refuse).
+LOCAL_SEEDS = range(100, 112)
 
 
 @pytest.fixture(scope="module")
 def problems() -> list[AllocationProblem]:
-    return [constrained_problem(s) for s in SEEDS]
+    return ([constrained_problem(s) for s in SEEDS]
+            + [constrained_problem(s, LOCAL_KINDS) for s in LOCAL_SEEDS])
 
 
 @pytest.mark.parametrize("name", sorted(ALLOCATORS))
 def test_no_allocator_returns_a_plan_the_evaluator_rejects(problems, name: str) -> None:
     options = dict(ALLOCATORS[name])
     time_limit = options.pop("time_limit", None)
-    answered = 0
-    for seed, problem in zip(SEEDS, problems, strict=True):
+    answered = feasible = 0
+    for seed, problem in zip([*SEEDS, *LOCAL_SEEDS], problems, strict=True):
         try:
             result = allocate(problem, name, seed=0, time_limit=time_limit, **options)
         except UnsupportedModel as exc:  # refused: a feature it does not honour
@@ -110,10 +120,15 @@ def test_no_allocator_returns_a_plan_the_evaluator_rejects(problems, name: str) 
         verdict = evaluate(problem, result.allocation)
         if result.solution_status != SolutionStatus.NONE:
             assert verdict.feasible, (seed, result.status, verdict.violations)
+            feasible += 1
         else:
             assert result.status in ("infeasible", "time_limit"), (seed, result.status)
     if name in ("negotiation", "welfare", "lns", "pso"):
         assert answered == len(problems)  # they honour every feature
+    if name in ("cbba", "negotiation-dist"):
+        assert answered >= len(LOCAL_SEEDS)
+    if name in ("negotiation", "welfare", "lns", "cbba", "negotiation-dist"):
+        assert feasible > 0  # the property is not met by refusing everything
 
 
 @pytest.fixture(scope="module")
@@ -185,3 +200,42 @@ def test_plain_problem_is_unchanged_by_empty_rules(paper) -> None:
     assert again.plain
     a, b = allocate(paper, "negotiation"), allocate(again, "negotiation")
     assert a.allocation == b.allocation and a.rounds == b.rounds
+
+
+def test_cbba_explains_its_single_uav_scope_and_refuses_coalition_rules(paper) -> None:
+    result = allocate(paper, "cbba", seed=0)
+    assert result.status == "infeasible"
+    assert "cbba assigns single UAVs" in result.message and "\n" not in result.message
+    with pytest.raises(UnsupportedModel, match=r"cbba.*require"):
+        allocate(replace(paper, constraints=(Require(0, 0),)), "cbba")
+
+
+def single_uav_problem(**model) -> AllocationProblem:
+    """Two UAVs, two targets each can serve alone: U1 at 1000 m from T1, U2 at 1000 m from T2."""
+    start = np.array([[1000.0, 3000.0], [3000.0, 1000.0]])
+    between = np.array([[0.0, 2000.0], [2000.0, 0.0]])
+    return AllocationProblem(
+        uav_ids=("U1", "U2"), target_ids=("T1", "T2"), resources=np.array([[1], [1]]),
+        requirement=np.array([[1], [1]]), value=np.array([100.0, 100.0]),
+        speed=np.array([50.0, 50.0]), max_range=np.array([1e5, 1e5]), start_leg=start,
+        leg=np.broadcast_to(between, (2, 2, 2)).copy(), **model)
+
+
+@pytest.mark.parametrize("name", ["cbba", "negotiation-dist", "negotiation", "welfare"])
+def test_single_uav_allocators_honour_windows_services_and_forbid(name: str) -> None:
+    plain = single_uav_problem()
+    base = evaluate(plain, allocate(plain, name, seed=0).allocation)
+    assert base.arrival_times == {0: 20.0, 1: 20.0}
+    # T1 not before 50 s, 7 s of service at T1, U1 forbidden T2: U1 serves T1 at 50 s.
+    ruled = single_uav_problem(earliest=np.array([50.0, 0.0]), service=np.array([7.0, 0.0]),
+                               constraints=(Forbid(0, 1),))
+    result = allocate(ruled, name, seed=0)
+    verdict = evaluate(ruled, result.allocation)
+    assert verdict.feasible, verdict.violations
+    assert verdict.arrival_times[0] == 50.0
+    assert 0 not in result.allocation.coalitions[1]
+    # A latest T2 window nobody meets: infeasible, never a rejected plan.
+    late = single_uav_problem(latest=np.array([np.inf, 10.0]))
+    result = allocate(late, name, seed=0)
+    assert result.status == "infeasible"
+    assert result.solution_status == SolutionStatus.NONE

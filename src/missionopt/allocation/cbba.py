@@ -28,6 +28,13 @@ its latest information about it, its bundle (targets in the order it added them)
    reset or leave per target, by who each side believes wins and whose information is newer).
    A target of i's bundle it was outbid on is released, with every target it added after it.
 
+Beyond the paper's model cbba honours time windows, service times, ``forbid`` and
+``max_targets`` (its registration's ``honours``): a path is timed by the recursion for a UAV
+alone (t_j = max(earliest_j, t_prev + service_prev + leg / V_i)), a path arriving after a
+target's ``latest`` or running out of range through its last service scores nothing, a UAV
+never bids on a target forbidden to it nor beyond its ``max_targets``. Rules it cannot honour
+(precedence, require, max_coalition, custom) make ``allocate`` refuse the model.
+
 A UAV stops after its view stayed unchanged for twice its component's size in iterations (the
 convergence criterion), or after ``10 M + 10`` iterations (a safeguard, reported). When the
 links leave two UAVs both believing they won a target, the allocation keeps the higher bid
@@ -44,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from ..limits import SizeLimit, cells
+from ..results import SolutionStatus
 from .comms import (
     HEADER_BYTES,
     ID_BYTES,
@@ -57,6 +65,7 @@ from .comms import (
     outcome,
     traffic,
 )
+from .evaluate import evaluate
 from .problem import (
     RANGE_TOLERANCE,
     Allocation,
@@ -66,6 +75,7 @@ from .problem import (
     register_allocator,
 )
 from .scoring import term_utility
+from .timing import LATEST_TOLERANCE
 
 NONE = -1
 SERVE_BONUS = 1e6  # per served target under serve_all: any assignment beats none
@@ -95,18 +105,43 @@ class _Agent:
         self.inbox: dict[int, list[Message]] = {}
         self.timer = 0
         self.finished_at = 0.0
-        self.can_serve = np.all(p.resources[i][None, :] >= p.requirement, axis=1)
+        self.holds = np.all(p.resources[i][None, :] >= p.requirement, axis=1)
+        self.can_serve = self.holds.copy()
+        if not p.plain:
+            self.can_serve &= np.array([p.allows_member(i, j) for j in range(p.n_targets)],
+                                       dtype=bool)
 
     # ----- scores -----
     def path_score(self, path: list[int]) -> float | None:
         """Eq. 6 terms of i flying ``path`` alone (plus the serve bonus); None if out of range."""
         p, i = self.p, self.i
+        if not p.plain:
+            return self.timed_path_score(path)
         t, previous, score = 0.0, None, 0.0
         for j in path:
             t += p.travel_time(i, previous, j)
             previous = j
             score += term_utility(p, j, t, (i,)) + self.run.bonus
         if path and p.speed[i] * t > p.max_range[i] * (1 + RANGE_TOLERANCE):
+            return None
+        return score
+
+    def timed_path_score(self, path: list[int]) -> float | None:
+        """:meth:`path_score` with windows and services; None also when late or when the
+        path breaks i's sequence rules."""
+        p, i = self.p, self.i
+        if not p.allows_sequence(i, path):
+            return None
+        t, previous, score = 0.0, None, 0.0
+        for j in path:
+            t = max(float(p.earliest[j]), p.ready_time(i, previous, t, j))
+            latest = float(p.latest[j])
+            if t > latest + LATEST_TOLERANCE * max(1.0, latest):
+                return None
+            previous = j
+            score += term_utility(p, j, t, (i,)) + self.run.bonus
+        if path and p.speed[i] * (t + float(p.service[path[-1]])) \
+                > p.max_range[i] * (1 + RANGE_TOLERANCE):
             return None
         return score
 
@@ -281,7 +316,8 @@ class _Run:
         self.agents = [_Agent(self, i) for i in range(problem.n_uavs)]
 
 
-@register_allocator("cbba", validate=comms_options_check("cbba"), limits=(
+@register_allocator("cbba", validate=comms_options_check("cbba"),
+                    honours={"earliest", "latest", "service", "forbid", "max_targets"}, limits=(
     SizeLimit("bundle-scoring cells (UAVs x targets x targets)", cells, 100_000,
               "use --allocator negotiation"),))
 def cbba(problem: AllocationProblem, *, seed: int | None = None,
@@ -321,8 +357,10 @@ def cbba(problem: AllocationProblem, *, seed: int | None = None,
         unserved=tuple(j for j in range(p.n_targets) if j not in served))
     unallocated: dict[str, str] = {}
     for j in allocation.unserved:
-        if not any(a.can_serve[j] for a in run.agents):
+        if not any(a.holds[j] for a in run.agents):
             unallocated[tid[j]] = NEEDS_COALITION
+        elif not any(a.can_serve[j] for a in run.agents):
+            unallocated[tid[j]] = "every UAV able to serve it alone is forbidden it"
         elif not p.serve_all:
             unallocated[tid[j]] = "no UAV gained by serving it within its resources and range"
         else:
@@ -336,7 +374,7 @@ def cbba(problem: AllocationProblem, *, seed: int | None = None,
         "conflicts": conflicts,
         "unallocated": unallocated,
         "needs_coalition": [tid[j] for j in range(p.n_targets)
-                            if not any(a.can_serve[j] for a in run.agents)],
+                            if not any(a.holds[j] for a in run.agents)],
     }
     status, message = outcome(finished, unallocated, p.serve_all)
     if report["needs_coalition"]:
@@ -344,7 +382,15 @@ def cbba(problem: AllocationProblem, *, seed: int | None = None,
                    "need a coalition of several (no single UAV holds the requirement); a "
                    "coalition allocator such as negotiation serves them"
                    + (f"; {message}" if status != "infeasible" and message else ""))
+    solution = ""
+    if not p.plain:
+        verdict = evaluate(p, allocation)
+        if not verdict.feasible:
+            # Dropping a conflicting target from a path can delay the rest past a window.
+            solution = SolutionStatus.NONE
+            if status == "feasible":
+                status, message = "infeasible", "; ".join(verdict.violations)
     return AllocatorResult(allocation=allocation, status=status, solver="cbba", seed=seed,
                            timings={"allocate": time.perf_counter() - started},
                            info={"comms": report, "dropped": dict(unallocated)},
-                           message=message)
+                           message=message, solution_status=solution)

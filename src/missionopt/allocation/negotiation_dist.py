@@ -48,6 +48,16 @@ Conflicts imperfect links create, each detected by the UAV that sees it, recorde
 * ``split_consensus``: UAVs of one round elected different managers (for different targets):
   both coalitions stand, being disjoint (each UAV applies to one manager).
 
+Beyond the paper's model it honours what each UAV can check alone and the manager can check in
+Algorithm 2 (its registration's ``honours``): time windows and service times (an ETA is at
+least the target's ``earliest``, a member's length flown runs on through the service, the
+manager's coalition arrives by ``latest`` and keeps its members in range through the
+service), ``forbid`` and ``max_targets`` (a UAV neither bids on nor applies for a target its
+rules refuse) and ``max_coalition`` (the manager's size cap). Precedence and require need
+knowledge no single UAV holds (the times of awards it may not have heard of, another UAV's
+duty), so ``allocate`` refuses models with them. The assembled plan is checked by the
+evaluator; one it rejects (award order can shift a time past a window) is ``infeasible``.
+
 Whatever is still contradictory when no message is left in flight (a member that never heard
 of its award, a loser that never heard of the winner) is settled when the allocation is
 assembled, by the same rules, and recorded with ``"at": "assembly"``: an award keeps the
@@ -70,6 +80,7 @@ from typing import Any
 import numpy as np
 
 from ..limits import SizeLimit, consensus_hops
+from ..results import SolutionStatus
 from ..scenario import Comms
 from .comms import (
     HEADER_BYTES,
@@ -84,7 +95,7 @@ from .comms import (
     outcome,
     traffic,
 )
-from .evaluate import arrival_times
+from .evaluate import arrival_times, evaluate
 from .negotiation import best_coalition, greedy_consumption
 from .problem import (
     RANGE_TOLERANCE,
@@ -95,7 +106,8 @@ from .problem import (
     RoundPlan,
     register_allocator,
 )
-from .rounds import NO_COALITION
+from .rounds import NO_COALITION, target_rules
+from .timing import LATEST_TOLERANCE
 
 NO_RESOURCES = "no UAV has resources left"
 MAX_RETRIES = 2  # rounds a target is tried again when replies were lost before it is dropped
@@ -234,16 +246,28 @@ class _Agent:
             legs = p.start_leg[i]
         else:
             legs = self.leg_row if self.leg_row is not None else p.leg[i, self.position]
-        return (self.flown + legs) / float(p.speed[i])
+        eta = (self.flown + legs) / float(p.speed[i])
+        return eta if p.plain else np.maximum(eta, p.earliest)
+
+    def allows(self, j: int, eta: float) -> bool:
+        """Beyond the paper's model: i's rules let it add j, and it reaches j by latest."""
+        p = self.p
+        latest = float(p.latest[j])
+        sequence = [t for t, _ in sorted(self.committed.items(), key=lambda c: c[1].order())]
+        return (p.allows_member(self.i, j) and p.allows_sequence(self.i, [*sequence, j])
+                and eta <= latest + LATEST_TOLERANCE * max(1.0, latest))
 
     def own_bid(self) -> Bid | None:
         p = self.p
         open_targets = sorted(self.open)
         if not self.remaining.any():
             open_targets = [j for j in open_targets if not p.requirement[j].any()]
+        eta = self.eta()
+        if not p.plain:
+            open_targets = [j for j in open_targets if self.allows(j, float(eta[j]))]
         if not open_targets:
             return None
-        reward = p.value * np.exp(-p.beta * self.eta())
+        reward = p.value * np.exp(-p.beta * eta)
         j = open_targets[int(np.argmax(reward[open_targets]))]
         return Bid(float(reward[j]), -self.i, j)
 
@@ -259,6 +283,8 @@ class _Agent:
             self.heard[self.i] = bid
 
     def applies(self, j: int) -> bool:
+        if not self.p.plain and not self.allows(j, float(self.eta()[j])):
+            return False
         need = self.p.requirement[j] > 0
         if need.any():
             return bool((self.remaining[need] > 0).any())
@@ -449,7 +475,11 @@ class _Agent:
                 previous[k] = reply.body["position"]
         applicants.sort()
         missing = len(self.component) - 1 - len(self.replies)
-        choice = best_coalition(p, j, eta, remaining, applicants, max_size=sim.max_size)
+        if p.plain:
+            choice = best_coalition(p, j, eta, remaining, applicants, max_size=sim.max_size)
+        else:
+            choice = best_coalition(p, j, eta, remaining, applicants,
+                                    rules=target_rules(p, j, sim.max_size))
         number = len(sim.records) + 1
         reason = ""
         if choice is None:
@@ -640,6 +670,8 @@ class _Agent:
             self.flown += award.planned[i]
         else:
             self.flown = float(self.p.speed[i]) * award.arrival_time
+        if not self.p.plain:  # it flies on while serving
+            self.flown += float(self.p.speed[i]) * float(self.p.service[j])
         self.position = j
         self.leg_row = award.next_legs.get(i)
 
@@ -748,7 +780,9 @@ def _coalition_size(value: Any) -> str | None:
 
 
 @register_allocator("negotiation-dist", round_planning=True, validate=comms_options_check(
-    "negotiation-dist", {"max_coalition_size": _coalition_size}), limits=(
+    "negotiation-dist", {"max_coalition_size": _coalition_size}),
+                    honours={"earliest", "latest", "service", "forbid", "max_targets",
+                             "max_coalition"}, limits=(
     SizeLimit("consensus hops to simulate (targets x UAVs^3)", consensus_hops, 5_000_000,
               "use --allocator negotiation"),))
 def negotiation_dist(problem: AllocationProblem, *, seed: int | None = None,
@@ -787,6 +821,13 @@ def negotiation_dist(problem: AllocationProblem, *, seed: int | None = None,
         "unallocated": unallocated,
     }
     status, message = outcome(finished, unallocated, problem.serve_all)
+    solution = ""
+    if not problem.plain:
+        verdict = evaluate(problem, allocation)
+        if not verdict.feasible:
+            solution = SolutionStatus.NONE
+            if status == "feasible":
+                status, message = "infeasible", "; ".join(verdict.violations)
     uid = problem.uav_ids
     return AllocatorResult(
         allocation=allocation, status=status, solver="negotiation-dist", seed=seed,
@@ -794,5 +835,5 @@ def negotiation_dist(problem: AllocationProblem, *, seed: int | None = None,
         info={"comms": report, "dropped": dict(unallocated),
               "remaining": {uid[a.i]: a.remaining.tolist() for a in sim.agents},
               "feedback": feedback is not None, "max_coalition_size": max_coalition_size},
-        message=message)
+        message=message, solution_status=solution)
 
