@@ -24,7 +24,9 @@ from missionopt.allocation import (
     allocate,
     evaluate,
 )
+from missionopt.legs import LegsOnDemand
 from missionopt.limits import SizeLimitError
+from missionopt.pipeline.core import _heuristic_fallback
 from missionopt.results import SolutionStatus
 from missionopt.scenario import load_scenario
 
@@ -239,3 +241,48 @@ def test_single_uav_allocators_honour_windows_services_and_forbid(name: str) -> 
     result = allocate(late, name, seed=0)
     assert result.status == "infeasible"
     assert result.solution_status == SolutionStatus.NONE
+
+
+@pytest.mark.parametrize("name", ["negotiation", "welfare"])
+def test_rounds_on_demand_legs_match_the_table_in_the_model(problems, name: str) -> None:
+    for problem in problems[:8]:
+        def fill(requests, problem=problem):
+            return [problem.start_leg[i, j] if o is None else problem.leg[i, o, j]
+                    for i, o, j in requests]
+
+        legs = LegsOnDemand(0.999 * problem.start_leg, 0.999 * problem.leg.min(axis=0), fill)
+        bounds = problem.with_legs(legs.start_bound, np.broadcast_to(
+            legs.leg_bound, problem.leg.shape))
+        eager, lazy = allocate(problem, name), allocate(bounds, name, legs=legs)
+        assert lazy.allocation == eager.allocation
+        assert lazy.status == eager.status
+
+
+def test_pipeline_fallback_never_takes_a_plan_the_model_rejects(paper) -> None:
+    from missionopt.allocation import Allocation, AllocatorResult
+
+    stopped = AllocatorResult(Allocation.empty(paper), "time_limit", "milp")
+    # The negotiation's plan breaks a window nobody meets: the stopped result stays.
+    late = replace(paper, latest=np.array([5.0, np.inf]))
+    assert _heuristic_fallback(late, stopped, 0) is stopped
+    # Under a forbid the negotiation's plan honours it, so the fallback takes it.
+    ruled = replace(paper, constraints=(Forbid(1, 0),))
+    fallback = _heuristic_fallback(ruled, stopped, 0)
+    assert fallback.info["fallback"] == "negotiation"
+    assert evaluate(ruled, fallback.allocation).feasible
+
+
+@pytest.mark.parametrize("name", ["negotiation", "welfare"])
+def test_rounds_with_a_planner_hook_never_return_a_rejected_plan(problems, name: str) -> None:
+    from missionopt.allocation.negotiation import negotiation
+    from missionopt.allocation.welfare import welfare_allocate
+
+    run = negotiation if name == "negotiation" else welfare_allocate
+    for problem in problems[:20]:
+        def hook(target, coalition, previous, problem=problem):  # unlengthened legs
+            return {i: float(problem.start_leg[i, target] if previous[i] is None
+                             else problem.leg[i, previous[i], target]) for i in coalition}
+
+        result = run(problem, feedback=hook)
+        if result.solution_status != SolutionStatus.NONE:
+            assert evaluate(problem, result.allocation).feasible

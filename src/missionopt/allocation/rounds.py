@@ -391,7 +391,7 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         termination = Termination.OPTIMAL  # the rounds ran to the end, proving nothing
     else:
         status, message, termination = "feasible", "", Termination.OPTIMAL
-    if ruled is not None and feedback is None and solution == SolutionStatus.FEASIBLE:
+    if ruled is not None and solution == SolutionStatus.FEASIBLE:
         from .evaluate import evaluate
 
         checked = problem if legs is None else problem.with_legs(legs.table().start_leg,
