@@ -15,6 +15,7 @@ import pytest
 
 from missionopt.allocation import (
     AllocationProblem,
+    Constraint,
     Forbid,
     MaxCoalition,
     MaxTargets,
@@ -286,3 +287,34 @@ def test_rounds_with_a_planner_hook_never_return_a_rejected_plan(problems, name:
         result = run(problem, feedback=hook)
         if result.solution_status != SolutionStatus.NONE:
             assert evaluate(problem, result.allocation).feasible
+
+
+class NotTogether(Constraint):
+    """A user's own rule: UAVs a and b never serve a target together."""
+
+    def __init__(self, a: int, b: int) -> None:
+        self.a, self.b = a, b
+
+    def allows_coalition(self, problem, j, members) -> bool:
+        return not {self.a, self.b} <= set(members)
+
+    def violations(self, problem, plan):
+        for j, members in plan.members.items():
+            if {self.a, self.b} <= members:
+                yield f"not_together: {problem.target_ids[j]}"
+
+
+@pytest.mark.parametrize("name", ["negotiation", "welfare", "lns", "pso"])
+def test_a_users_own_rule_is_honoured(paper, name: str) -> None:
+    plain = allocate(paper, "negotiation")
+    assert {"U4", "U5"} <= coalition(paper, plain, "T1")
+    ruled = replace(paper, constraints=(NotTogether(3, 4),))
+    options = {"lns": {"time_limit": 1.0, "iterations": 10},
+               "pso": {"population": 20, "iterations": 30}}.get(name, {})
+    result = allocate(ruled, name, seed=0, **options)
+    verdict = evaluate(ruled, result.allocation)
+    if name != "pso":  # pso's few iterations may find nothing feasible
+        assert result.status in ("feasible", "time_limit") and verdict.feasible
+    if result.solution_status != SolutionStatus.NONE:
+        assert verdict.feasible
+        assert all(not {3, 4} <= set(m) for m in result.allocation.coalitions.values())

@@ -164,10 +164,50 @@ def best_coalition(problem: AllocationProblem, target: int, eta: np.ndarray,
         return None
     _, arrival, members = best
     if rules is not None and not problem.allows_coalition(target, members):
-        return None
+        # A rule of the user's own the programme cannot see: enumerate while that is cheap.
+        return _enumerated(problem, target, eta, remaining, order, forced, rules, max_size)
     ordered = tuple(sorted(members, key=lambda i: (float(eta[i]), i)))
     return CoalitionChoice(ordered, arrival, term_utility(problem, target, arrival, ordered),
                            int(candidates))
+
+
+# Applicants (besides the forced members) up to which a coalition refused by a rule of the
+# user's own is replaced by enumerating every subset (2^12 = 4096 per round at most).
+MAX_ENUMERATED = 12
+
+
+def _enumerated(problem: AllocationProblem, target: int, eta: np.ndarray,
+                remaining: np.ndarray, order: Sequence[int], forced: Sequence[int],
+                rules: TargetRules, max_size: int | None) -> CoalitionChoice | None:
+    """The best coalition passing every rule, by enumeration (None beyond
+    ``MAX_ENUMERATED`` applicants); ties go to the first found."""
+    if len(order) > MAX_ENUMERATED:
+        return None
+    need = np.asarray(problem.requirement[target], dtype=np.int64)
+    best: tuple[float, float, tuple[int, ...]] | None = None
+    candidates = 0
+    for mask in range(1, 1 << len(order)):
+        chosen = [i for b, i in enumerate(order) if mask >> b & 1]
+        if max_size is not None and len(chosen) > max_size:
+            continue
+        members = [*chosen, *forced]
+        if np.any(remaining[members].sum(axis=0) < need):
+            continue
+        arrival = max(float(eta[i]) for i in members)
+        if (arrival > rules.latest or not all(rules.in_range(problem, i, arrival)
+                                              for i in members)
+                or not problem.allows_coalition(target, members)):
+            continue
+        candidates += 1
+        utility = term_utility(problem, target, arrival, members)
+        if best is None or utility > best[0]:
+            best = (utility, arrival, tuple(members))
+    if best is None:
+        return None
+    utility, arrival, members = best
+    ordered = tuple(sorted(members, key=lambda i: (float(eta[i]), i)))
+    return CoalitionChoice(ordered, arrival, term_utility(problem, target, arrival, ordered),
+                           candidates)
 
 
 def _forced_only(problem: AllocationProblem, target: int, eta: np.ndarray, forced: list[int],
