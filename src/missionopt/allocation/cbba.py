@@ -151,7 +151,8 @@ class _Agent:
             used = p.requirement[self.bundle].sum(axis=0) if self.bundle else 0
             left = p.resources[self.i] - used
             base = self.path_score(self.path)
-            assert base is not None
+            if base is None:  # a window a release moved out of reach: the evaluator decides
+                return
             best: tuple[float, float, int, int] | None = None
             for j in range(p.n_targets):
                 if j in self.bundle or not self.can_serve[j] or np.any(p.requirement[j] > left):
