@@ -7,6 +7,7 @@ negotiation honours it where the paper's Algorithm 2 would not.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 from pathlib import Path
 
@@ -25,6 +26,9 @@ from missionopt.allocation import (
     allocate,
     evaluate,
 )
+from missionopt.allocation.negotiation import best_coalition
+from missionopt.allocation.rounds import target_rules
+from missionopt.allocation.scoring import term_utility
 from missionopt.legs import LegsOnDemand
 from missionopt.limits import SizeLimitError
 from missionopt.pipeline.core import _heuristic_fallback
@@ -175,8 +179,7 @@ def test_negotiation_waits_for_an_earliest_window(paper) -> None:
     verdict = evaluate(ruled, result.allocation)
     assert verdict.feasible, verdict.violations
     assert verdict.arrival_times[0] == earliest
-    assert result.rounds[-1]["arrival_time"] == earliest or result.rounds[0]["arrival_time"] \
-        == earliest
+    assert {r["target"]: r["arrival_time"] for r in result.rounds}["T1"] == earliest
 
 
 def test_negotiation_latest_nobody_meets_is_infeasible(paper) -> None:
@@ -318,3 +321,49 @@ def test_a_users_own_rule_is_honoured(paper, name: str) -> None:
     if result.solution_status != SolutionStatus.NONE:
         assert verdict.feasible
         assert all(not {3, 4} <= set(m) for m in result.allocation.coalitions.values())
+
+
+def test_coalition_search_with_rules_equals_enumeration() -> None:
+    """Algorithm 2 with forced members, a size cap, a latest arrival and a service is still
+    exact: its utility equals the best over every subset meeting the same rules."""
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(200):
+        n, k = int(rng.integers(2, 9)), int(rng.integers(1, 3))
+        forced = [int(i) for i in rng.choice(n, int(rng.integers(0, 3)), replace=False)]
+        rules = [Require(i, 0) for i in forced]
+        if rng.random() < 0.5:
+            rules.append(MaxCoalition(int(rng.integers(max(1, len(forced)), 5))))
+        problem = AllocationProblem(
+            uav_ids=tuple(f"U{i}" for i in range(n)), target_ids=("T1",),
+            resources=rng.integers(0, 4, (n, k)), requirement=rng.integers(0, 7, (1, k)),
+            value=np.array([100.0]), speed=rng.uniform(10.0, 90.0, n),
+            max_range=rng.uniform(2000, 8000, n), start_leg=np.zeros((n, 1)),
+            leg=np.zeros((n, 1, 1)), latest=np.array([rng.uniform(40, 120)]),
+            service=np.array([rng.uniform(0, 20)]), constraints=tuple(rules),
+            w2=float(rng.choice([0.2, 200.0])), beta=float(rng.choice([0.05, 0.005])))
+        eta = np.round(rng.uniform(10, 100, n), 1)
+        target = target_rules(problem, 0)
+        choice = best_coalition(problem, 0, eta, problem.resources, list(range(n)),
+                                rules=target)
+        best = None
+        for size in range(1, n + 1):
+            for members in itertools.combinations(range(n), size):
+                arrival = max(eta[i] for i in members)
+                if (not set(forced) <= set(members)
+                        or (target.max_size is not None and size > target.max_size)
+                        or np.any(problem.resources[list(members)].sum(axis=0)
+                                  < problem.requirement[0])
+                        or arrival > problem.latest[0]
+                        or any(problem.speed[i] * (arrival + problem.service[0])
+                               > problem.max_range[i] for i in members)):
+                    continue
+                utility = term_utility(problem, 0, arrival, members)
+                best = utility if best is None else max(best, utility)
+        if best is None:
+            assert choice is None
+            continue
+        checked += 1
+        assert choice is not None and set(forced) <= set(choice.members)
+        assert choice.utility == pytest.approx(best, rel=1e-12, abs=1e-12)
+    assert checked > 40
