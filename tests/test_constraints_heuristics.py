@@ -367,3 +367,13 @@ def test_coalition_search_with_rules_equals_enumeration() -> None:
         assert choice is not None and set(forced) <= set(choice.members)
         assert choice.utility == pytest.approx(best, rel=1e-12, abs=1e-12)
     assert checked > 40
+
+
+def test_lns_milp_repairs_are_rechecked(problems) -> None:
+    """The repair MILP may or may not hold the rules' rows: its plans are kept only when the
+    evaluator accepts them."""
+    for problem in problems[:4]:
+        result = allocate(problem, "lns", seed=1, time_limit=2.0, iterations=4,
+                          milp_repair=True, milp_share=1.0, kick_share=0.0)
+        if result.solution_status != SolutionStatus.NONE:
+            assert evaluate(problem, result.allocation).feasible
