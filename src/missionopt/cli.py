@@ -98,6 +98,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     print(f"  {len(scenario.uavs)} UAVs, {len(scenario.targets)} targets, "
           f"{len(scenario.obstacles)} obstacles, region {list(scenario.region)}"
           + (f", {len(scenario.events)} events" if scenario.events else ""))
+    if scenario.geo is not None:
+        from .geo import describe_frame
+
+        print("\n".join(describe_frame(scenario)))
     print("  resource type   carried   required")
     for k, (h, n) in enumerate(zip(have, need, strict=True)):
         flag = "  SHORT" if h < n else ""
@@ -407,6 +411,55 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK if ev.feasible else EXIT_INFEASIBLE
 
 
+def _cmd_waypoints(args: argparse.Namespace) -> int:
+    from .pipeline.result import check_matches, read_result
+    from .waypoints import build_mission, check_mission, check_summary, write_mission
+    from .waypoints.output import planned_files
+
+    result, scenario = read_result(args.result)
+    if scenario is None:
+        raise UsageError(f"{args.result}: scenario: no embedded scenario (a result of "
+                         "missionopt solve --json embeds it)")
+    check_matches(result, scenario, args.result)
+    flying = [u.id for u in scenario.uavs
+              if ((result.get("paths") or {}).get(u.id) or {}).get("legs")]
+    try:
+        files = planned_files(args.format, args.out, flying)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    _distinct_files({"result": args.result}, {"--out": str(files[0])} if files else {})
+    for path in files[1:]:
+        _distinct_files({"result": args.result}, {"--out": str(path)})
+    mission = build_mission(result, scenario, args.result, args.tolerance, args.origin)
+    with _writing(args.out):
+        written = write_mission(mission, args.format, args.out)
+    for uav in mission.uavs:
+        print(f"{uav.uav}: {len(uav.latlon)} waypoints at {uav.altitude:g} m, "
+              f"{uav.speed:g} m/s, within {args.tolerance:g} m of the planned path")
+    for uav_id in mission.idle:
+        print(f"{uav_id}: no path (stays at base), no waypoints")
+    for path in written:
+        print(f"wrote {path}")
+    if not args.check:
+        return EXIT_OK
+    report = check_mission(mission)
+    print(check_summary(report))
+    return EXIT_OK if report.passed else EXIT_INFEASIBLE
+
+
+def _latlon_flag(text: str) -> tuple[float, float]:
+    """An argparse type: LAT,LON in degrees."""
+    parts = text.split(",")
+    try:
+        lat, lon = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"want LAT,LON in degrees, got {text!r}") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise argparse.ArgumentTypeError(f"latitude must lie in [-90, 90] and longitude in "
+                                         f"[-180, 180], got {text!r}")
+    return lat, lon
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     from .bench import generate_suite
     from .bench.generate import DEFAULT_EVENT_KINDS
@@ -661,6 +714,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="worker processes, one UAV's flight each at a time (same tracks)")
     p.add_argument("--json", metavar="OUT", type=_output_file,
                    help="write the result with tracks added")
+
+    p = command("waypoints", _cmd_waypoints,
+                "write a saved plan as waypoint missions (QGroundControl, MAVLink, KML, "
+                "GeoJSON) and optionally fly them (docs/real-world.md)")
+    p.add_argument("result")
+    p.add_argument("--format", required=True, choices=["qgc", "mavlink", "kml", "geojson"])
+    p.add_argument("--out", required=True, type=_output_folder, help="folder to write into")
+    p.add_argument("--tolerance", type=_bounded(float, 0.1, strict=False), default=2.0,
+                   metavar="M", help="largest distance in metres of the waypoint polyline from "
+                                     "the planned path (default 2, at least 0.1)")
+    p.add_argument("--origin", type=_latlon_flag, metavar="LAT,LON",
+                   help="place a result of a metre scenario: its origin in degrees")
+    p.add_argument("--check", action="store_true",
+                   help="fly the waypoints under L1 guidance and check the coalitions' "
+                        "arrival spreads (exit 3 beyond the bound)")
 
     p = command("generate", _cmd_generate, "write random scenario files")
     p.add_argument("--uavs", type=_positive_int, required=True)

@@ -51,8 +51,11 @@ def draw_scenario(ax: Axes, scenario: Scenario, *, labels: bool = True) -> None:
         if labels:
             ax.annotate(f"{target.id} {list(target.requirement)} v={target.value:g}", (x, y),
                         textcoords="offset points", xytext=(6, 4), fontsize=7, color="tab:red")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    from ..geo import axis_labels
+
+    xlabel, ylabel = axis_labels(scenario)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
 
 
 def scenario_figure(scenario: Scenario, **kwargs: Any) -> Figure:

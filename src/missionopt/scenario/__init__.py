@@ -10,7 +10,18 @@ from .io import (
     scenario_to_dict,
     write_atomic,
 )
-from .model import EVENT_KINDS, RULE_KINDS, UAV, Event, Obstacle, Params, Rule, Scenario, Target
+from .model import (
+    EVENT_KINDS,
+    RULE_KINDS,
+    UAV,
+    Event,
+    Geo,
+    Obstacle,
+    Params,
+    Rule,
+    Scenario,
+    Target,
+)
 
 __all__ = [
     "EVENT_KINDS",
@@ -19,6 +30,7 @@ __all__ = [
     "Comms",
     "CommsError",
     "Event",
+    "Geo",
     "Obstacle",
     "Params",
     "Rule",

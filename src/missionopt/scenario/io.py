@@ -21,11 +21,13 @@ from typing import Any
 import numpy as np
 
 from .comms import CommsError, read_comms
+from .geo_input import geo_to_dict, localise
 from .model import (
     EVENT_KINDS,
     RULE_KINDS,
     UAV,
     Event,
+    Geo,
     Obstacle,
     Params,
     Rule,
@@ -46,7 +48,7 @@ class ScenarioError(ValueError):
 
 
 _TOP_KEYS = {"name", "description", "params", "defaults", "region", "uavs", "targets",
-             "obstacles", "meta", "comms", "events", "constraints"}
+             "obstacles", "meta", "comms", "events", "constraints", "geo"}
 _PARAM_KEYS = {"beta", "w1", "w2", "length_unit", "smooth_weight", "serve_all", "safety_margin"}
 _DEFAULT_KEYS = {"speed", "min_turn_radius", "max_range"}
 _UAV_KEYS = {"id", "position", "heading", "resources"} | _DEFAULT_KEYS
@@ -198,6 +200,7 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
     """Build and validate a :class:`Scenario` from a parsed document."""
     read = _Reader(source)
     doc = read.table(data, "", _TOP_KEYS)
+    doc, geo = localise(read, doc)  # latitudes and longitudes as metres (geo_input.py)
 
     name = read.string(doc.get("name", Path(source).stem or "scenario"), "name")
     description = read.text(doc.get("description", ""), "description")
@@ -255,7 +258,8 @@ def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
                   for k, raw in enumerate(_records(read, doc, "constraints", required=False)))
     scenario = Scenario(name=name, params=params, region=region,  # type: ignore[arg-type]
                         uavs=uavs, targets=targets, obstacles=obstacles,
-                        description=description, meta=meta, comms=comms, constraints=rules)
+                        description=description, meta=meta, comms=comms, constraints=rules,
+                        geo=geo)
     _check_rules(read, scenario)
     _check_placement(read, scenario)
     if events:
@@ -932,6 +936,8 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
                      "smooth_weight": p.smooth_weight, "serve_all": p.serve_all,
                      "safety_margin": p.safety_margin}
     doc["region"] = {"bounds": _listed(scenario.region)}
+    if scenario.geo is not None:
+        doc["geo"] = geo_to_dict(scenario.geo)
     doc["uavs"] = [{"id": u.id, "position": _listed(u.position), "heading": u.heading,
                     "resources": _listed(u.resources), "speed": u.speed,
                     "min_turn_radius": u.min_turn_radius, "max_range": u.max_range}
@@ -1044,6 +1050,8 @@ def check_scenario(scenario: Any, source: str = "<scenario>") -> None:
             if not isinstance(record, kind):
                 raise TypeError(f"Scenario.{key}[{n}] must be a {kind.__name__}, got "
                                 f"{type(record).__name__}")
+    if scenario.geo is not None and not isinstance(scenario.geo, Geo):
+        raise TypeError(f"Scenario.geo must be a Geo or None, got {type(scenario.geo).__name__}")
     if not isinstance(scenario.meta, tuple | list) or not all(
             isinstance(m, tuple | list) and len(m) == 2 for m in scenario.meta):
         raise TypeError("Scenario.meta must be a tuple of (key, value) string pairs")

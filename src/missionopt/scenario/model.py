@@ -133,6 +133,23 @@ class Rule:
     count: int | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class Geo:
+    """Where a scenario's local metre frame lies on the Earth (``[geo]``, ``docs/real-world.md``).
+
+    ``origin`` is the frame's origin as WGS84 (latitude, longitude) in degrees; the frame is the
+    transverse Mercator centred there (:mod:`missionopt.geo`), x east and y north. UAV k (in
+    file order) flies at ``altitude + k * layer`` metres above its home position.
+    """
+
+    origin: tuple[float, float]
+    altitude: float
+    layer: float = 0.0
+
+    def uav_altitude(self, index: int) -> float:
+        return self.altitude + index * self.layer
+
+
 EVENT_KINDS = ("uav_lost", "target_appears", "target_removed", "target_moves", "target_value",
                "obstacle_appears", "speed_change", "target_window")
 
@@ -176,6 +193,7 @@ class Scenario:
     comms: Comms | None = None  # the [comms] table, for the decentralised negotiation
     events: tuple[Event, ...] = ()  # in the order they apply: by time, then as written
     constraints: tuple[Rule, ...] = ()  # the [[constraints]] rules, as written
+    geo: Geo | None = None  # the [geo] table: the frame's place on the Earth, UAV altitudes
 
     def uav(self, uav_id: str) -> UAV:
         for uav in self.uavs:
