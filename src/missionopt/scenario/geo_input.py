@@ -74,8 +74,8 @@ def localise(read: _Reader, doc: Mapping[str, Any]) -> tuple[Mapping[str, Any], 
     geo = read_geo(read, doc["geo"])
     located = [f for f in degree_fields if not f.endswith((".geojson", ".bearing"))]
     if located and metre_fields:
-        raise read.fail(located[0], f"mixes latitude/longitude with metre positions (also "
-                        f"{metre_fields[0]}): give every point in one kind")
+        raise read.fail(metre_fields[0], f"mixes latitude/longitude with metre positions "
+                        f"(the file also has {located[0]}): give every point in one kind")
     if not degree_fields:
         return doc, geo
     from ..geo import LocalFrame
