@@ -5,7 +5,7 @@ The frame is pyproj's ``+proj=tmerc +lat_0=LAT +lon_0=LON +k=1 +x_0=0 +y_0=0 +da
 x east and y north in metres, scale exactly 1 along the origin's meridian. The projection is
 conformal, so angles are kept; lengths are stretched by the point scale factor k >= 1, which
 grows with the distance east or west of the origin (about 1 + x^2 / (2 R^2), R the Earth's
-radius: 1.2e-7 at 10 km, 3.1e-6 at 50 km).
+radius: 1.2e-6 at 10 km, 3.1e-5 at 50 km).
 """
 
 from __future__ import annotations

@@ -94,7 +94,7 @@ class Mission:
         return {"generator": "missionopt waypoints", "result": self.source,
                 "scenario": self.name, "tolerance_m": self.tolerance,
                 "origin": list(self.geo.origin), "projection": self.projection,
-                "altitude_m": self.geo.altitude, "layer_m": self.geo.layer}
+                "base_altitude_m": self.geo.altitude, "layer_m": self.geo.layer}
 
 
 def _rounded(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
