@@ -132,7 +132,8 @@ def _cmd_versions(args: argparse.Namespace) -> int:
     print(f"missionopt {__version__}")
     print(f"python {platform.python_version()} ({platform.platform()})")
     for package in ("numpy", "numba", "scipy", "shapely", "networkx", "pyomo", "highspy",
-                    "casadi", "cvxpy", "matplotlib", "dask", "distributed"):
+                    "casadi", "cvxpy", "matplotlib", "pyproj", "simplekml", "dask",
+                    "distributed"):
         try:
             print(f"{package} {md.version(package)}")
         except md.PackageNotFoundError:
