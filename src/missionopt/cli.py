@@ -428,8 +428,7 @@ def _cmd_waypoints(args: argparse.Namespace) -> int:
         files = planned_files(args.format, args.out, flying)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    _distinct_files({"result": args.result}, {"--out": str(files[0])} if files else {})
-    for path in files[1:]:
+    for path in files:
         _distinct_files({"result": args.result}, {"--out": str(path)})
     mission = build_mission(result, scenario, args.result, args.tolerance, args.origin)
     with _writing(args.out):
