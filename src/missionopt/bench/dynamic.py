@@ -8,8 +8,8 @@ from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-# Dynamic runs need flyable paths; with the bench's default planner "none" they use this one.
-DEFAULT_PLANNER = "cpso"
+from ..registry import NO_PLANNER
+
 DYNAMIC_COLUMNS = ("achieved_utility", "clairvoyant_utility", "regret", "replans",
                    "replan_time", "max_replan_time", "max_spread", "unserved_targets")
 
@@ -22,7 +22,8 @@ def execute_dynamic(spec: Any, scenario: Any) -> dict[str, Any]:
     from ..pipeline import SolveOptions
     from .runner import _scored_row
 
-    planner = spec.planner if spec.planner != "none" else DEFAULT_PLANNER
+    # Dynamic runs need flyable paths: with the bench's planner none they use solve's default.
+    planner = spec.planner if spec.planner != NO_PLANNER else SolveOptions().planner
     options = SolveOptions(estimator=spec.estimator, allocator=spec.solver, planner=planner,
                            seed=spec.estimator_seed, time_limit=spec.time_limit,
                            allocator_options=dict(spec.options))

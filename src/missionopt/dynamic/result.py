@@ -13,6 +13,7 @@ import numpy as np
 from ..allocation import UnsupportedModel
 from ..jsonsafe import finite
 from ..pipeline import SolveInputError, SolveOptions, plan
+from ..registry import NO_PLANNER
 from ..scenario import UAV, Event, Obstacle, Scenario, Target, write_atomic
 from ..scenario.io import MAX_VALUE
 from .engine import TRACKING, Engine, FlightError
@@ -84,7 +85,7 @@ def simulate_mission(scenario: Scenario, options: SolveOptions | None = None, *,
         raise TypeError(f"options must be a SolveOptions, e.g. SolveOptions(allocator="
                         f"'negotiation'), got {type(options).__name__} {options!r:.40}")
     options = options or SolveOptions()
-    if options.planner == "none":
+    if options.planner == NO_PLANNER:
         raise SolveInputError("simulate flies planned paths: choose a path planner "
                               "(cpso or ipopt), not none")
     if tracking not in TRACKING:
