@@ -268,10 +268,10 @@ def test_pipeline_fallback_never_takes_a_plan_the_model_rejects(paper) -> None:
     stopped = AllocatorResult(Allocation.empty(paper), "time_limit", "milp")
     # The negotiation's plan breaks a window nobody meets: the stopped result stays.
     late = replace(paper, latest=np.array([5.0, np.inf]))
-    assert _heuristic_fallback(late, stopped, 0) is stopped
+    assert _heuristic_fallback(late, stopped, "negotiation", 0) is stopped
     # Under a forbid the negotiation's plan honours it, so the fallback takes it.
     ruled = replace(paper, constraints=(Forbid(1, 0),))
-    fallback = _heuristic_fallback(ruled, stopped, 0)
+    fallback = _heuristic_fallback(ruled, stopped, "negotiation", 0)
     assert fallback.info["fallback"] == "negotiation"
     assert evaluate(ruled, fallback.allocation).feasible
 

@@ -214,12 +214,17 @@ def test_a_solver_stopped_before_any_plan_reports_time_limit_not_infeasible(
     # served; the MILP does this on forest_fire.toml with --time-limit 3.
     from missionopt.allocation import Allocation, AllocatorResult, register_allocator
 
-    @register_allocator("test-no-incumbent")
     def no_incumbent(problem, **_options):  # type: ignore[no-untyped-def]
         return AllocatorResult(Allocation.empty(problem), "time_limit", "test-no-incumbent",
                                bound=100.0, message="time limit reached without an incumbent")
 
+    register_allocator("test-no-incumbent-alone", no_incumbent)
+    register_allocator("test-no-incumbent", no_incumbent, fallback="negotiation")
     scenario = load_scenario(MODELS / "paper_5_1.toml")
+    # The fallback is the registration's: without one the stopped result stands.
+    alone = plan(scenario, SolveOptions(estimator="straight", planner="none",
+                                        allocator="test-no-incumbent-alone"))
+    assert not alone.feasible and alone.status == "time_limit"
     mission = plan(scenario, SolveOptions(estimator="straight", planner="none",
                                           allocator="test-no-incumbent"))
     # The negotiation heuristic's plan stands in, so the mission is feasible (exit 0).

@@ -174,7 +174,9 @@ class Registration:
     beyond the paper's it honours (``earliest``, ``latest``, ``service``, the rule kinds
     ``precedence``, ``forbid``, ``require``, ``max_coalition``, ``max_targets``, and ``custom``
     for rules of a user's own class); a model with any other feature is refused before it
-    starts (:data:`ALL_FEATURES` honours all of them).
+    starts (:data:`ALL_FEATURES` honours all of them); ``fallback``, the allocator whose plan
+    the pipeline takes when this one stops at its time limit without a feasible plan (None:
+    none is tried).
     """
 
     kind: str
@@ -192,6 +194,7 @@ class Registration:
     time_budget: bool = False
     backup: str | None = None
     honours: frozenset[str] = frozenset()
+    fallback: str | None = None
     validate: Callable[[Mapping[str, Any]], None] | None = None
 
     def __post_init__(self) -> None:

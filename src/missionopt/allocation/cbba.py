@@ -317,7 +317,7 @@ class _Run:
         self.agents = [_Agent(self, i) for i in range(problem.n_uavs)]
 
 
-@register_allocator("cbba", validate=comms_options_check("cbba"),
+@register_allocator("cbba", fallback="negotiation", validate=comms_options_check("cbba"),
                     honours={"earliest", "latest", "service", "forbid", "max_targets"}, limits=(
     SizeLimit("bundle-scoring cells (UAVs x targets x targets)", cells, 100_000,
               "use --allocator negotiation"),))

@@ -817,8 +817,8 @@ def _check_lns_options(options: Mapping[str, Any]) -> None:
                             **{k: v for k, v in options.items() if k != "options"}})
 
 
-@register_allocator("lns", takes_feedback=True, anytime=True, validate=_check_lns_options,
-                    honours=ALL_FEATURES, options=(
+@register_allocator("lns", fallback="negotiation", takes_feedback=True, anytime=True,
+                    validate=_check_lns_options, honours=ALL_FEATURES, options=(
     *options_from(LnsOptions, "allocator"),
     Option("options", object, None, "an LnsOptions (its fields given as options override it)",
            nullable=True)))

@@ -441,8 +441,9 @@ def _check_negotiation_options(options: Mapping[str, Any]) -> None:
         raise OptionValueError(f"max_coalition_size must be at least 1, got {size}")
 
 
-@register_allocator("negotiation", round_planning=True, legs_on_demand=True,
-                    validate=_check_negotiation_options, honours=ALL_FEATURES, options=(
+@register_allocator("negotiation", fallback="negotiation", round_planning=True,
+                    legs_on_demand=True, validate=_check_negotiation_options,
+                    honours=ALL_FEATURES, options=(
     Option("max_coalition_size", int, None, "members per coalition at most (none: no cap)",
            nullable=True),))
 def negotiation(problem: AllocationProblem, *, seed: int | None = None,

@@ -779,8 +779,9 @@ def _coalition_size(value: Any) -> str | None:
     return None
 
 
-@register_allocator("negotiation-dist", round_planning=True, validate=comms_options_check(
-    "negotiation-dist", {"max_coalition_size": _coalition_size}),
+@register_allocator("negotiation-dist", fallback="negotiation", round_planning=True,
+                    validate=comms_options_check(
+                        "negotiation-dist", {"max_coalition_size": _coalition_size}),
                     honours={"earliest", "latest", "service", "forbid", "max_targets",
                              "max_coalition"}, limits=(
     SizeLimit("consensus hops to simulate (targets x UAVs^3)", consensus_hops, 5_000_000,

@@ -398,5 +398,7 @@ def register_allocator(name: str, allocator: AllocatorFunction | None = None,
     (``register_allocator("name", fn, ...)``). Capabilities (all optional, see
     :class:`missionopt.registry.Registration`): ``round_planning``, ``takes_feedback``,
     ``anytime``, ``exact``, ``limits``, ``options`` (default: read off the function's keyword
-    parameters), ``doc``."""
+    parameters), ``doc``, ``honours`` (the model features it honours; a model with others is
+    refused), ``fallback`` (the allocator whose plan replaces one stopped by its time limit
+    without a feasible plan; default none)."""
     return registrar(ALLOCATOR_REGISTRY, name, allocator, capabilities)

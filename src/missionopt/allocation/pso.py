@@ -220,7 +220,7 @@ def _check_pso_options(options: Mapping[str, Any]) -> None:
                                f"{options['init_density']}")
 
 
-@register_allocator("pso", anytime=True, validate=_check_pso_options,
+@register_allocator("pso", fallback="negotiation", anytime=True, validate=_check_pso_options,
                     honours=ALL_FEATURES, limits=(
     SizeLimit("particle cells (UAVs x targets x targets)", cells, 200_000,
               "use --allocator negotiation"),))

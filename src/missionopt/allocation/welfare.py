@@ -225,8 +225,9 @@ def _check_welfare_options(options: Mapping[str, Any]) -> None:
         raise OptionValueError("welfare needs max_applicants >= 1 and extra_members >= 0")
 
 
-@register_allocator("welfare", round_planning=True, legs_on_demand=True,
-                    validate=_check_welfare_options, honours=ALL_FEATURES, limits=(
+@register_allocator("welfare", fallback="negotiation", round_planning=True,
+                    legs_on_demand=True, validate=_check_welfare_options,
+                    honours=ALL_FEATURES, limits=(
     SizeLimit("targets", targets, 1_000, "use --allocator negotiation"),
     SizeLimit("UAVs", uavs, 100, "use --allocator negotiation")))
 def welfare_allocate(problem: AllocationProblem, *, seed: int | None = None,

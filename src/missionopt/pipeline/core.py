@@ -703,21 +703,21 @@ class _CoalitionPlanning:
         return hook
 
 
-def _heuristic_fallback(problem: AllocationProblem, stopped: AllocatorResult,
+def _heuristic_fallback(problem: AllocationProblem, stopped: AllocatorResult, fallback: str,
                         seed: int | None) -> AllocatorResult:
-    """An allocator stopped by its time limit without a feasible plan: the negotiation
-    heuristic's plan (milliseconds) instead, keeping the stopped solver's name, bound and
-    ``time_limit`` status, so that a feasible mission is never reported infeasible for lack
-    of time. The stopped result when the heuristic finds no feasible plan either."""
+    """An allocator stopped by its time limit without a feasible plan: its registered
+    ``fallback``'s plan (a fast heuristic) instead, keeping the stopped solver's name, bound
+    and ``time_limit`` status, so that a feasible mission is never reported infeasible for
+    lack of time. The stopped result when the fallback finds no feasible plan either."""
     from dataclasses import replace
 
-    backup = allocate(problem, "negotiation", seed=seed)
+    backup = allocate(problem, fallback, seed=seed)
     if not evaluate(problem, backup.allocation).feasible:
         return stopped
     message = (f"{stopped.message or 'time limit reached'}; no feasible plan of its own, so "
-               "the plan is the negotiation heuristic's")
+               f"the plan is the {fallback} heuristic's")
     return replace(stopped, allocation=backup.allocation, message=message,
-                   info={**stopped.info, "fallback": "negotiation"})
+                   info={**stopped.info, "fallback": fallback})
 
 
 def _previous(sequence: tuple[int, ...], j: int) -> int | None:
@@ -976,8 +976,10 @@ def _allocate(scenario: Scenario, options: SolveOptions, stages: _Stages,
                           feedback=feedback, **dict(options.allocator_options), **extra)
     except NoPathError as exc:  # a leg fetched on demand that no path reaches
         raise ScenarioGeometryError("", f"estimator {options.estimator}: {exc}") from None
-    if result.status == "time_limit" and not evaluate(problem, result.allocation).feasible:
-        result = _heuristic_fallback(problem, result, seeds[1])
+    fallback = stages.allocator.fallback
+    if (fallback is not None and result.status == "time_limit"
+            and not evaluate(problem, result.allocation).feasible):
+        result = _heuristic_fallback(problem, result, fallback, seeds[1])
     timings["allocate"] = time.perf_counter() - tic - (rounds.elapsed if rounds else 0.0)
     # Legs estimated during the rounds count as estimation, not allocation.
     reestimated = (lazy.fill.seconds if lazy is not None  # type: ignore[attr-defined]
