@@ -51,7 +51,6 @@ from typing import Any
 import numpy as np
 
 from ..limits import SizeLimit, cells
-from ..results import SolutionStatus
 from .comms import (
     HEADER_BYTES,
     ID_BYTES,
@@ -61,11 +60,11 @@ from .comms import (
     comms_options_check,
     comms_settings,
     components,
+    model_verdict,
     neighbours_of,
     outcome,
     traffic,
 )
-from .evaluate import evaluate
 from .problem import (
     RANGE_TOLERANCE,
     Allocation,
@@ -383,14 +382,7 @@ def cbba(problem: AllocationProblem, *, seed: int | None = None,
                    "need a coalition of several (no single UAV holds the requirement); a "
                    "coalition allocator such as negotiation serves them"
                    + (f"; {message}" if status != "infeasible" and message else ""))
-    solution = ""
-    if not p.plain:
-        verdict = evaluate(p, allocation)
-        if not verdict.feasible:
-            # Dropping a conflicting target from a path can delay the rest past a window.
-            solution = SolutionStatus.NONE
-            if status == "feasible":
-                status, message = "infeasible", "; ".join(verdict.violations)
+    status, message, solution = model_verdict(p, allocation, status, message)
     return AllocatorResult(allocation=allocation, status=status, solver="cbba", seed=seed,
                            timings={"allocate": time.perf_counter() - started},
                            info={"comms": report, "dropped": dict(unallocated)},

@@ -25,7 +25,10 @@ from typing import Any
 import numpy as np
 
 from ..registry import OptionValueError
+from ..results import SolutionStatus
 from ..scenario import Comms, CommsError, read_comms
+from .evaluate import evaluate
+from .problem import Allocation, AllocationProblem
 
 HEADER_BYTES = 12
 ID_BYTES = 2
@@ -101,6 +104,22 @@ def outcome(finished: bool, unallocated: Mapping[str, str], serve_all: bool
     if unallocated and serve_all:
         return "infeasible", "; ".join(f"{t}: {why}" for t, why in unallocated.items())
     return "feasible", ""
+
+
+def model_verdict(problem: AllocationProblem, allocation: Allocation, status: str,
+                  message: str) -> tuple[str, str, str]:
+    """Status, message and solution status of an assembled decentralised plan, checked
+    against the model beyond the paper (an agent's local view cannot see every rule: dropping
+    a conflicting target from a path can delay the rest past a window). A rejected plan is
+    no solution; a run that reported feasible becomes infeasible, with the violations."""
+    if problem.plain:
+        return status, message, ""
+    verdict = evaluate(problem, allocation)
+    if verdict.feasible:
+        return status, message, ""
+    if status == "feasible":
+        status, message = "infeasible", "; ".join(verdict.violations)
+    return status, message, SolutionStatus.NONE
 
 
 def neighbours_of(comms: Comms, uav_ids: Sequence[str],

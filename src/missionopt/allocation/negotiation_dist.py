@@ -80,7 +80,6 @@ from typing import Any
 import numpy as np
 
 from ..limits import SizeLimit, consensus_hops
-from ..results import SolutionStatus
 from ..scenario import Comms
 from .comms import (
     HEADER_BYTES,
@@ -91,11 +90,12 @@ from .comms import (
     comms_options_check,
     comms_settings,
     components,
+    model_verdict,
     neighbours_of,
     outcome,
     traffic,
 )
-from .evaluate import arrival_times, evaluate
+from .evaluate import arrival_times
 from .negotiation import best_coalition, greedy_consumption
 from .problem import (
     RANGE_TOLERANCE,
@@ -822,13 +822,7 @@ def negotiation_dist(problem: AllocationProblem, *, seed: int | None = None,
         "unallocated": unallocated,
     }
     status, message = outcome(finished, unallocated, problem.serve_all)
-    solution = ""
-    if not problem.plain:
-        verdict = evaluate(problem, allocation)
-        if not verdict.feasible:
-            solution = SolutionStatus.NONE
-            if status == "feasible":
-                status, message = "infeasible", "; ".join(verdict.violations)
+    status, message, solution = model_verdict(problem, allocation, status, message)
     uid = problem.uav_ids
     return AllocatorResult(
         allocation=allocation, status=status, solver="negotiation-dist", seed=seed,

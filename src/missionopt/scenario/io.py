@@ -362,15 +362,21 @@ def _time(read: _Reader, value: Any, field: str) -> float:
     return read.number(value, field, minimum=0.0, maximum=MAX_TIME)
 
 
-def _read_rule(read: _Reader, raw: Any, k: int) -> Rule:
-    field = f"constraints[{k}]"
+def _record_kind(read: _Reader, raw: Any, field: str, kinds: tuple[str, ...]) -> str:
+    """The ``kind`` of a table that must have one of ``kinds`` (events, constraints)."""
     if not isinstance(raw, Mapping):
         raise read.fail(field, f"must be a table, got {_kind(raw)}")
     if "kind" not in raw:
-        raise read.fail(f"{field}.kind", f"missing (one of {', '.join(RULE_KINDS)})")
+        raise read.fail(f"{field}.kind", f"missing (one of {', '.join(kinds)})")
     kind = read.string(raw["kind"], f"{field}.kind")
-    if kind not in RULE_KINDS:
-        raise read.fail(f"{field}.kind", f"unknown kind {kind!r} (one of {', '.join(RULE_KINDS)})")
+    if kind not in kinds:
+        raise read.fail(f"{field}.kind", f"unknown kind {kind!r} (one of {', '.join(kinds)})")
+    return kind
+
+
+def _read_rule(read: _Reader, raw: Any, k: int) -> Rule:
+    field = f"constraints[{k}]"
+    kind = _record_kind(read, raw, field, RULE_KINDS)
     needed, optional = _RULE_FIELDS[kind]
     table = read.table(raw, field, {"kind", *needed, *optional})
     for key in needed:
@@ -546,13 +552,7 @@ def _read_obstacle(read: _Reader, raw: Any, field: str) -> Obstacle:
 
 def _read_event(read: _Reader, raw: Any, k: int) -> Event:
     field = f"events[{k}]"
-    if not isinstance(raw, Mapping):
-        raise read.fail(field, f"must be a table, got {_kind(raw)}")
-    if "kind" not in raw:
-        raise read.fail(f"{field}.kind", f"missing (one of {', '.join(EVENT_KINDS)})")
-    kind = read.string(raw["kind"], f"{field}.kind")
-    if kind not in EVENT_KINDS:
-        raise read.fail(f"{field}.kind", f"unknown kind {kind!r} (one of {', '.join(EVENT_KINDS)})")
+    kind = _record_kind(read, raw, field, EVENT_KINDS)
     needed = _EVENT_FIELDS[kind]
     table = read.table(raw, field, {"t", "kind", *needed,
                                     *(("earliest", "latest") if kind == "target_window" else ())})
