@@ -138,8 +138,9 @@ def test_errored_solver_is_a_row_and_a_nonzero_exit(tiny, tmp_path, capsys):
     assert report.errors == 2 and len(failed) == 2
     assert all(r["status"] == "error" and "deliberate failure" in r["message"] for r in failed)
     assert all(r["feasible"] for r in report.rows if r["solver"] == "negotiation")
+    # Registered in this process only (no --plugin): workers of --jobs auto would not see it.
     code = main(["bench", "--instances", str(folder), "--solvers", "negotiation,test-failing",
-                 "--out", str(tmp_path / "out5"), "--no-progress"])
+                 "--out", str(tmp_path / "out5"), "--no-progress", "--jobs", "1"])
     assert code != 0
     assert "deliberate failure" in capsys.readouterr().out
     # Errored runs are not "done": resume runs them again.
@@ -289,7 +290,9 @@ def test_gaps_csv_report_html_and_summary_are_written(tiny, tmp_path, capsys):
     assert main(["bench", "--instances", str(folder), "--solvers", "negotiation,milp",
                  "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    assert (out / "summary.txt").read_text() == printed
+    first, rest = printed.split("\n", 1)
+    assert first.startswith("bench: 4 runs to make, ")  # the plan's line, then the summary
+    assert (out / "summary.txt").read_text() == rest
     with open(out / "gaps.csv", newline="") as handle:
         gaps = list(csv.DictReader(handle))
     assert {(g["instance"], g["solver"]) for g in gaps} == {

@@ -155,15 +155,15 @@ def test_skipped_runs_are_not_counted_as_runs_in_the_eta(tmp_path, monkeypatch):
     calls = []
     real = bench_runner._progress
 
-    def recording(total, initial, enabled):
-        calls.append((total, initial))
-        return real(total, initial, enabled)
+    def recording(runs, enabled):
+        calls.append([s.solver for s in runs])
+        return real(runs, enabled)
 
     monkeypatch.setattr(bench_runner, "_progress", recording)
     run_bench(_options(folder, tmp_path / "o"))
-    # 2 instances x (negotiation run, welfare skipped): the skipped ones start as done, so
+    # 2 instances x (negotiation run, welfare skipped): the bar counts the 2 runs only, so
     # the rate (and the ETA) is measured on real runs only.
-    assert calls == [(4, 2)]
+    assert calls == [["negotiation", "negotiation"]]
 
 
 # ---------------------------------------------------------------------------- real processes
@@ -262,7 +262,7 @@ def test_signals_stop_a_two_job_bench_keeping_finished_rows_and_no_process(tmp_p
     if how == "sigterm":
         assert code == 143 and "terminated" in err
     elif how == "ctrl-c":
-        assert code == 130 and err.count("\n") == 1 and "2 runs finished" in err
+        assert code == 130 and err.count("\n") == 1 and "2 of 4 runs finished now" in err
     else:
         assert code in (130, -signal.SIGINT)
     assert "Traceback" not in err

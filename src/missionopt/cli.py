@@ -482,8 +482,18 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import BenchOptions, run_bench
-    from .bench.runner import DEFAULT_SOLVERS
+    from .bench.runner import DEFAULT_SOLVERS, SweepPlan, report_only, usable_cores
 
+    if args.report_only:
+        try:
+            report = report_only(args.out)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        print(report.summary_text())
+        print(report.footer())
+        return EXIT_OK
+    if args.instances is None:
+        raise UsageError("bench: --instances is required (unless --report-only)")
     _load_plugins(args.plugin)
     solvers = DEFAULT_SOLVERS if args.solvers is None else tuple(
         s.strip() for s in args.solvers.split(",") if s.strip())
@@ -491,24 +501,37 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         options = BenchOptions(
             instances=Path(args.instances), solvers=solvers,
             estimator=args.estimator, planner=args.planner, seeds=args.seeds,
-            jobs=args.jobs, scheduler=args.scheduler, time_limit=args.time_limit,
+            jobs=usable_cores() if args.jobs == "auto" else args.jobs,
+            scheduler=args.scheduler, time_limit=args.time_limit,
             out=Path(args.out), resume=args.resume, root_seed=args.seed,
             progress=not args.no_progress, plugins=tuple(args.plugin),
             options=_bench_option_values(args.option, solvers))
-        finished = 0
+        plan: SweepPlan | None = None
+        finished = errors = 0
+
+        def start(sweep: SweepPlan) -> None:
+            nonlocal plan
+            plan = sweep
+            print(sweep.line(), flush=True)
 
         def count(row: dict[str, Any]) -> None:
-            nonlocal finished
-            finished += 1
+            nonlocal finished, errors
+            if plan is not None and (row["suite"], row["instance"], row["solver"], row["seed"],
+                                     row["estimator"], row["planner"]) not in plan.settled:
+                finished += 1
+                errors += row["status"] == "error"
 
-        report = run_bench(options, on_row=count)
+        report = run_bench(options, on_row=count, on_plan=start)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     except (KeyboardInterrupt, Terminated) as exc:
         what = "interrupted" if isinstance(exc, KeyboardInterrupt) else "terminated"
-        print(f"missionopt: {what}: the {finished} runs finished now are in "
-              f"{Path(args.out) / 'results.jsonl'}, runs in flight were dropped; "
-              "--resume runs the rest", file=sys.stderr)
+        out = Path(args.out)
+        total = "" if plan is None else f" of {plan.runs}"
+        failed = f" ({errors} errors, which --resume runs again)" if errors else ""
+        print(f"missionopt: {what}: {finished}{total} runs finished now{failed}, written to "
+              f"{out / 'results.jsonl'}; the report of every row there is in "
+              f"{out / 'report.html'}; --resume runs the rest", file=sys.stderr)
         return EXIT_INTERRUPTED if isinstance(exc, KeyboardInterrupt) else EXIT_TERMINATED
     print(report.summary_text())
     print(report.footer())
@@ -573,12 +596,35 @@ def _gif_file(text: str) -> str:
     return _output_file(text)
 
 
+def _jobs(text: str) -> int | str:
+    """An argparse type: a number of worker processes, or ``auto``."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(_positive_int(text))
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{exc} (a whole number >= 1, or auto)") from None
+
+
 def _output_folder(text: str) -> str:
     """An argparse type: a folder that exists or can be made."""
     if Path(text).exists() and not Path(text).is_dir():
         raise argparse.ArgumentTypeError(f"{text}: exists and is not a folder")
     _check_creatable(Path(text), text)
     return text
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """``--help`` shows every flag's default: appended as ``(default: VALUE)`` unless the help
+    text already states it; flags that are off or absent unless given show none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if (not action.option_strings or "default" in text
+                or action.default is None or action.default is False
+                or action.default == [] or action.default == argparse.SUPPRESS):
+            return text
+        return f"{text} (default: %(default)s)".lstrip()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -608,7 +654,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     def command(name: str, handler: Callable[[argparse.Namespace], int],
                 help_text: str) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text,
+                           formatter_class=_HelpFormatter)
         p.set_defaults(handler=handler)
         return p
 
@@ -632,7 +679,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "once it stalls (20 iterations and half its time without a better "
                         "plan)")
     p.add_argument("--planner", default="cpso", help="coalition path planner: none, cpso, ipopt")
-    p.add_argument("--seed", type=_nonnegative_int, default=0)
+    p.add_argument("--seed", type=_nonnegative_int, default=0,
+                   help="seed of the estimator, allocator and planner")
     p.add_argument("--time-limit", type=_positive_float, default=None,
                    help="wall-time budget in seconds for the whole solve, a hard deadline "
                         "for every stage (default: none)")
@@ -665,12 +713,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", required=True, choices=["lp", "mps"])
     p.add_argument("--out", required=True, type=_output_file, help="model file to write")
     p.add_argument("--estimator", default="ph-pso",
-                   help="leg-length estimator, as for solve (default ph-pso, solve's default)")
+                   help="leg-length estimator, as for solve")
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator and HiGHS, as for solve")
     p.add_argument("--time-limit", type=_positive_float, default=60.0,
-                   help="wall-time budget in seconds for the MILP's breakpoint refinement "
-                        "(default 60)")
+                   help="wall-time budget in seconds for the MILP's breakpoint refinement")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes for the leg table")
 
@@ -682,11 +729,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allocator", default="negotiation",
                    help=_ALLOCATOR_NAMES)
     p.add_argument("--planner", default="cpso", help="coalition path planner: cpso, ipopt")
-    p.add_argument("--seed", type=_nonnegative_int, default=0)
+    p.add_argument("--seed", type=_nonnegative_int, default=0,
+                   help="seed of the estimator, allocator and planner")
     p.add_argument("--tracking", default="replay", choices=["replay", "nmpc"],
                    help="fly the plan's exact kinematics (replay) or under the NMPC (nmpc)")
     p.add_argument("--time-limit", type=_positive_float, default=None,
-                   help="wall-time budget in seconds for each plan and replan")
+                   help="wall-time budget in seconds for each plan and replan (default: none)")
     p.add_argument("--no-clairvoyant", action="store_true",
                    help="skip the plan with all events known in advance (no regret)")
     p.add_argument("--json", metavar="OUT", type=_output_file, help="write the result as JSON")
@@ -695,7 +743,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--animate", metavar="OUT.gif", type=_gif_file,
                    help="write an animated GIF of the flight")
     p.add_argument("--frames", type=_positive_int, default=60,
-                   help="frames of the animation (default 60)")
+                   help="frames of the animation")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes for the leg tables")
     _plugin_flags(p, "as for solve: --option key=value an allocator option, --option "
@@ -709,7 +757,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("follow", _cmd_follow, "simulate path following of a saved plan")
     p.add_argument("result")
     p.add_argument("--scenario", help="scenario file (default: the one named in the result)")
-    p.add_argument("--controller", default="nmpc", choices=["nmpc", "pure-pursuit"])
+    p.add_argument("--controller", default="nmpc", choices=["nmpc", "pure-pursuit"],
+                   help="path-following controller")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes, one UAV's flight each at a time (same tracks)")
     p.add_argument("--json", metavar="OUT", type=_output_file,
@@ -733,9 +782,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("generate", _cmd_generate, "write random scenario files")
     p.add_argument("--uavs", type=_positive_int, required=True)
     p.add_argument("--targets", type=_positive_int, required=True)
-    p.add_argument("--count", type=_positive_int, default=1)
-    p.add_argument("--seed", type=_nonnegative_int, default=0)
-    p.add_argument("--obstacles", type=_nonnegative_int, default=4)
+    p.add_argument("--count", type=_positive_int, default=1, help="scenarios to write")
+    p.add_argument("--seed", type=_nonnegative_int, default=0,
+                   help="seed of the estimator, allocator and planner")
+    p.add_argument("--obstacles", type=_nonnegative_int, default=4,
+                   help="obstacles per scenario")
     p.add_argument("--coalitions", action="store_true",
                    help="coalition-forcing distribution (requirements above one UAV's load)")
     p.add_argument("--events", type=_nonnegative_int, default=0, metavar="K",
@@ -749,20 +800,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=_output_folder)
 
     p = command("bench", _cmd_bench, "benchmark allocators against exact solutions")
-    p.add_argument("--instances", required=True, help="a scenario file, a folder or a tree")
+    p.add_argument("--instances", default=None,
+                   help="a scenario file, a folder or a tree (required unless --report-only)")
     p.add_argument("--solvers", default=None,
-                   help="comma-separated allocators, or all (every registered one); default "
-                        "negotiation,milp,milp-cg,pso,welfare")
-    p.add_argument("--estimator", default="straight")
-    p.add_argument("--planner", default="none")
-    p.add_argument("--seeds", type=_positive_int, default=1)
-    p.add_argument("--seed", type=_nonnegative_int, default=0, help="root seed")
-    p.add_argument("--jobs", type=_positive_int, default=1)
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT")
-    p.add_argument("--time-limit", type=_positive_float, default=60.0)
-    p.add_argument("--out", default="bench-out", type=_output_folder)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
+                   help="comma-separated allocators, or all (every registered one) "
+                        "(default: negotiation,milp,milp-cg,pso,welfare)")
+    p.add_argument("--estimator", default="straight", help="leg-length estimator")
+    p.add_argument("--planner", default="none", help="coalition path planner (none: no paths)")
+    p.add_argument("--seeds", type=_positive_int, default=1,
+                   help="runs per instance and solver, each with its own spawned seed")
+    p.add_argument("--seed", type=_nonnegative_int, default=0,
+                   help="root seed every run's seeds are spawned from")
+    p.add_argument("--jobs", type=_jobs, default="auto",
+                   help="worker processes, or auto: the cores this process may use "
+                        "(same rows for any number)")
+    p.add_argument("--scheduler", default=None,
+                   help="Dask scheduler address tcp://HOST:PORT (default: none, run locally)")
+    p.add_argument("--time-limit", type=_positive_float, default=60.0,
+                   help="wall-time budget in seconds of each run")
+    p.add_argument("--out", default="bench-out", type=_output_folder,
+                   help="output folder: results.jsonl, report.html, gaps.csv, summary.txt, "
+                        "figures/")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the rows of --out/results.jsonl and run only the rest")
+    p.add_argument("--report-only", action="store_true",
+                   help="run nothing: rebuild the report files of --out from its "
+                        "results.jsonl (e.g. after an interrupted sweep)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     _plugin_flags(p, "--option SOLVER.key=value sets one solver's option, --option key=value "
                      "every listed solver's that has it")
     return parser

@@ -1,8 +1,9 @@
 """Bench results: certified bounds and gaps per instance, summary tables, files and figures.
 
 Per comparison group (suite, instance, estimator, planner, seed index) the *bound* is the
-lowest upper bound certified by any run there (the MILP's, also when it stopped at its time or
-iteration limit). A feasible run's *gap* is :func:`missionopt.results.relative_gap`,
+lowest upper bound certified by any run there (an exact method's, milp or milp-cg, also when
+it stopped at its time or iteration limit); ``bound_solver`` names the run(s) that gave it.
+A feasible run's *gap* is :func:`missionopt.results.relative_gap`,
 ``(bound - utility) / max(|bound|, 1e-9)``, on the estimated utility, which is what the bound
 certifies. ``gap_kind`` is ``optimal`` when a run in the group proved optimality (the gap is
 then a true optimality gap) and ``bound`` when the bound comes from a MILP stopped before
@@ -36,13 +37,15 @@ if TYPE_CHECKING:
 
 CSV_COLUMNS = ("suite", "instance", "solver", "seed", "status", "termination",
                "solution_status", "feasible", "utility",
-               "planned_utility", "mission_time", "runtime", "bound", "gap", "gap_kind",
+               "planned_utility", "mission_time", "runtime", "bound", "bound_solver", "gap",
+               "gap_kind",
                "best", "n_uavs", "n_targets", "estimator", "planner", "solver_status",
                "solver_bound", "run_seed", "time_limit", "estimate_time", "message",
                *DYNAMIC_COLUMNS)
 # gaps.csv: one line per run (instance, solver, seed), the numbers a gap table needs.
 GAP_COLUMNS = ("suite", "instance", "n_uavs", "n_targets", "estimator", "planner", "seed",
-               "solver", "status", "utility", "bound", "gap", "gap_kind", "best", "runtime")
+               "solver", "status", "utility", "bound", "bound_solver", "gap", "gap_kind",
+               "best", "runtime")
 BEST_TOLERANCE = 1e-6  # relative: utilities this close to the group's best all count as best
 
 GroupKey = tuple[str, str, str, str, int]
@@ -53,7 +56,8 @@ def group_key(row: Mapping[str, Any]) -> GroupKey:
 
 
 def add_gaps(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Rows with ``bound``, ``gap``, ``gap_kind`` and ``best`` filled in, sorted by key."""
+    """Rows with ``bound``, ``bound_solver``, ``gap``, ``gap_kind`` and ``best`` filled in,
+    sorted by key."""
     groups: dict[GroupKey, list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
         groups[group_key(row)].append(dict(row))
@@ -65,6 +69,8 @@ def add_gaps(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
         certified = [r for r in members if r.get("solver_bound") is not None
                      and r["status"] not in ("error", "skipped")]
         bound = min((float(r["solver_bound"]) for r in certified), default=None)
+        by = None if bound is None else ", ".join(
+            r["solver"] for r in certified if float(r["solver_bound"]) == bound)
         kind = None
         if bound is not None:
             kind = "optimal" if any(r["status"] == "optimal" for r in certified) else "bound"
@@ -73,6 +79,7 @@ def add_gaps(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
         for row in members:
             utility = row["utility"] if row["feasible"] else None
             row["bound"] = bound
+            row["bound_solver"] = by
             row["gap"] = relative_gap(bound, utility)
             row["gap_kind"] = kind if row["gap"] is not None else None
             row["best"] = None if utility is None or top is None else \
@@ -142,8 +149,17 @@ def _fmt(value: Any, spec: str = ".3g") -> str:
     return format(value, spec)
 
 
-def format_summary(summary: Sequence[Mapping[str, Any]]) -> str:
-    """The summary as a text table; gaps marked ``*`` are bound gaps (MILP time-limited)."""
+def bound_solvers(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The solvers whose bounds the gaps of ``rows`` are measured against, in name order."""
+    return sorted({name.strip() for r in rows if r.get("bound_solver")
+                   for name in str(r["bound_solver"]).split(",")})
+
+
+def format_summary(summary: Sequence[Mapping[str, Any]], bound_by: Sequence[str] = ()
+                   ) -> str:
+    """The summary as a text table, headed by the estimator and planner it was measured with;
+    gaps marked ``*`` are bound gaps (no run proved the optimum). ``bound_by`` names the
+    solvers that gave the bounds (see :func:`bound_solvers`)."""
     header = ("suite", "size", "solver", "runs", "ok", "opt", "infeas", "err", "skip",
               "gap mean", "gap med", "gap max", "best", "utility", "t mission", "runtime")
     lines = []
@@ -159,8 +175,13 @@ def format_summary(summary: Sequence[Mapping[str, Any]]) -> str:
                       _fmt(s["mission_time_mean"], ".1f"), _fmt(s["runtime_mean"], ".2f")))
     widths = [max(len(h), *(len(line[c]) for line in lines)) if lines else len(h)
               for c, h in enumerate(header)]
-    text = ["  ".join(h.ljust(w) if c < 3 else h.rjust(w)
-                      for c, (h, w) in enumerate(zip(header, widths, strict=True)))]
+    pairs = sorted({(s["estimator"], s["planner"]) for s in summary})
+    text = [f"estimator {pairs[0][0]}, planner {pairs[0][1]}: every utility, gap and "
+            "time below is on its leg lengths and plans" if len(pairs) == 1 else
+            "estimator/planner in brackets after each solver: "
+            + ", ".join(f"{e}/{p}" for e, p in pairs)] if pairs else []
+    text.append("  ".join(h.ljust(w) if c < 3 else h.rjust(w)
+                          for c, (h, w) in enumerate(zip(header, widths, strict=True))))
     previous = None
     for line in lines:
         if previous is not None and line[:2] != previous:
@@ -168,9 +189,10 @@ def format_summary(summary: Sequence[Mapping[str, Any]]) -> str:
         previous = line[:2]
         text.append("  ".join(v.ljust(w) if c < 3 else v.rjust(w)
                               for c, (v, w) in enumerate(zip(line, widths, strict=True))))
-    text.append("gap = (bound - utility) / |bound| against the best certified bound (milp, "
-                "milp-cg); * = bound gap (stopped at its time limit); runtime in s, mean; "
-                "utility and mission time: means over feasible runs only")
+    source = ", ".join(bound_by) if bound_by else "none in these rows"
+    text.append(f"gap = (bound - utility) / |bound| against the lowest bound certified on the "
+                f"instance (by {source}); * = bound gap (no run proved the optimum); runtime "
+                "in s, mean; utility and mission time: means over feasible runs only")
     return "\n".join(text)
 
 
@@ -203,17 +225,48 @@ def _shown_value(row: Mapping[str, Any], metric: str) -> float | None:
     return None if value is None else float(value)
 
 
+def _instance(row: Mapping[str, Any]) -> tuple[str, str, int]:
+    return (str(row["suite"]), str(row["instance"]), int(row["seed"]))
+
+
+def common_instances(rows: Sequence[Mapping[str, Any]], multi: bool
+                     ) -> dict[tuple[int, int], tuple[set[tuple[str, str, int]], int]]:
+    """Per size (UAVs, targets): the instances (suite, instance, seed index) on which every
+    curve with a run at that size has a feasible run, and how many instances the size has.
+    Means compare curves on these only: a solver's mean over the one instance it solved must
+    not stand beside another's mean over three."""
+    by_size: dict[tuple[int, int], list[Mapping[str, Any]]] = defaultdict(list)
+    for row in rows:
+        by_size[(int(row["n_uavs"]), int(row["n_targets"]))].append(row)
+    common = {}
+    for size, mine in by_size.items():
+        curves = {_curve_label(r, multi) for r in mine}
+        solved: dict[tuple[str, str, int], set[str]] = defaultdict(set)
+        for row in mine:
+            if row["feasible"]:
+                solved[_instance(row)].add(_curve_label(row, multi))
+        common[size] = ({k for k, done in solved.items() if done == curves},
+                        len({_instance(r) for r in mine}))
+    return common
+
+
 def plot_against_targets(rows: Sequence[Mapping[str, Any]], metric: str, ax: Any,
                          curves: Sequence[str] | None = None) -> None:
-    """Mean ``metric`` (``mission_time`` or ``utility``) over feasible runs against the
-    number of targets, one line per solver (the paper's Figs. 6 and 7). Each solver has its
-    own marker and line style and a small sideways offset, so coinciding solvers stay
-    visible; the ticks are the target counts present. ``curves`` fixes the solver order
-    (and so each solver's style) across the axes of one figure."""
+    """Mean ``metric`` (``mission_time`` or ``utility``) against the number of targets, one
+    line per solver (the paper's Figs. 6 and 7), over the instances every solver with a run
+    at that size solved feasibly (:func:`common_instances`); a tick reads ``targets`` over
+    ``instances in the means/instances``. Each solver has its own marker and line style and
+    a small sideways offset, so coinciding solvers stay visible. ``curves`` fixes the solver
+    order (and so each solver's style) across the axes of one figure. ``rows``: runs that
+    ran (errors count as not solved; skipped rows are left out)."""
     multi = len({(r["estimator"], r["planner"]) for r in rows}) > 1
+    common = common_instances(rows, multi)
     points: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
     for row in rows:
-        value = _shown_value(row, metric) if row["feasible"] else None
+        size = (int(row["n_uavs"]), int(row["n_targets"]))
+        if not row["feasible"] or _instance(row) not in common[size][0]:
+            continue
+        value = _shown_value(row, metric)
         if value is not None:
             points[_curve_label(row, multi)][int(row["n_targets"])].append(value)
     labels = list(curves) if curves is not None else sorted(points)
@@ -228,10 +281,13 @@ def plot_against_targets(rows: Sequence[Mapping[str, Any]], metric: str, ax: Any
                 [statistics.fmean(points[label][m]) for m in sizes],
                 marker=_MARKERS[k % len(_MARKERS)], linestyle=_LINESTYLES[k % len(_LINESTYLES)],
                 color=f"C{k % 10}", label=label, markerfacecolor="none", markersize=7)
-    ax.set_xticks(ticks)
+    fleets = {int(r["n_uavs"]) for r in rows}
+    shown = {m: [common[(n, m)] for n in fleets if (n, m) in common] for m in ticks}
+    ax.set_xticks(ticks, [f"{m}\n{sum(len(c[0]) for c in shown[m])}/"
+                          f"{sum(c[1] for c in shown[m])}" for m in ticks])
     if ticks:  # half a spacing either side: one target count alone must not be zoomed into
         ax.set_xlim(ticks[0] - spacing / 2, ticks[-1] + spacing / 2)
-    ax.set_xlabel("number of targets")
+    ax.set_xlabel("number of targets\n(instances in the means / instances)")
     ax.set_ylabel({"mission_time": "mean mission time (s)",
                    "utility": "mean system utility"}[metric])
     ax.grid(True, alpha=0.3)
@@ -248,8 +304,9 @@ def _feasible_counts(rows: Sequence[Mapping[str, Any]], multi: bool) -> dict[str
 
 def targets_figure(rows: Sequence[Mapping[str, Any]], suite: str) -> Any:
     """Mission time (top) and utility (bottom) against the number of targets, one column
-    per UAV count (never averaged over it); the legend counts each solver's feasible runs.
-    ``rows``: runs that ran (no error or skipped rows)."""
+    per UAV count (never averaged over it), each point a mean over the instances every solver
+    shown solved feasibly; the legend counts each solver's feasible runs. ``rows``: runs that
+    ran (errored runs count as unsolved; no skipped rows)."""
     from matplotlib.figure import Figure
 
     fleets = sorted({int(r["n_uavs"]) for r in rows})
@@ -274,7 +331,8 @@ def targets_figure(rows: Sequence[Mapping[str, Any]], suite: str) -> Any:
     figure.legend([handles[label] for label in ordered], [counts[label] for label in ordered],
                   loc="outside lower center", ncols=min(len(ordered), 4) or 1,
                   fontsize="small")
-    figure.suptitle(f"{suite}: mission time and utility, means over feasible runs")
+    figure.suptitle(f"{suite}: mission time and utility, means over the instances every "
+                    "solver shown solved feasibly")
     return figure
 
 
@@ -311,7 +369,7 @@ def plot_gap_distribution(rows: Sequence[Mapping[str, Any]], ax: Any) -> None:
     ax.set_xlim(0.4, len(names) + 0.6)
     ax.scatter([], [], s=18, facecolors="0.3", edgecolors="0.3", label="proven gap (optimum)")
     ax.scatter([], [], s=18, facecolors="none", edgecolors="0.3",
-               label="bound gap (MILP time-limited)")
+               label="bound gap (optimum not proven)")
     ax.legend(fontsize="small", loc="upper left")
     ax.set_ylabel("gap to the best certified bound (%)")
     ax.grid(True, axis="y", alpha=0.3)
@@ -325,13 +383,13 @@ def _png(figure: Any) -> bytes:
 
 def render_figures(rows: Sequence[Mapping[str, Any]]) -> dict[str, bytes]:
     """PNG bytes by file name: per suite with two or more target counts,
-    ``<suite>-vs-targets.png`` (runs that ran: errors and skips have no point to draw); over
-    all suites with a gap, ``gap-distribution.png``."""
+    ``<suite>-vs-targets.png`` (runs that ran, an errored one counting as unsolved; skipped
+    rows are not runs); over all suites with a gap, ``gap-distribution.png``."""
     from matplotlib.figure import Figure
 
     rendered = {}
     for suite in sorted({r["suite"] for r in rows}):
-        mine = [r for r in rows if r["suite"] == suite and r["status"] not in ("error", "skipped")]
+        mine = [r for r in rows if r["suite"] == suite and r["status"] != "skipped"]
         if len({r["n_targets"] for r in mine if r["feasible"]}) >= 2:
             rendered[f"{suite}-vs-targets.png"] = _png(targets_figure(mine, suite))
     if any(r.get("gap") is not None for r in rows):
@@ -350,8 +408,10 @@ def render_figures(rows: Sequence[Mapping[str, Any]]) -> dict[str, bytes]:
 @dataclass
 class BenchReport:
     """A finished sweep: rows with gaps, the summary, the files written, the error count;
+    ``ran`` counts the runs made now (not skipped rows, not rows from the log);
     ``bad_instances`` holds the validation error of each instance file that is not a valid
-    scenario (its runs are error rows)."""
+    scenario (its runs are error rows); ``rebuilt``: the report of an existing log
+    (``--report-only``), nothing run."""
 
     rows: list[dict[str, Any]]
     summary: list[dict[str, Any]]
@@ -360,6 +420,12 @@ class BenchReport:
     ran: int = 0
     elapsed: float = 0.0
     bad_instances: list[str] = field(default_factory=list)
+    rebuilt: bool = False
+
+    @property
+    def runs(self) -> int:
+        """Rows of solver runs: every row but the skipped ones."""
+        return len(self.rows) - self.skipped
 
     @property
     def errors(self) -> int:
@@ -377,13 +443,17 @@ class BenchReport:
     def summary_text(self) -> str:
         from .dynamic import dynamic_summary, format_dynamic_summary
 
-        return format_summary(self.summary) + format_dynamic_summary(dynamic_summary(self.rows))
+        return (format_summary(self.summary, bound_solvers(self.rows))
+                + format_dynamic_summary(dynamic_summary(self.rows)))
 
     def footer(self) -> str:
-        resumed = len(self.rows) - self.ran
-        lines = [f"{len(self.rows)} runs ({self.ran} run now in {self.elapsed:.1f} s, "
-                 f"{resumed} from the log), {self.errors} errors, {self.infeasible} "
-                 f"infeasible, {self.skipped} skipped"]
+        if self.rebuilt:
+            made = "rebuilt from results.jsonl, nothing run now"
+        else:
+            made = (f"{self.ran} run now in {self.elapsed:.1f} s, "
+                    f"{self.runs - self.ran} from the log")
+        lines = [f"{len(self.rows)} rows: {self.runs} runs ({made}) and {self.skipped} "
+                 f"skipped; of the runs {self.errors} errors, {self.infeasible} infeasible"]
         lines += [f"wrote {p}" for p in self.files]
         lines += [f"bad instance: {problem}" for problem in self.bad_instances]
         invalid = set(self.bad_instances)
@@ -393,27 +463,35 @@ class BenchReport:
         return "\n".join(lines)
 
 
-def finalize(rows: Sequence[Mapping[str, Any]], suites: Sequence[Suite], options: BenchOptions,
-             out: Path, *, ran: int, elapsed: float) -> BenchReport:
+def finalize(rows: Sequence[Mapping[str, Any]], suites: Sequence[Suite] | None,
+             options: BenchOptions, out: Path, *, ran: int, elapsed: float) -> BenchReport:
     """Add gaps, summarise, and write ``results.csv``, ``results.json``, ``gaps.csv``, the
-    figures, ``report.html`` and ``summary.txt`` (what the bench prints)."""
+    figures, ``report.html`` and ``summary.txt`` (what the bench prints). ``suites`` None:
+    the report of a log alone (``--report-only``), its suites known by name only."""
     from .dynamic import dynamic_summary
 
     scored = add_gaps(rows)
     summary = summarise(scored, options.solvers)
+    if suites is None:
+        names = sorted({str(r["suite"]) for r in scored})
+        suite_list = [{"name": name, "instances": len({r["instance"] for r in scored
+                                                       if r["suite"] == name})}
+                      for name in names]
+    else:
+        suite_list = [{"name": s.name, "root": str(s.root), "description": s.description,
+                       "instances": len(s.instances),
+                       "manifest": None if s.manifest is None else str(s.manifest)}
+                      for s in suites]
     document = {
-        "options": options_json(options),
-        "suites": [{"name": s.name, "root": str(s.root), "description": s.description,
-                    "instances": len(s.instances),
-                    "manifest": None if s.manifest is None else str(s.manifest)}
-                   for s in suites],
+        "options": options_json(options, rebuilt=suites is None),
+        "suites": suite_list,
         "summary": summary,
         "dynamic_summary": dynamic_summary(scored),
         "rows": scored,
     }
-    bad = [i.problem for s in suites for i in s.instances if i.problem is not None]
+    bad = [i.problem for s in suites or () for i in s.instances if i.problem is not None]
     report = BenchReport(rows=scored, summary=summary, out=out, ran=ran, elapsed=elapsed,
-                         bad_instances=bad)
+                         bad_instances=bad, rebuilt=suites is None)
     figures = render_figures(scored)
     texts = {"results.csv": csv_text(scored),
              "results.json": json.dumps(finite(document), indent=1) + "\n",
@@ -423,7 +501,8 @@ def finalize(rows: Sequence[Mapping[str, Any]], suites: Sequence[Suite], options
         write_atomic(out / name, text)
     for name, png in figures.items():
         write_atomic(out / "figures" / name, png)
-    report.files = [out / name for name in ("results.jsonl", *texts, "summary.txt")]
+    kept = () if report.rebuilt else ("results.jsonl",)  # rebuilt: read, not written
+    report.files = [out / name for name in (*kept, *texts, "summary.txt")]
     report.files += [out / "figures" / name for name in figures]
     # Last, so that it holds exactly what the bench prints, the list of files included.
     write_atomic(out / "summary.txt", report.summary_text() + "\n" + report.footer() + "\n")
@@ -512,7 +591,9 @@ def _gap_table(rows: Sequence[Mapping[str, Any]], solvers: Sequence[str]) -> str
         lines.append("<tr>" + _cell(key[0], "l") + _cell(key[1], "l")
                      + _cell(f"{first['n_uavs']}x{first['n_targets']}", "l")
                      + _cell(f"{key[2]}/{key[3]}", "l") + _cell(key[4], "l")
-                     + _cell(_fmt(bound, ".6g")) + "".join(_gap_cell(members.get(s))
+                     + _cell(_fmt(bound, ".6g") + ("" if bound is None else
+                                                   f" ({first.get('bound_solver')})"))
+                     + "".join(_gap_cell(members.get(s))
                                                            for s in order) + "</tr>")
     return "\n".join([*lines, "</table>"])
 
@@ -522,18 +603,25 @@ def report_html(report: BenchReport, options: BenchOptions, figures: Mapping[str
     """One self-contained page: the summary per suite and size, the gap of every run per
     instance, the bad instances and errors, and the figures embedded as base64 PNG."""
     rows = report.rows
+    seeds = f"{options.seeds} seed(s)" + ("" if report.rebuilt else
+                                          f" from root seed {options.root_seed}")
     opts = (f"solvers {', '.join(options.solvers)}; estimator {options.estimator}; planner "
-            f"{options.planner}; {options.seeds} seed(s) from root seed {options.root_seed}; "
-            f"time limit {options.time_limit:g} s per run")
+            f"{options.planner}; {seeds}; time limit {options.time_limit:g} s per run")
+    if report.rebuilt:
+        opts = f"rebuilt from {report.out / 'results.jsonl'} (nothing run): {opts}"
+    by = bound_solvers(rows)
+    source = (f"here given by {' and '.join(by)}; the bound column names the method per "
+              "instance" if by else "no run here certified one")
     counts = report.footer().splitlines()[0]
     parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
              "<title>missionopt bench report</title>", f"<style>{_STYLE}</style></head><body>",
              "<h1>missionopt bench report</h1>", f"<p>{html.escape(opts)}</p>",
              f"<p>{html.escape(counts)}</p>",
-             "<p>gap = (bound - utility) / |bound| against the best certified bound of the "
-             "instance (the MILP's); green: proven gap (a run proved the optimum); yellow: "
-             "bound gap (the MILP stopped at its time limit; the true gap is at most this); "
-             "red: infeasible or errored runs, which have no gap and are never averaged.</p>",
+             "<p>gap = (bound - utility) / |bound| against the lowest bound certified on "
+             f"the instance ({html.escape(source)}); green: proven gap (a run proved the "
+             "optimum); yellow: bound gap (the exact methods stopped before proving it; the "
+             "true gap is at most this); red: infeasible or errored runs, which have no gap "
+             "and are never averaged.</p>",
              _summary_table(report.summary), _gap_table(rows, options.solvers)]
     problems = [*(f"bad instance: {p}" for p in report.bad_instances),
                 *(f"{r['suite']}/{r['instance']} {r['solver']} seed {r['seed']}: {r['message']}"
@@ -551,8 +639,13 @@ def report_html(report: BenchReport, options: BenchOptions, figures: Mapping[str
     return "\n".join(parts) + "\n"
 
 
-def options_json(options: BenchOptions) -> dict[str, Any]:
+def options_json(options: BenchOptions, rebuilt: bool = False) -> dict[str, Any]:
+    """The sweep's options; ``rebuilt``: only those a log's rows show, and where from."""
     data = asdict(options)
     data["options"] = {k: dict(v) for k, v in options.options.items()}
+    if rebuilt:
+        data = {k: data[k] for k in ("solvers", "estimator", "planner", "seeds", "time_limit",
+                                     "out")}
+        data["rebuilt_from"] = Path(options.out) / "results.jsonl"
     return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
             for k, v in data.items()}

@@ -47,6 +47,15 @@ _POOL_RETRIES = 2  # a run whose worker died is retried this often, then recorde
 RowKey = tuple[str, str, str, int, str, str]
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (``--jobs auto``): its CPU affinity, not the
+    machine's core count, so a container or ``taskset`` limit is respected."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity API (macOS)
+        return os.cpu_count() or 1
+
+
 @dataclass(frozen=True)
 class BenchOptions:
     """A sweep's settings (the ``missionopt bench`` flags). ``plugins`` are modules imported
@@ -379,9 +388,10 @@ class ResultLog:
         self._handle.close()
 
 
-def _read_log(path: Path) -> Iterator[dict[str, Any]]:
+def _read_log(path: Path, resuming: bool = True) -> Iterator[dict[str, Any]]:
     text = path.read_text(encoding="utf-8", errors="replace")
     lines = text.split("\n")
+    hint = "fix or delete the line" + (", or run without --resume" if resuming else "")
     for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
@@ -390,13 +400,11 @@ def _read_log(path: Path) -> Iterator[dict[str, Any]]:
         except ValueError:
             if number == len(lines):
                 return  # torn: the crash came before the newline
-            raise ValueError(f"{path}: line {number}: not a JSON row; delete the line or run "
-                             "without --resume") from None
+            raise ValueError(f"{path}: line {number}: not a JSON row; {hint}") from None
         try:
             check_row(row)
         except ValueError as exc:
-            raise ValueError(f"{path}: line {number}: {exc}; fix or delete the line, or run "
-                             "without --resume") from None
+            raise ValueError(f"{path}: line {number}: {exc}; {hint}") from None
         yield row
 
 
@@ -497,11 +505,80 @@ def execute_all(specs: Sequence[RunSpec], options: BenchOptions,
         yield from _serial(runs)
 
 
-def _progress(total: int, initial: int, enabled: bool) -> Any:
-    from tqdm import tqdm
+@dataclass(frozen=True)
+class SweepPlan:
+    """What a sweep is about to do, known before any run: ``runs`` solver runs to make now,
+    ``skipped`` rows recorded as skipped without running (a solver the suite does not list,
+    a size limit), ``invalid`` error rows of instance files that are not valid scenarios,
+    ``logged`` rows kept from the log (``--resume``), on ``jobs`` workers (None: a Dask
+    cluster); ``settled`` holds the keys of the rows known without running."""
 
-    return tqdm(total=total, initial=initial, disable=not enabled, file=sys.stderr,
-                unit="run", dynamic_ncols=True, desc="bench")
+    runs: int
+    skipped: int
+    invalid: int
+    logged: int
+    jobs: int | None
+    settled: frozenset[RowKey] = frozenset()
+
+    def line(self) -> str:
+        where = "on a Dask cluster" if self.jobs is None else \
+            f"{self.jobs} at a time" if self.jobs > 1 else "one at a time"
+        parts = [f"{self.skipped} rows skipped without running"]
+        if self.invalid:
+            parts.append(f"{self.invalid} error rows of invalid instances")
+        if self.logged:
+            parts.append(f"{self.logged} rows kept from the log")
+        return f"bench: {self.runs} runs to make, {where}; {', '.join(parts)}"
+
+
+def eta_seconds(elapsed: float, done_budget: float, pending_budget: float) -> float | None:
+    """The time left, each pending run weighed by its budget: the elapsed time per second of
+    budget finished so far, times the budget still pending (None before any run finished)."""
+    if done_budget <= 0:
+        return None
+    return elapsed * pending_budget / done_budget
+
+
+class _Progress:
+    """The bar of a sweep: it counts runs (skipped rows and rows from the log are not runs),
+    and its ETA weighs the pending runs by their time limits."""
+
+    def __init__(self, runs: Sequence[RunSpec], enabled: bool) -> None:
+        from tqdm import tqdm
+
+        self.total = len(runs)
+        self.done = 0
+        self.done_budget = 0.0
+        self.pending_budget = float(sum(s.time_limit for s in runs))
+        self.errors = 0
+        self.started = time.perf_counter()
+        self.bar = tqdm(total=self.total, disable=not enabled, file=sys.stderr,
+                        unit="run", dynamic_ncols=True, desc="bench",
+                        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
+                                   "runs [{elapsed}{postfix}]")
+
+    def finished(self, row: Mapping[str, Any]) -> None:
+        """One run's row is in the log."""
+        from tqdm import tqdm
+
+        budget = float(row.get("time_limit") or 0.0)
+        self.done += 1
+        self.done_budget += budget
+        self.pending_budget = max(self.pending_budget - budget, 0.0)
+        self.errors += row["status"] == "error"
+        eta = eta_seconds(time.perf_counter() - self.started, self.done_budget,
+                          self.pending_budget)
+        left = "" if eta is None else f", {tqdm.format_interval(eta)} left"
+        self.bar.set_postfix_str(f"{left.lstrip(', ')}{', ' if left else ''}"
+                                 f"{self.errors} errors", refresh=False)
+        self.bar.update(1)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _progress(runs: Sequence[RunSpec], enabled: bool) -> _Progress:
+    return _Progress(runs, enabled)
 
 
 def _resolve_solvers(options: BenchOptions) -> BenchOptions:
@@ -580,10 +657,14 @@ def _check_runs(options: BenchOptions, specs: Sequence[RunSpec]) -> None:
 
 
 def run_bench(options: BenchOptions,
-              on_row: Callable[[dict[str, Any]], None] | None = None) -> Any:
+              on_row: Callable[[dict[str, Any]], None] | None = None,
+              on_plan: Callable[[SweepPlan], None] | None = None) -> Any:
     """Run the sweep and write ``results.jsonl``, ``results.csv``, ``results.json`` and the
     figures into ``options.out``; return the :class:`~missionopt.bench.report.BenchReport`.
-    ``ValueError`` on bad input, and when another bench holds ``options.out``."""
+    ``on_plan`` gets the :class:`SweepPlan` before the first run, ``on_row`` every row as it
+    is written. Interrupted (Ctrl-C, SIGTERM), it writes the report of the rows finished so
+    far before the interrupt propagates. ``ValueError`` on bad input, and when another bench
+    holds ``options.out``."""
     options.check()
     options = _resolve_solvers(options)
     suites = discover(options.instances)
@@ -608,11 +689,17 @@ def run_bench(options: BenchOptions,
             raise
         todo = [s for s in specs if s.key not in log]
         started = time.perf_counter()
-        errors = 0
-        # Skipped runs and invalid instances take no time: counted as done from the start,
-        # they do not skew the rate or the ETA.
-        settled = {s.key for s in todo if s.settled}
-        bar = _progress(len(specs), len(specs) - len(todo) + len(settled), options.progress)
+        runs = [s for s in todo if not s.settled]
+        plan = SweepPlan(runs=len(runs), skipped=sum(s.skip is not None for s in todo),
+                         invalid=sum(s.invalid is not None for s in todo),
+                         logged=len(specs) - len(todo),
+                         jobs=None if options.scheduler is not None else options.jobs,
+                         settled=frozenset(s.key for s in todo if s.settled))
+        if on_plan is not None:
+            on_plan(plan)
+        ran = 0
+        interrupted = False
+        bar = _progress(runs, options.progress)
         try:
             for row in execute_all(todo, options, client):
                 # A row written and not yet counted by on_row would be misreported on Ctrl-C.
@@ -621,14 +708,57 @@ def run_bench(options: BenchOptions,
                         continue
                     if on_row is not None:
                         on_row(row)
-                errors += row["status"] == "error"
-                bar.set_postfix(errors=errors, refresh=False)
-                bar.update(0 if row_key(row) in settled else 1)
+                if row_key(row) not in plan.settled:
+                    ran += 1
+                    bar.finished(row)
+        except BaseException as exc:
+            interrupted = not isinstance(exc, Exception)  # Ctrl-C, SIGTERM, not a fault
+            raise
         finally:
             bar.close()
             log.close()
             if client is not None:
                 client.close()
+            if interrupted:
+                # The report of the rows that finished; a second signal stops this at once,
+                # and every file is replaced atomically or not at all.
+                with contextlib.suppress(Exception):
+                    finalize(list(log.rows.values()), suites, options, out, ran=ran,
+                             elapsed=time.perf_counter() - started)
         # Everything in the log: a resumed sweep with another estimator or solver list adds.
-        return finalize(list(log.rows.values()), suites, options, out, ran=len(todo),
+        return finalize(list(log.rows.values()), suites, options, out, ran=ran,
                         elapsed=time.perf_counter() - started)
+
+
+def _rebuilt_options(rows: Sequence[Mapping[str, Any]], out: Path) -> BenchOptions:
+    """The settings a log's rows show (solvers, estimators, planners, seeds, time limits)."""
+    names = list(dict.fromkeys(str(r["solver"]) for r in rows))
+    solvers = tuple([s for s in DEFAULT_SOLVERS if s in names]
+                    + [s for s in names if s not in DEFAULT_SOLVERS])
+    return BenchOptions(
+        instances=out, solvers=solvers,
+        estimator=",".join(sorted({str(r["estimator"]) for r in rows})),
+        planner=",".join(sorted({str(r["planner"]) for r in rows})),
+        seeds=1 + max(int(r["seed"]) for r in rows),
+        time_limit=max((float(r["time_limit"]) for r in rows if r["time_limit"] is not None),
+                       default=math.nan),
+        out=out, progress=False)
+
+
+def report_only(out: str | os.PathLike[str]) -> Any:
+    """Rebuild ``report.html``, ``gaps.csv``, ``summary.txt``, ``results.csv``,
+    ``results.json`` and the figures in ``out`` from ``out/results.jsonl`` alone, running
+    nothing (the report of an interrupted or crashed sweep, or of one whose report files were
+    deleted). ``ValueError`` naming the file (and line) when the log is missing or malformed,
+    and when another bench holds ``out``."""
+    out = Path(out)
+    path = out / RESULTS_LOG
+    if not path.is_file():
+        problem = "is not a file" if path.exists() else "not found"
+        raise ValueError(f"{path}: {problem}; --report-only rebuilds the report from the "
+                         "results.jsonl an earlier bench wrote into --out")
+    with out_lock(out):
+        rows = list(_read_log(path, resuming=False))
+        if not rows:
+            raise ValueError(f"{path}: holds no rows; nothing to report")
+        return finalize(rows, None, _rebuilt_options(rows, out), out, ran=0, elapsed=0.0)
