@@ -15,7 +15,7 @@ import pytest
 from missionopt.cli import main
 from missionopt.dynamic import simulate_mission
 from missionopt.pipeline import SolveOptions, plan
-from missionopt.scenario import save_scenario, scenario_from_dict
+from missionopt.scenario import load_scenario, save_scenario, scenario_from_dict
 
 DATA = Path(__file__).resolve().parent / "data" / "dynamic_small.toml"
 OPTIONS = SolveOptions(estimator="straight", allocator="negotiation", planner="cpso", seed=3)
@@ -215,6 +215,45 @@ def test_cli_simulate_writes_json_figure_and_gif(tmp_path: Path, capsys) -> None
         image.seek(2)
     assert png.stat().st_size > 10_000
     assert math.isclose(doc["achieved"]["utility"], runs_utility(doc))
+
+
+def test_cli_animation_is_legible_shows_progress_and_caps_its_frames(tmp_path: Path,
+                                                                     capsys) -> None:
+    import inspect
+
+    from matplotlib.figure import Figure
+    from matplotlib.text import Text
+    from PIL import Image
+
+    from missionopt.cli import build_parser
+    from missionopt.dynamic.animate import animate, draw_flight
+
+    path = tmp_path / "m.toml"
+    save_scenario(_scenario([LOST]), path)
+    gif = tmp_path / "f.gif"
+    code = main(["simulate", str(path), "--estimator", "straight", "--seed", "3",
+                 "--no-clairvoyant", "--animate", str(gif), "--frames", "4"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "animate" in err and "4/4" in err  # a bar of frames on stderr
+    with Image.open(gif) as image:
+        assert min(image.size) >= 900 and image.n_frames == 4
+    # Every text of a frame at least 10 px tall at the GIF's resolution.
+    dpi = inspect.signature(animate).parameters["dpi"].default
+    result = simulate_mission(load_scenario(path), SolveOptions(estimator="straight", seed=3),
+                              clairvoyant=False).to_json()
+    figure = Figure(dpi=dpi)
+    draw_flight(figure.add_subplot(), result, load_scenario(path), 30.0)
+    sizes = [t.get_fontsize() * dpi / 72 for t in figure.findobj(Text) if t.get_text()]
+    assert sizes and min(sizes) >= 10
+    for frames in ("301", "100000000"):
+        with pytest.raises(SystemExit) as refused:
+            build_parser().parse_args(["simulate", str(path), "--animate", str(gif),
+                                       "--frames", frames])
+        assert refused.value.code == 2
+    assert "at most 300 frames" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="between 1 and 300"):
+        animate(result, load_scenario(path), tmp_path / "g.gif", frames=301)
 
 
 def runs_utility(doc: dict[str, Any]) -> float:

@@ -245,7 +245,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         from .dynamic.animate import animate
 
         with _writing(args.animate):
-            frames = animate(doc, scenario, args.animate, frames=args.frames)
+            frames = animate(doc, scenario, args.animate, frames=args.frames, progress=True)
         print(f"wrote {args.animate} ({frames} frames)")
     return EXIT_OK if result.initial.feasible else EXIT_INFEASIBLE
 
@@ -596,6 +596,19 @@ def _gif_file(text: str) -> str:
     return _output_file(text)
 
 
+# dynamic.animate.MAX_FRAMES, not imported: the parser must not load matplotlib.
+_MAX_FRAMES = 300
+
+
+def _frames(text: str) -> int:
+    """An argparse type: a number of animation frames, 1 to ``_MAX_FRAMES``."""
+    value = int(_positive_int(text))
+    if value > _MAX_FRAMES:
+        raise argparse.ArgumentTypeError(f"at most {_MAX_FRAMES} frames (each is held in "
+                                         f"memory until the GIF is written): {text!r}")
+    return value
+
+
 def _jobs(text: str) -> int | str:
     """An argparse type: a number of worker processes, or ``auto``."""
     if text.strip().lower() == "auto":
@@ -742,8 +755,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the figure of the whole flight")
     p.add_argument("--animate", metavar="OUT.gif", type=_gif_file,
                    help="write an animated GIF of the flight")
-    p.add_argument("--frames", type=_positive_int, default=60,
-                   help="frames of the animation")
+    p.add_argument("--frames", type=_frames, default=60,
+                   help=f"frames of the animation, at most {_MAX_FRAMES}")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes for the leg tables")
     _plugin_flags(p, "as for solve: --option key=value an allocator option, --option "

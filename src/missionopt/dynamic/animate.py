@@ -8,8 +8,10 @@ moving UAVs, the events so far and the arrivals so far.
 
 from __future__ import annotations
 
+import io
 import math
 import os
+import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -41,15 +43,38 @@ def _position(rows: np.ndarray, t: float) -> tuple[float, float, float] | None:
     return float(x), float(y), float(rows[k, 3])
 
 
+MAX_FRAMES = 300  # a 924 x 924 frame holds 0.85 MB until the GIF is written
+
+
 def draw_flight(ax: Axes, result: Mapping[str, Any], scenario: Scenario, t: float) -> None:
     """The flight at time t: the plan known then coloured by coalition, the tracks flown so
     far, each UAV where it is (a cross where one was lost), served targets ringed, the events
     so far listed."""
-    from ..follow import draw_tracks
+    _draw_plan(ax, result, scenario, t)
+    _draw_moving(ax, result, scenario, t)
+
+
+def _epoch(result: Mapping[str, Any], t: float) -> tuple[int, int]:
+    """What the plan layer at t depends on: the legs planned and the events happened by t."""
+    legs = sum(leg["planned_at"] <= t + 1e-9 for entry in result["flown"]["paths"].values()
+               for leg in entry["legs"])
+    return legs, sum(e["t"] <= t for e in result.get("events", []))
+
+
+def _draw_plan(ax: Axes, result: Mapping[str, Any], scenario: Scenario, t: float) -> None:
+    """The layer that changes only at replans and events: the mission as it stands at t and
+    the plan known then."""
     from ..plot import draw_paths
 
-    tracks = {u: np.asarray(rows, dtype=float) for u, rows in result["tracks"].items()}
     draw_paths(ax, _known_at(result["flown"], t), scenario_at(scenario, t))
+    ax.set_title("flight (coloured by coalition; x = UAV lost; ring = target served)")
+
+
+def _draw_moving(ax: Axes, result: Mapping[str, Any], scenario: Scenario, t: float) -> None:
+    """The layer of every frame: tracks so far, the UAVs, served targets, events so far."""
+    from ..follow import draw_tracks
+
+    tracks = {u: np.asarray(rows, dtype=float) for u, rows in result["tracks"].items()}
     draw_tracks(ax, {u: rows[rows[:, 0] <= t] for u, rows in tracks.items()})
     lost = result["achieved"].get("lost", {})
     arrow = 0.03 * max(scenario.region[2] - scenario.region[0],
@@ -79,7 +104,6 @@ def draw_flight(ax: Axes, result: Mapping[str, Any], scenario: Scenario, t: floa
     ax.text(0.99, 0.01, "\n".join(text), transform=ax.transAxes, ha="right", va="bottom",
             fontsize=7, family="monospace", zorder=8,
             bbox={"fc": "white", "ec": "0.6", "alpha": 0.85})
-    ax.set_title("flight (coloured by coalition; x = UAV lost; ring = target served)")
 
 
 def flight_figure(result: Mapping[str, Any], scenario: Scenario) -> Figure:
@@ -103,33 +127,53 @@ def flight_figure(result: Mapping[str, Any], scenario: Scenario) -> Figure:
 
 
 def animate(result: Mapping[str, Any], scenario: Scenario, path: str | os.PathLike[str], *,
-            frames: int = 60, fps: int = 8, dpi: int = 70) -> int:
-    """Write an animated GIF of the flight with ``frames`` frames evenly spaced from t = 0 to
-    the last track row; the number of frames written."""
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
+            frames: int = 60, fps: int = 8, dpi: int = 110, inches: float = 8.4,
+            progress: bool = False) -> int:
+    """Write an animated GIF of the flight with ``frames`` frames (1 to :data:`MAX_FRAMES`)
+    evenly spaced from t = 0 to the last track row; the number of frames written. The
+    default frame is 924 x 924 px, its smallest text (7 pt) 10.7 px tall. ``progress``: a
+    bar of frames on stderr.
+
+    The plan layer (mission, obstacles, paths known) is drawn once per replan or event and
+    kept as a bitmap; each frame restores it and draws only the moving layer over it."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+    from tqdm import tqdm
 
     from ..scenario import write_atomic
 
-    if frames < 1:
-        raise ValueError(f"frames must be at least 1, got {frames}")
+    if not 1 <= frames <= MAX_FRAMES:
+        raise ValueError(f"frames must be between 1 and {MAX_FRAMES}, got {frames}")
     end = max((rows[-1][0] for rows in result["tracks"].values() if rows), default=0.0)
-    times = np.linspace(0.0, end, frames)
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
-
-    def frame(k: int) -> list[Any]:
-        ax.clear()
-        draw_flight(ax, result, scenario, float(times[k]))
-        return []
-
-    movie = FuncAnimation(fig, frame, frames=frames, blit=False, repeat=False)
-    tmp = os.fspath(path) + ".partial.gif"
-    try:
-        movie.save(tmp, writer=PillowWriter(fps=fps), dpi=dpi)
-        with open(tmp, "rb") as handle:
-            write_atomic(path, handle.read())
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    figure = Figure(figsize=(inches, inches), dpi=dpi)
+    canvas = FigureCanvasAgg(figure)
+    ax = figure.add_subplot()
+    images = []
+    epoch, background = None, None
+    for t in tqdm(np.linspace(0.0, end, frames), desc="animate", unit="frame",
+                  file=sys.stderr, disable=not progress, dynamic_ncols=True):
+        if _epoch(result, t) != epoch:
+            epoch = _epoch(result, t)
+            ax.clear()
+            _draw_plan(ax, result, scenario, float(t))
+            ax.set_autoscale_on(False)  # the moving layer must not move the axes
+            canvas.draw()
+            background = canvas.copy_from_bbox(figure.bbox)
+        else:
+            canvas.restore_region(background)
+        kept = set(ax.get_children())
+        _draw_moving(ax, result, scenario, float(t))
+        moving = sorted((a for a in ax.get_children() if a not in kept),
+                        key=lambda a: a.get_zorder())
+        for artist in moving:
+            ax.draw_artist(artist)
+        rgba = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(),
+                                "raw", "RGBA", 0, 1)
+        images.append(rgba.convert("RGB").quantize(method=Image.Quantize.FASTOCTREE))
+        for artist in moving:
+            artist.remove()
+    buffer = io.BytesIO()
+    images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:],
+                   duration=round(1000 / fps), loop=0)
+    write_atomic(path, buffer.getvalue())
     return frames
