@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from . import __version__
+from .compile_notice import announce_compiling
 from .faults import SolverFault
 from .scenario import ScenarioError, load_scenario
 
@@ -151,6 +152,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     _distinct_files({"scenario": args.scenario}, {"--json": args.json, "--plot": args.plot})
     scenario = load_scenario(args.scenario)
     _load_plugins(args.plugin)
+    announce_compiling()
     stages = {"allocator": args.allocator, "estimator": args.estimator,
               "planner": args.planner}
     given = _solve_option_values(args.option, stages)
@@ -196,6 +198,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     _distinct_files({"scenario": args.scenario}, {"--out": args.out})
     scenario = load_scenario(args.scenario)
+    announce_compiling()
     options = SolveOptions(estimator=args.estimator, seed=args.seed,
                            time_limit=args.time_limit, jobs=args.jobs)
     with _solve_errors(args.scenario), _writing(args.out):
@@ -217,6 +220,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                                                   "--animate": args.animate})
     scenario = load_scenario(args.scenario)
     _load_plugins(args.plugin)
+    announce_compiling()
     given = _solve_option_values(args.option, {"allocator": args.allocator,
                                                "estimator": args.estimator,
                                                "planner": args.planner})

@@ -1,0 +1,40 @@
+"""The one-line notice when numba compiles missionopt's kernels (a machine's first run)."""
+
+from __future__ import annotations
+
+import io
+
+from numba.core import event
+
+from missionopt import compile_notice
+
+
+def _compile_event(dispatcher) -> None:
+    data = {"dispatcher": dispatcher, "args": (), "return_type": None}
+    event.broadcast(event.Event("numba:compile", event.EventStatus.START, data=data))
+    event.broadcast(event.Event("numba:compile", event.EventStatus.END, data=data))
+
+
+def test_a_kernel_compile_is_announced_once_and_other_compiles_not(monkeypatch):
+    from numba import njit
+
+    from missionopt.geometry import _kernels
+
+    @njit
+    def foreign(x):
+        return x
+
+    monkeypatch.setattr(compile_notice, "_registered", [])
+    stream = io.StringIO()
+    compile_notice.announce_compiling(stream)
+    compile_notice.announce_compiling(stream)  # idempotent: one listener
+    try:
+        _compile_event(foreign)
+        assert stream.getvalue() == ""
+        _compile_event(_kernels._cabs)
+        _compile_event(_kernels._csqrt)
+    finally:
+        for listener in compile_notice._registered:
+            event.unregister("numba:compile", listener)
+    assert stream.getvalue().count("\n") == 1
+    assert "compiling the numerical kernels for this machine, once" in stream.getvalue()
