@@ -135,6 +135,8 @@ def test_an_interrupted_sweep_writes_the_report_of_the_rows_that_finished(tmp_pa
             yield row
 
     monkeypatch.setattr(bench_runner, "_serial", interrupted)
+    (out / "figures").mkdir(parents=True)
+    (out / "figures" / "gap-distribution.png").write_bytes(b"an earlier sweep's figure")
     assert main(["bench", "--instances", str(folder), "--solvers", "negotiation,welfare",
                  "--out", str(out), "--jobs", "1", "--no-progress"]) == 130
     err = capsys.readouterr().err
@@ -145,6 +147,9 @@ def test_an_interrupted_sweep_writes_the_report_of_the_rows_that_finished(tmp_pa
         gaps = list(csv.DictReader(handle))
     assert sorted(g["status"] for g in gaps) == ["feasible"] * 2 + ["skipped"] * 3
     assert "5 rows: 2 runs" in (out / "summary.txt").read_text()
+    # No figures (drawing takes seconds), and none of an earlier sweep left beside the report.
+    assert "--report-only adds the figures" in err and not list((out / "figures").iterdir())
+    assert "Not drawn: the sweep was interrupted" in (out / "report.html").read_text()
 
 
 def test_help_shows_every_default():

@@ -535,7 +535,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         failed = f" ({errors} errors, which --resume runs again)" if errors else ""
         print(f"missionopt: {what}: {finished}{total} runs finished now{failed}, written to "
               f"{out / 'results.jsonl'}; the report of every row there is in "
-              f"{out / 'report.html'}; --resume runs the rest", file=sys.stderr)
+              f"{out / 'report.html'} (--report-only adds the figures); --resume runs the rest",
+              file=sys.stderr)
         return EXIT_INTERRUPTED if isinstance(exc, KeyboardInterrupt) else EXIT_TERMINATED
     print(report.summary_text())
     print(report.footer())

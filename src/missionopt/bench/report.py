@@ -464,10 +464,14 @@ class BenchReport:
 
 
 def finalize(rows: Sequence[Mapping[str, Any]], suites: Sequence[Suite] | None,
-             options: BenchOptions, out: Path, *, ran: int, elapsed: float) -> BenchReport:
+             options: BenchOptions, out: Path, *, ran: int, elapsed: float,
+             figures: bool = True) -> BenchReport:
     """Add gaps, summarise, and write ``results.csv``, ``results.json``, ``gaps.csv``, the
     figures, ``report.html`` and ``summary.txt`` (what the bench prints). ``suites`` None:
-    the report of a log alone (``--report-only``), its suites known by name only."""
+    the report of a log alone (``--report-only``), its suites known by name only.
+    ``figures`` False (an interrupted sweep, which must stop in a moment: drawing takes
+    seconds): no figures, and the earlier sweep's figures in ``out/figures`` are removed so
+    that none stands beside a report it does not belong to."""
     from .dynamic import dynamic_summary
 
     scored = add_gaps(rows)
@@ -492,18 +496,22 @@ def finalize(rows: Sequence[Mapping[str, Any]], suites: Sequence[Suite] | None,
     bad = [i.problem for s in suites or () for i in s.instances if i.problem is not None]
     report = BenchReport(rows=scored, summary=summary, out=out, ran=ran, elapsed=elapsed,
                          bad_instances=bad, rebuilt=suites is None)
-    figures = render_figures(scored)
+    drawn = render_figures(scored) if figures else {}
     texts = {"results.csv": csv_text(scored),
              "results.json": json.dumps(finite(document), indent=1) + "\n",
              "gaps.csv": csv_text(scored, GAP_COLUMNS),
-             "report.html": report_html(report, options, figures)}
+             "report.html": report_html(report, options, drawn, figures_drawn=figures)}
     for name, text in texts.items():
         write_atomic(out / name, text)
-    for name, png in figures.items():
+    if not figures and (out / "figures").is_dir():
+        for old in (out / "figures").glob("*.png"):
+            if old.name == "gap-distribution.png" or old.name.endswith("-vs-targets.png"):
+                old.unlink()
+    for name, png in drawn.items():
         write_atomic(out / "figures" / name, png)
     kept = () if report.rebuilt else ("results.jsonl",)  # rebuilt: read, not written
     report.files = [out / name for name in (*kept, *texts, "summary.txt")]
-    report.files += [out / "figures" / name for name in figures]
+    report.files += [out / "figures" / name for name in drawn]
     # Last, so that it holds exactly what the bench prints, the list of files included.
     write_atomic(out / "summary.txt", report.summary_text() + "\n" + report.footer() + "\n")
     return report
@@ -598,10 +606,11 @@ def _gap_table(rows: Sequence[Mapping[str, Any]], solvers: Sequence[str]) -> str
     return "\n".join([*lines, "</table>"])
 
 
-def report_html(report: BenchReport, options: BenchOptions, figures: Mapping[str, bytes]
-                ) -> str:
+def report_html(report: BenchReport, options: BenchOptions, figures: Mapping[str, bytes],
+                figures_drawn: bool = True) -> str:
     """One self-contained page: the summary per suite and size, the gap of every run per
-    instance, the bad instances and errors, and the figures embedded as base64 PNG."""
+    instance, the bad instances and errors, and the figures embedded as base64 PNG (or, when
+    not drawn, how to draw them)."""
     rows = report.rows
     seeds = f"{options.seeds} seed(s)" + ("" if report.rebuilt else
                                           f" from root seed {options.root_seed}")
@@ -630,7 +639,11 @@ def report_html(report: BenchReport, options: BenchOptions, figures: Mapping[str
     if problems:
         parts.append("<h2>Errors</h2><ul>" + "".join(f"<li>{html.escape(p)}</li>"
                                                      for p in problems) + "</ul>")
-    if figures:
+    if not figures_drawn:
+        parts.append("<h2>Figures</h2><p>Not drawn: the sweep was interrupted. "
+                     f"<code>missionopt bench --report-only --out {html.escape(str(report.out))}"
+                     "</code> draws them from the rows in results.jsonl.</p>")
+    elif figures:
         parts.append("<h2>Figures</h2>")
     for name, png in figures.items():
         data = base64.b64encode(png).decode("ascii")

@@ -720,11 +720,12 @@ def run_bench(options: BenchOptions,
             if client is not None:
                 client.close()
             if interrupted:
-                # The report of the rows that finished; a second signal stops this at once,
-                # and every file is replaced atomically or not at all.
+                # The report of the rows that finished, without figures (drawing them takes
+                # seconds; --report-only does): a second signal stops this at once, and
+                # every file is replaced atomically or not at all.
                 with contextlib.suppress(Exception):
                     finalize(list(log.rows.values()), suites, options, out, ran=ran,
-                             elapsed=time.perf_counter() - started)
+                             elapsed=time.perf_counter() - started, figures=False)
         # Everything in the log: a resumed sweep with another estimator or solver list adds.
         return finalize(list(log.rows.values()), suites, options, out, ran=ran,
                         elapsed=time.perf_counter() - started)
