@@ -38,3 +38,9 @@ def test_a_kernel_compile_is_announced_once_and_other_compiles_not(monkeypatch):
             event.unregister("numba:compile", listener)
     assert stream.getvalue().count("\n") == 1
     assert "compiling the numerical kernels for this machine, once" in stream.getvalue()
+
+
+def test_no_notice_when_stderr_is_not_a_terminal(monkeypatch, capsys):
+    monkeypatch.setattr(compile_notice, "_registered", [])
+    compile_notice.announce_compiling()  # pytest's capture is no terminal
+    assert compile_notice._registered == []

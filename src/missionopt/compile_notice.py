@@ -15,10 +15,15 @@ _registered: list[Any] = []
 
 
 def announce_compiling(stream: TextIO | None = None) -> None:
-    """Print one line on ``stream`` (stderr) the first time this process compiles one of
-    missionopt's numba kernels; idempotent."""
+    """Print one line on ``stream`` the first time this process compiles one of missionopt's
+    numba kernels; idempotent. Without ``stream``: on stderr when it is a terminal (the
+    person waiting; a pipe or a test's capture gets nothing)."""
     if _registered:
         return
+    if stream is None:
+        if not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()):
+            return
+        stream = sys.stderr
     from numba.core import event
 
     class _Notice(event.Listener):
@@ -32,7 +37,7 @@ def announce_compiling(stream: TextIO | None = None) -> None:
             self.said = True
             print("missionopt: compiling the numerical kernels for this machine, once (about "
                   "15 s on 2 cores; later runs load them from numba's cache)",
-                  file=stream or sys.stderr, flush=True)
+                  file=stream, flush=True)
 
         def on_end(self, ev: Any) -> None:
             pass
