@@ -215,3 +215,14 @@ def test_mean_figures_compare_solvers_on_the_instances_all_of_them_solved():
     assert means == {"milp": [10.0, 10.0], "pso": [10.0, 10.0]}
     assert [t.get_text() for t in utility_axis.get_xticklabels()] == ["2\n1/3", "3\n1/3"]
     assert "every solver shown solved feasibly" in figure.get_suptitle()
+
+
+def test_a_run_refused_while_running_counts_as_skipped_not_as_a_run(tmp_path):
+    folder = tmp_path / "s"
+    generate_suite(folder, uavs=3, targets=2, count=1, seed=4, obstacles=1, coalitions=True)
+    (folder / "suite.toml").write_text("[bench.options.brute]\nmax_plans = 1\n")
+    report = run_bench(_options(folder, tmp_path / "o", solvers=("negotiation", "brute")))
+    assert [r["status"] for r in report.rows if r["solver"] == "brute"] == ["skipped"]
+    assert report.ran == report.runs == 1
+    assert report.footer().splitlines()[0].startswith(
+        "2 rows: 1 runs (1 run now in ") and "0 from the log) and 1 skipped;" in report.footer()

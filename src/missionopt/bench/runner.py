@@ -709,7 +709,9 @@ def run_bench(options: BenchOptions,
                     if on_row is not None:
                         on_row(row)
                 if row_key(row) not in plan.settled:
-                    ran += 1
+                    # A run refused at run time (brute force's joint-plan limit) is a skipped
+                    # row, as the report counts it; the bar counted it as pending all along.
+                    ran += row["status"] != "skipped"
                     bar.finished(row)
         except BaseException as exc:
             interrupted = not isinstance(exc, Exception)  # Ctrl-C, SIGTERM, not a fault
