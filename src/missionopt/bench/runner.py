@@ -568,9 +568,8 @@ class _Progress:
         self.errors += row["status"] == "error"
         eta = eta_seconds(time.perf_counter() - self.started, self.done_budget,
                           self.pending_budget)
-        left = "" if eta is None else f", {tqdm.format_interval(eta)} left"
-        self.bar.set_postfix_str(f"{left.lstrip(', ')}{', ' if left else ''}"
-                                 f"{self.errors} errors", refresh=False)
+        parts = [] if eta is None else [f"{tqdm.format_interval(eta)} left"]
+        self.bar.set_postfix_str(", ".join([*parts, f"{self.errors} errors"]), refresh=False)
         self.bar.update(1)
 
     def close(self) -> None:
