@@ -790,7 +790,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=_output_folder, help="folder to write into")
     p.add_argument("--tolerance", type=_bounded(float, 0.1, strict=False), default=2.0,
                    metavar="M", help="largest distance in metres of the waypoint polyline from "
-                                     "the planned path (default 2, at least 0.1)")
+                                     "the planned path, at least 0.1")
     p.add_argument("--origin", type=_latlon_flag, metavar="LAT,LON",
                    help="place a result of a metre scenario: its origin in degrees")
     p.add_argument("--check", action="store_true",
