@@ -13,10 +13,15 @@ runs in two layers:
 
 With ``prune=True`` (default) two exact reductions apply: :func:`candidate_members` (a UAV never
 joins a target it can give nothing to, when its legs obey the triangle inequality; so a UAV
-holding nothing useful never flies), and branch and bound over memberships: a membership's
-utility is at most its value with every t_j at its members' shortest-chain lower bound, so
+holding nothing useful never flies; nor one a rule forbids, or one that cannot be there in
+time), and branch and bound over memberships: a membership's utility is at most its value
+with every t_j at its members' shortest-chain lower bound (and at least earliest_j), so
 memberships are visited best bound first and the search stops once no bound beats the best
 plan. ``prune=False`` is the plain exhaustive search, kept to check the pruned one.
+
+Every plan is scored by the evaluator's recursion and rule checks (:meth:`Scorer.sequences`);
+with ``prune`` memberships also hold every required pair, no coalition a rule refuses
+(``allows_coalition``) and no UAV beyond its ``max_targets``.
 
 Size limit: the instance is refused when the number of joint plans, the product over UAVs of
 the number of ordered subsets of its candidate targets, exceeds ``max_plans`` (default 2e6).
@@ -37,8 +42,10 @@ from ..registry import ALL_FEATURES, OptionValueError
 from ._exact import (
     candidate_members,
     check_objective_signs,
+    required_members,
     shortest_chain_lengths,
 )
+from .constraints import MaxTargets
 from .evaluate import evaluate
 from .problem import Allocation, AllocationProblem, AllocatorResult, register_allocator
 from .scoring import Scorer, batch_terms
@@ -127,7 +134,8 @@ class _Search:
         """The best joint plan found (None if none is feasible) and whether time ran out."""
         p = self.problem
         cand = candidate_members(p, self.prune)
-        if p.serve_all and not cand.any(axis=0).all():
+        required = required_members(p)
+        if (p.serve_all and not cand.any(axis=0).all()) or (required & ~cand).any():
             return None, False
         member = self._memberships(cand)
         self.counts["memberships"] = len(member)
@@ -163,21 +171,58 @@ class _Search:
 
     def _memberships(self, cand: np.ndarray) -> np.ndarray:
         """Every membership matrix (plans, N, M) with members among the candidates; with
-        serve_all only those serving every target."""
+        serve_all only those serving every target; beyond the paper's model only those
+        holding every required pair, whose coalitions the rules allow, and (pruned) no UAV
+        serving more than its max_targets."""
         p = self.problem
+        required = required_members(p) if self.prune else np.zeros_like(cand)
+        most = self._most_targets()
         per_uav = []
         for i in range(p.n_uavs):
             allowed = np.flatnonzero(cand[i])
-            masks = [sum(1 << int(j) for j in subset)
-                     for k in range(len(allowed) + 1)
-                     for subset in itertools.combinations(allowed, k)]
+            need = sum(1 << int(j) for j in np.flatnonzero(required[i]))
+            masks = [mask for k in range(min(len(allowed), most[i]) + 1)
+                     for subset in itertools.combinations(allowed, k)
+                     if (mask := sum(1 << int(j) for j in subset)) & need == need]
             per_uav.append(np.array(masks, dtype=np.int64))
         grid = np.stack(np.meshgrid(*per_uav, indexing="ij"), axis=-1).reshape(-1, p.n_uavs)
         bits = 1 << np.arange(p.n_targets, dtype=np.int64)
         member = (grid[:, :, None] & bits[None, None, :]) > 0
         if p.serve_all:
             member = member[member.any(axis=1).all(axis=1)]
+        if self.prune and p.constraints and len(member):
+            member = member[self._coalitions_allowed(member)]
         return member
+
+    def _most_targets(self) -> list[int]:
+        """Per UAV the most targets a pruned search gives it: its max_targets rules' least
+        count (a rule's ``allows_sequence`` refuses longer sequences in any order)."""
+        p = self.problem
+        most = [p.n_targets] * p.n_uavs
+        if self.prune:
+            for rule in p.constraints:
+                if isinstance(rule, MaxTargets):
+                    for i in range(p.n_uavs):
+                        if rule.uav is None or rule.uav == i:
+                            most[i] = min(most[i], rule.count)
+        return most
+
+    def _coalitions_allowed(self, member: np.ndarray) -> np.ndarray:
+        """Rows whose every coalition the rules allow (``allows_coalition``, looked up per
+        target and set of members: at most 2^N of them)."""
+        p = self.problem
+        codes = member.astype(np.int64).transpose(0, 2, 1) @ (
+            1 << np.arange(p.n_uavs, dtype=np.int64))  # (rows, M): member set per target
+        keep = np.ones(len(member), dtype=bool)
+        for j in range(p.n_targets):
+            column = codes[:, j]
+            seen = np.unique(column)
+            ok = {int(c): p.allows_coalition(j, [i for i in range(p.n_uavs) if c >> i & 1])
+                  for c in seen.tolist() if c}
+            refused = [c for c, good in ok.items() if not good]
+            if refused:
+                keep &= ~np.isin(column, refused)
+        return keep
 
     def _covering(self, member: np.ndarray) -> np.ndarray:
         """Rows whose coalitions can meet every served target's requirement within the UAVs'
@@ -195,11 +240,14 @@ class _Search:
         return keep
 
     def _optimistic_utility(self, member: np.ndarray) -> np.ndarray:
-        """Utility of each membership with every t_j at its members' shortest-chain bound."""
+        """Utility of each membership with every t_j at its members' shortest-chain bound
+        (services left out: they only delay), and no earlier than earliest_j."""
         p = self.problem
         earliest = shortest_chain_lengths(p) / p.speed[:, None]  # (N, M)
         served = member.any(axis=1)
         tau = np.where(member, earliest[None], 0.0).max(axis=1)  # (rows, M)
+        if p.timed:
+            tau = np.maximum(tau, p.earliest[None, :])
         speed_sum = np.einsum("rij,i->rj", member.astype(float), p.speed)
         terms = batch_terms(p, tau, speed_sum)
         return np.where(served, terms, 0.0).sum(axis=1)

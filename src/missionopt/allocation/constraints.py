@@ -11,8 +11,10 @@ A rule carries, in one place, what every layer needs of it:
   synchronised recursion adds to the waiting graph;
 - ``required(problem)``: ``(i, j)`` pairs that every feasible plan contains;
 - ``milp_rows(milp, block)``: its exact form, rows on the allocation MILP over the variables
-  ``x[i, j]`` (membership), ``y[j]`` (served) and ``t[j]`` (arrival time). A rule without it
-  (``milp_rows = None``) makes the exact MILP solvers refuse the model.
+  ``x[i, j]`` (membership), ``y[j]`` (served) and ``t[j]`` (arrival time), added as
+  components of ``block`` (``milp.cand[i, j]``: i may serve j at all; the other ``x`` are
+  fixed at 0; ``milp.lo``/``milp.hi``: valid bounds on t; ``milp.time_big_m``). A rule
+  without it (``milp_rows = None``) makes the exact MILP solvers refuse the model.
 
 Every rule only removes plans (or delays arrivals, which lowers every term of Eq. 6), so a
 bound of the model without a rule is still a bound of the model with it.
@@ -161,7 +163,7 @@ class Forbid(Constraint):
     def milp_rows(self, milp: Any, block: Any) -> None:
         md = milp.model
         cells = [(self.uav, j) for j in range(milp.problem.n_targets)
-                 if self._forbids(self.uav, j) and (self.uav, j) in md.x]
+                 if self._forbids(self.uav, j) and milp.cand[self.uav, j]]
         block.rows = _rows([md.x[c] == 0 for c in cells])
 
 
@@ -190,11 +192,11 @@ class Require(Constraint):
         return ((self.uav, self.target),)
 
     def milp_rows(self, milp: Any, block: Any) -> None:
+        # A pair the MILP leaves out (out of range or time) makes it infeasible (its
+        # ``hopeless``): x is fixed at 0 there.
         md = milp.model
-        if (self.uav, self.target) not in md.x:
-            raise UnsupportedModel(f"require: {milp.problem.uav_ids[self.uav]} cannot serve "
-                                   f"{milp.problem.target_ids[self.target]} within its range")
-        block.rows = _rows([md.x[self.uav, self.target] == 1, md.y[self.target] == 1])
+        block.rows = _rows([md.x[self.uav, self.target] == 1]
+                           if milp.cand[self.uav, self.target] else [])
 
 
 @dataclass(frozen=True)
@@ -226,7 +228,7 @@ class MaxCoalition(Constraint):
     def milp_rows(self, milp: Any, block: Any) -> None:
         md = milp.model
         block.rows = _rows([sum(md.x[i, j] for i in range(milp.problem.n_uavs)
-                                if (i, j) in md.x) <= self.size
+                                if milp.cand[i, j]) <= self.size
                             for j in range(milp.problem.n_targets) if self._applies(j)])
 
 
@@ -258,7 +260,7 @@ class MaxTargets(Constraint):
     def milp_rows(self, milp: Any, block: Any) -> None:
         md = milp.model
         block.rows = _rows([sum(md.x[i, j] for j in range(milp.problem.n_targets)
-                                if (i, j) in md.x) <= self.count
+                                if milp.cand[i, j]) <= self.count
                             for i in range(milp.problem.n_uavs) if self._applies(i)])
 
 

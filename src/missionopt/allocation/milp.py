@@ -8,8 +8,8 @@ MILP's dual bound is a valid upper bound on the true optimum; the MILP's plan re
 MILP re-solved until the two meet. The formulation is written out in ``docs/milp.md``.
 
 The constraints come in named blocks (:data:`BLOCKS`: routing, timing, lateness, resources,
-cuts, reward), each a Pyomo ``Block`` of the model that can be switched off or replaced. Extend
-before solving::
+cuts, reward, rules), each a Pyomo ``Block`` of the model that can be switched off or
+replaced. Extend before solving::
 
     milp = AllocationMILP(problem, blocks={"cuts": None})    # built without the cuts
     milp.model.lateness.deactivate()                          # and without these
@@ -20,6 +20,7 @@ before solving::
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import secrets
@@ -38,16 +39,18 @@ from pyomo.core.expr.numeric_expr import LinearExpression
 
 from ..deadline import left as deadline_left
 from ..limits import SizeLimit, cells
-from ..registry import OptionValueError
+from ..registry import ALL_FEATURES, OptionValueError
 from ..results import Termination, relative_gap, termination_of
 from ._exact import (
     RANGE_TOLERANCE,
     arrival_time_bounds,
     candidate_members,
     check_objective_signs,
+    required_members,
     shortest_chain_lengths,
     travel_times,
 )
+from .constraints import UnsupportedModel
 from .evaluate import evaluate
 from .problem import Allocation, AllocationProblem, AllocatorResult, register_allocator
 
@@ -113,6 +116,7 @@ class AllocationMILP:
         if not chord_tolerance >= 0:
             raise OptionValueError(f"chord_tolerance must be >= 0, got {chord_tolerance}")
         check_objective_signs(problem)
+        refuse_inexact(problem, "milp")
         started = time.perf_counter()
         self._stop_at = _stop_at(started, time_limit)
         self.interrupted: str | None = None
@@ -183,6 +187,8 @@ class AllocationMILP:
                                   if self.leg_time[i, a, b] < _SHORT_LEG_TIME})
         self.covers = self._covers()
         self.fewest = self._fewest_members()
+        # A required pair no plan can have (out of range or time): no feasible plan.
+        self.hopeless = bool((required_members(p) & ~cand).any())
 
     def _variables(self, model: pyo.ConcreteModel) -> None:
         """Sets and the variables every block shares (``docs/milp.md``)."""
@@ -255,6 +261,11 @@ class AllocationMILP:
         model.obj = pyo.Objective(expr=model.utility + model.objective_extra,
                                   sense=pyo.maximize)
 
+    def time_big_m(self, before: int, after: int, gap: float) -> float:
+        """A big-M for ``t_after >= t_before + gap - M (1 - y_after)``: with ``after`` not
+        served the row must hold at any t within their bounds."""
+        return max(0.0, float(self.hi[before]) + float(gap) - float(self.lo[after]))
+
     def add_objective_term(self, expr: Any) -> None:
         """Add a (linear) term to the maximised objective. Bounds and gaps then refer to
         J + extra, with the extra terms valued at the MILP's solution."""
@@ -288,9 +299,11 @@ class AllocationMILP:
                  ) -> dict[tuple[int, int], list[tuple[int | None, float]]]:
         """Per candidate pair (i, j), the moves by which i can enter j (None for its start, or
         the predecessor a) with the earliest arrival each allows: the direct flight time, or
-        the leg after t_a >= max(lo_a, i's own earliest time at a)."""
+        a's service and the leg after t_a >= max(lo_a, i's own earliest time at a)."""
+        service = self.problem.service
         return {(i, j): [(None, float(self.start_time[i, j]))] + [
-            (a, float(max(self.lo[a], self.earliest[i, a]) + self.leg_time[i, a, j]))
+            (a, float(max(self.lo[a], self.earliest[i, a]) + service[a]
+                      + self.leg_time[i, a, j]))
             for a in predecessors] for (i, j), predecessors in into.items()}
 
     def _lateness_levels(self, entries: dict[tuple[int, int], list[tuple[int | None, float]]]
@@ -354,10 +367,16 @@ class AllocationMILP:
         return fewest
 
     def _interchangeable_pairs(self) -> list[tuple[int, int]]:
-        """Consecutive UAVs of each group of identical ones (same data in every table)."""
+        """Consecutive UAVs of each group of identical ones (same data in every table, named
+        by no rule; none with a rule of a user's own class, which may tell any apart)."""
         p = self.problem
+        if not all(rule.builtin for rule in p.constraints):
+            return []
+        named = {rule.uav for rule in p.constraints if getattr(rule, "uav", None) is not None}
         groups: dict[bytes, list[int]] = {}
         for i in range(p.n_uavs):
+            if i in named:
+                continue
             key = b"".join(np.ascontiguousarray(a).tobytes() for a in (
                 p.resources[i], p.speed[i:i + 1], p.max_range[i:i + 1], p.start_leg[i],
                 p.leg[i], self.cand[i]))
@@ -509,6 +528,9 @@ class AllocationMILP:
         termination = "not run"
         stopped = infeasible = False
         rejected: list[str] = []
+        if self.hopeless:
+            return self._result(None, upper, False, True, "trivial", 0, history, rejected,
+                                gap_tolerance, random_seed, time.perf_counter() - started)
         if not self.breakpoints and not has_extra:
             # Nothing can be served: no model to solve (HiGHS would see an empty one).
             if p.serve_all and p.n_targets:
@@ -654,10 +676,13 @@ class AllocationMILP:
             level = self._level_times[j][s]
             late = j in served and times[j] >= level - 1e-9 * max(1.0, float(self.hi[j]))
             model.late[j, s].set_value(int(late))
-        # Ranks: the depth in the graph of flown arcs (a DAG for a deadlock-free plan).
+        # Ranks: the depth in the waiting graph (flown arcs, waits among served targets; a
+        # DAG for a deadlock-free plan).
+        edges = [(a, b) for _, a, b in arcs] + [(a, b) for a, b, _ in p.waits
+                                                 if a in served and b in served]
         depth = dict.fromkeys(range(p.n_targets), 0)
         for _ in range(p.n_targets):
-            for _, a, b in arcs:
+            for a, b in edges:
                 depth[b] = max(depth[b], depth[a] + 1)
         for j in range(p.n_targets):
             model.rank[j].set_value(min(depth[j], max(p.n_targets - 1, 0)))
@@ -802,16 +827,17 @@ def timing_block(milp: AllocationMILP, block: pyo.Block) -> None:
         i, j] <= hi[j] * md.end[i, j])
     block.time_out = pyo.Constraint(md.P, rule=lambda _, i, j: sum(
         md.flow[i, j, b] for b in out_of[i, j]) + md.flow_end[i, j] == md.q[i, j])
+    service = p.service.astype(float)
     block.time_in = pyo.Constraint(md.P, rule=lambda _, i, j: md.q[i, j] >= float(
         milp.start_time[i, j]) * md.start[i, j] + sum(
-        md.flow[i, a, j] + float(milp.leg_time[i, a, j]) * md.arc[i, a, j]
+        md.flow[i, a, j] + float(service[a] + milp.leg_time[i, a, j]) * md.arc[i, a, j]
         for a in into[i, j]))
-    # Range (Eq. 8): arrival times grow along a sequence, so V_i t_last <= L_max_i is
-    # V_i t_j <= L_max_i at every target of the UAV.
+    # Range (Eq. 8): t_j + service_j grows along a sequence, so V_i (t_last + service_last)
+    # <= L_max_i is V_i (t_j + service_j) <= L_max_i at every target of the UAV.
     endurance = milp.endurance
-    ranged = [(i, j) for i, j in milp.pairs if endurance[i] < hi[j]]
+    ranged = [(i, j) for i, j in milp.pairs if endurance[i] < hi[j] + service[j]]
     block.range_limit = pyo.Constraint(ranged, rule=lambda _, i, j: md.q[i, j] <= float(
-        endurance[i]) * md.x[i, j])
+        endurance[i] - service[j]) * md.x[i, j])
     # No waiting cycles across UAVs along short legs (a global order over targets, MTZ).
     short = set(milp.short_legs)
     block.before_if_arc = pyo.Constraint(
@@ -822,6 +848,11 @@ def timing_block(milp: AllocationMILP, block: pyo.Block) -> None:
     block.before_one_way = pyo.Constraint(
         [(a, b) for a, b in milp.short_legs if a < b and (b, a) in short],
         rule=lambda _, a, b: md.before[a, b] + md.before[b, a] <= 1)
+    # Waits (precedences) of (near) zero gap join the waiting graph's order when both
+    # targets are served (their time rows are the rules').
+    block.rank_wait = pyo.Constraint(
+        [(a, b) for a, b, gap in p.waits if gap < _SHORT_LEG_TIME],
+        rule=lambda _, a, b: md.rank[b] >= md.rank[a] + 1 - m * (2 - md.y[a] - md.y[b]))
     # q_ij = x_ij * t_j exactly (McCormick on a binary times a bounded variable).
     block.q_low_member = pyo.Constraint(md.P, rule=lambda _, i, j: md.q[i, j] >= (
         md.t[j] - hi[j] * (1 - md.x[i, j])))
@@ -928,10 +959,31 @@ def reward_block(milp: AllocationMILP, block: pyo.Block) -> None:
     block.reward_if_served = pyo.Constraint(md.J, rule=lambda _, j: md.g[j] <= md.y[j])
 
 
-BLOCKS = ("routing", "timing", "lateness", "resources", "cuts", "reward")
+def rules_block(milp: AllocationMILP, block: pyo.Block) -> None:
+    """The problem's rules, each its own exact form (``milp_rows``) in a sub-block
+    ``rule<n>_<kind>`` (n: its place in ``problem.constraints``)."""
+    for n, rule in enumerate(milp.problem.constraints):
+        sub = pyo.Block()
+        block.add_component(f"rule{n}_{rule.kind}", sub)
+        rule.milp_rows(milp, sub)
+
+
+def refuse_inexact(problem: AllocationProblem, solver: str) -> None:
+    """Raise :class:`UnsupportedModel` (one line) when a rule of ``problem`` has no exact
+    form (``milp_rows`` None): an exact solver cannot honour it."""
+    for rule in problem.constraints:
+        if rule.milp_rows is None:
+            raise UnsupportedModel(
+                f"allocator {solver!r} cannot honour the rule {type(rule).__name__} "
+                f"({rule.kind}): it has no exact form (milp_rows); choose brute or a "
+                "heuristic that honours it")
+
+
+BLOCKS = ("routing", "timing", "lateness", "resources", "cuts", "reward", "rules")
 _DEFAULT_BLOCKS: dict[str, BlockBuilder] = {
     "routing": routing_block, "timing": timing_block, "lateness": lateness_block,
-    "resources": resources_block, "cuts": cuts_block, "reward": reward_block}
+    "resources": resources_block, "cuts": cuts_block, "reward": reward_block,
+    "rules": rules_block}
 
 
 def _check_milp_options(options: Mapping[str, Any]) -> None:
@@ -943,7 +995,8 @@ def _check_milp_options(options: Mapping[str, Any]) -> None:
                                f"{options['chord_tolerance']}")
 
 
-@register_allocator("milp", exact=True, anytime=True, validate=_check_milp_options, limits=(
+@register_allocator("milp", exact=True, anytime=True, honours=ALL_FEATURES,
+                    validate=_check_milp_options, limits=(
     SizeLimit("sequencing arcs (UAVs x targets x targets)", cells, 20_000,
               "use --allocator negotiation"),))
 def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
@@ -976,7 +1029,10 @@ def _witnessed(milp: AllocationMILP, result: AllocatorResult,
 
     p = milp.problem
     witnesses = [] if start is None else [("start", start)]
-    witnesses.append(("negotiation", allocate(p, "negotiation", seed=result.seed).allocation))
+    # A model negotiation cannot honour gives no witness from it.
+    with contextlib.suppress(UnsupportedModel):
+        witnesses.append(("negotiation", allocate(p, "negotiation",
+                                                  seed=result.seed).allocation))
     for name, plan in witnesses:
         verdict = evaluate(p, plan)
         if verdict.feasible and verdict.utility is not None:
@@ -1057,4 +1113,7 @@ def _infeasible_reason(problem: AllocationProblem) -> str:
     short = problem.shortfall()
     if short["short_types"] or short["unservable_targets"]:
         return f"no feasible plan: resources short {short}"
+    if not problem.plain:
+        return ("no feasible plan meets coverage, capacity, range, serve_all, the time "
+                "windows and the rules")
     return "no feasible plan meets coverage, capacity, range and serve_all"

@@ -32,12 +32,19 @@ import numba
 import numpy as np
 from pyomo.common.tee import capture_output
 
-from ..registry import OptionValueError
+from ..registry import ALL_FEATURES, OptionValueError
 from ..results import relative_gap
-from ._exact import arrival_time_bounds, candidate_members, check_objective_signs, travel_times
+from ._exact import (
+    arrival_time_bounds,
+    candidate_members,
+    check_objective_signs,
+    required_members,
+    travel_times,
+)
+from .constraints import UnsupportedModel
 from .evaluate import evaluate
 from .lns import lns
-from .milp import GAP_TOLERANCE, AllocationMILP
+from .milp import GAP_TOLERANCE, AllocationMILP, refuse_inexact
 from .problem import (
     RANGE_TOLERANCE,
     Allocation,
@@ -100,14 +107,16 @@ class RouteBound:
 @numba.njit(cache=True)
 def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndarray,
            leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, bonus: np.ndarray,
-           cost: float, beta: float, latest: np.ndarray, allowed: np.ndarray
+           cost: float, beta: float, latest: np.ndarray, allowed: np.ndarray,
+           earliest: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Backward DP for one UAV over the time grid. ``value[k, b]``: the best relaxed value to
     go from target k at time grid[b] (0: stop); ``move[k, b]``: its next target (+ M when
     passed through without credit, -1 to stop); ``value2``/``move2``: the best whose next
     target differs (read when the best would return straight to the predecessor).
     ``start_value[m]``: the best route value with first target m (-inf if none). A credited
-    visit of m is charged ``lam[m]``; every visit of m earns ``bonus[m]``."""
+    visit of m is charged ``lam[m]``; every visit of m earns ``bonus[m]``. ``legs[k, m]``:
+    k's service and the flight to m; a visit of m is no earlier than ``earliest[m]``."""
     m_count, points = legs.shape[0], grid.shape[0]
     value = np.zeros((m_count, points))
     move = np.full((m_count, points), -1, dtype=np.int32)
@@ -124,6 +133,9 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
                 if m == k or not allowed[m]:
                     continue
                 a = t + legs[k, m]
+                earned = reward[m] * decay[b] * leg_decay[k, m]
+                if a < earliest[m]:
+                    a, earned = earliest[m], reward[m] * math.exp(-beta * earliest[m])
                 if a > latest[m]:
                     continue
                 p = pointer[k, m]
@@ -132,7 +144,7 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
                 pointer[k, m] = p
                 nxt = move[m, p]
                 after = value2[m, p] if nxt >= 0 and nxt % m_count == k else value[m, p]
-                gain = reward[m] * decay[b] * leg_decay[k, m] - lam[m]
+                gain = earned - lam[m]
                 code = m
                 if gain < 0.0:
                     gain, code = 0.0, m + m_count
@@ -144,7 +156,8 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
                     b2, m2 = total, code
             value[k, b], move[k, b], value2[k, b], move2[k, b] = b1, m1, b2, m2
     start_value = np.full(m_count, -np.inf)
-    index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed)
+    index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed,
+                                earliest)
     for m in range(m_count):
         if index[m] >= 0:
             start_value[m] = gain[m] + value[m, index[m]]
@@ -154,14 +167,14 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
 @numba.njit(cache=True)
 def _first_visits(grid: np.ndarray, first: np.ndarray, reward: np.ndarray, lam: np.ndarray,
                   bonus: np.ndarray, cost: float, beta: float, latest: np.ndarray,
-                  allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                  allowed: np.ndarray, earliest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per first target m straight from the start: the grid point its arrival rounds down to
     (-1 if m cannot be first) and the visit's value (credited or passed, cost charged)."""
     m_count, points = first.shape[0], grid.shape[0]
     index = np.full(m_count, -1, dtype=np.int64)
     gain = np.full(m_count, -np.inf)
     for m in range(m_count):
-        a = first[m]
+        a = max(first[m], earliest[m])
         if not allowed[m] or a > latest[m]:
             continue
         p = points - 1
@@ -192,8 +205,8 @@ def _keep_two(best: np.ndarray, pred: np.ndarray, second: np.ndarray, m: int, p:
 def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndarray,
              leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, bonus: np.ndarray,
              cost: float, beta: float, latest: np.ndarray, allowed: np.ndarray,
-             value: np.ndarray, move: np.ndarray, value2: np.ndarray) -> tuple[np.ndarray,
-                                                                                np.ndarray]:
+             earliest: np.ndarray, value: np.ndarray, move: np.ndarray, value2: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
     """For one UAV, the best relaxed route value (multipliers charged) among routes that visit
     target k (``visit[k]``) or fly k -> m (``arc[k, m]``); -inf where none. A forward DP of
     prefixes joined to the backward DP (``_price``'s ``value``, ``move``, ``value2``), both
@@ -203,7 +216,8 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
     best = np.full((m_count, points), -np.inf)
     second = np.full((m_count, points), -np.inf)
     pred = np.full((m_count, points), -2, dtype=np.int32)  # -1: from the start
-    index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed)
+    index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed,
+                                earliest)
     for m in range(m_count):
         if index[m] >= 0:
             _keep_two(best, pred, second, m, index[m], gain[m], -1)
@@ -218,6 +232,9 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
                 if m == k or not allowed[m]:
                     continue
                 a = t + legs[k, m]
+                earned = reward[m] * decay[b] * leg_decay[k, m]
+                if a < earliest[m]:
+                    a, earned = earliest[m], reward[m] * math.exp(-beta * earliest[m])
                 if a > latest[m]:
                     continue
                 p = pointer[k, m]
@@ -227,8 +244,7 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
                 here = best[k, b] if pred[k, b] != m else second[k, b]
                 if here == -np.inf:
                     continue
-                step = (max(reward[m] * decay[b] * leg_decay[k, m] - lam[m], 0.0) + bonus[m]
-                        - cost * a)
+                step = max(earned - lam[m], 0.0) + bonus[m] - cost * a
                 _keep_two(best, pred, second, m, p, here + step, k)
                 nxt = move[m, p]
                 after = value2[m, p] if nxt >= 0 and nxt % m_count == k else value[m, p]
@@ -281,11 +297,14 @@ class _Relaxation:
         self.cand = candidate_members(p)
         self.servable = self.cand.any(axis=0)
         self.start, self.legs = travel_times(p)
+        # A move k -> m takes k's service and the leg (the member leaves k no earlier).
+        self.hops = self.legs + p.service[None, :, None] if p.timed else self.legs
+        self.earliest = p.earliest.astype(float)
         _, hi = arrival_time_bounds(p, self.cand)
         endurance = p.max_range * (1 + RANGE_TOLERANCE) / p.speed
         # A member's relaxed arrival is at most its real one: at most t_j <= hi_j and within
-        # its endurance.
-        self.latest = np.minimum(hi[None, :], endurance[:, None])
+        # its endurance (less j's service, range binding at t_last + service_last).
+        self.latest = np.minimum(hi[None, :], endurance[:, None] - p.service[None, :])
         self.reward = p.w1 * p.value.astype(float)
         self.cost = p.w2 * p.speed.astype(float) / p.length_unit
         self.reason = ""
@@ -324,19 +343,19 @@ class _Relaxation:
 
     def price(self, i: int, prices: _Prices) -> tuple[Any, ...]:
         p, grid = self.problem, self.grid
-        return _price(grid, np.exp(-p.beta * grid), self.start[i], self.legs[i],
-                      np.exp(-p.beta * self.legs[i]), self.reward, prices.charge,
+        return _price(grid, np.exp(-p.beta * grid), self.start[i], self.hops[i],
+                      np.exp(-p.beta * self.hops[i]), self.reward, prices.charge,
                       prices.bonus(i), float(self.cost[i]), float(p.beta), self.latest[i],
-                      self.cand[i])
+                      self.cand[i], self.earliest)
 
     def through(self, i: int, prices: _Prices, priced: tuple[Any, ...]
                 ) -> tuple[np.ndarray, np.ndarray]:
         p, grid = self.problem, self.grid
         value, move, value2 = priced[:3]
-        return _through(grid, np.exp(-p.beta * grid), self.start[i], self.legs[i],
-                        np.exp(-p.beta * self.legs[i]), self.reward, prices.charge,
+        return _through(grid, np.exp(-p.beta * grid), self.start[i], self.hops[i],
+                        np.exp(-p.beta * self.hops[i]), self.reward, prices.charge,
                         prices.bonus(i), float(self.cost[i]), float(p.beta), self.latest[i],
-                        self.cand[i], value, move, value2)
+                        self.cand[i], self.earliest, value, move, value2)
 
     def route(self, i: int, first: int, prices: _Prices, priced: tuple[Any, ...]
               ) -> tuple[list[tuple[int, bool]], float]:
@@ -345,7 +364,7 @@ class _Relaxation:
         _, move, _, move2, _ = priced
         p, grid, m_count = self.problem, self.grid, self.problem.n_targets
         lam = prices.charge
-        a = float(self.start[i, first])
+        a = max(float(self.start[i, first]), float(self.earliest[first]))
         visits = [(first, self.reward[first] * math.exp(-p.beta * a) >= lam[first])]
         k, prev = first, -1
         b = int(np.searchsorted(grid, a, side="right")) - 1
@@ -357,7 +376,7 @@ class _Relaxation:
                 break
             m = code % m_count
             visits.append((m, code < m_count))
-            a = float(grid[b] + self.legs[i, k, m])
+            a = max(float(grid[b] + self.hops[i, k, m]), float(self.earliest[m]))
             prev, k = k, m
             b = int(np.searchsorted(grid, a, side="right")) - 1
         return visits, _route_value(self, i, visits)
@@ -546,11 +565,14 @@ def _route_value(relax: _Relaxation, i: int, visits: list[tuple[int, bool]]) -> 
     value, b, k = 0.0, -1, -1
     for m, credited in visits:
         if k < 0:
-            a = float(relax.start[i, m])
+            a = max(float(relax.start[i, m]), float(relax.earliest[m]))
             factor = math.exp(-p.beta * a)
         else:
-            a = float(grid[b] + relax.legs[i, k, m])
-            factor = math.exp(-p.beta * grid[b]) * math.exp(-p.beta * relax.legs[i, k, m])
+            a = float(grid[b] + relax.hops[i, k, m])
+            factor = math.exp(-p.beta * grid[b]) * math.exp(-p.beta * relax.hops[i, k, m])
+            if a < relax.earliest[m]:
+                a = float(relax.earliest[m])
+                factor = math.exp(-p.beta * a)
         if credited:
             value += relax.reward[m] * factor
         value -= relax.cost[i] * a
@@ -726,7 +748,8 @@ def _check_shares(options: Mapping[str, Any]) -> None:
             raise OptionValueError(f"milp-cg: {name} must be in [0, 1], got {share}")
 
 
-@register_allocator("milp-cg", exact=True, anytime=True, validate=_check_shares)
+@register_allocator("milp-cg", exact=True, anytime=True, honours=ALL_FEATURES,
+                    validate=_check_shares)
 def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             time_limit: float | None = None, feedback: Any = None, lns_share: float = 0.1,
             bound_share: float = 0.35, plan_share: float = 0.1,
@@ -750,6 +773,7 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     _check_shares({"lns_share": lns_share, "bound_share": bound_share,
                    "plan_share": plan_share})
     check_objective_signs(problem)
+    refuse_inexact(problem, "milp-cg")
     started = time.perf_counter()
     deadline = None if time_limit is None else started + max(0.0, time_limit)
 
@@ -761,10 +785,11 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     timings: dict[str, float] = {}
     tick = time.perf_counter()
     # lns's own default budget (10 s + 10 x negotiation's time), capped by its share.
-    heuristic = lns(problem, seed=seed, time_limit=remaining(lns_share), default_budget=True)
+    heuristic = _lns(problem, seed=seed, time_limit=remaining(lns_share))
     timings["lns"] = time.perf_counter() - tick
     best: tuple[float, Allocation] | None = None
-    for plan in (heuristic.allocation, start):
+    # Every plan is re-evaluated: only those feasible under the whole model count.
+    for plan in (None if heuristic is None else heuristic.allocation, start):
         verdict = None if plan is None else evaluate(problem, plan)
         if verdict is not None and verdict.feasible and verdict.utility is not None and (
                 best is None or verdict.utility > best[0]):
@@ -795,6 +820,9 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
         # Reduced-cost fixing: what cannot beat the incumbent is left out, so the MILP's
         # bound certifies the rest and the incumbent the part left out.
         fixing = excluded(routes, best[0], remaining())
+        # Every feasible plan holds a required membership: fixing it at 0 would leave none.
+        required = required_members(problem)
+        fixing = ({(i, j) for i, j in fixing[0] if not required[i, j]}, *fixing[1:])
         counts = routes.relaxation.cand.sum(axis=1)
         arcs = int(np.sum(counts * (counts - 1)))
     free = arcs - (0 if fixing is None else len(fixing[1]))
@@ -812,8 +840,10 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             if budget is not None and budget < _MIN_RESTART_TIME:
                 searched = True
                 break
-            again = lns(problem, seed=None if seed is None else seed + k, time_limit=budget,
-                        default_budget=True)
+            again = _lns(problem, seed=None if seed is None else seed + k, time_limit=budget)
+            if again is None:
+                searched = True
+                break
             verdict = evaluate(problem, again.allocation)
             if verdict.feasible and verdict.utility is not None:
                 found_by_seed.append(verdict.utility)
@@ -836,7 +866,10 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
                                                               "iterations")}
         info["milp"]["bound"] = milp_result.bound
         info["milp"]["status"] = milp_result.status
-        if milp_result.status == "infeasible":
+        if milp_result.status == "infeasible" and floor > -math.inf:
+            # No plan beats the incumbent outside the fixed elements: it is optimal.
+            upper = min(upper, floor)
+        elif milp_result.status == "infeasible":
             return AllocatorResult(Allocation.empty(problem), "infeasible", "milp-cg", None,
                                    seed, timings, None, info, milp_result.message)
         if milp_result.bound is not None:
@@ -850,7 +883,8 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             else "infeasible"
         return AllocatorResult(Allocation.empty(problem), status, "milp-cg",
                                None if math.isinf(upper) else upper, seed, timings, None, info,
-                               heuristic.message or "no feasible plan found")
+                               (heuristic.message if heuristic is not None else "")
+                               or "no feasible plan found")
     upper = max(upper, best[0])  # float noise must not put the bound below the plan
     gap = relative_gap(upper if math.isfinite(upper) else None, best[0])
     info["gap"], info["utility"] = gap, best[0]
@@ -862,6 +896,15 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
         status, message = "feasible", f"gap {gap:.3g} left" if gap is not None else "no bound"
     return AllocatorResult(best[1], status, "milp-cg", upper if math.isfinite(upper) else None,
                            seed, timings, None, info, message)
+
+
+def _lns(problem: AllocationProblem, *, seed: int | None, time_limit: float | None
+         ) -> AllocatorResult | None:
+    """lns with its default budget, or None when it cannot honour the model."""
+    try:
+        return lns(problem, seed=seed, time_limit=time_limit, default_budget=True)
+    except UnsupportedModel:
+        return None
 
 
 def _fix(milp: AllocationMILP, visits: set[tuple[int, int]], arcs: set[tuple[int, int, int]],
