@@ -139,7 +139,8 @@ def earliest_arrivals(problem: AllocationProblem, cand: np.ndarray) -> np.ndarra
         changed = False
         for rule in precedences:
             after = lo[rule.before] + rule.gap
-            if after > lo[rule.after]:
+            # A ``before`` nobody can serve leaves ``after`` unservable: no bound from it.
+            if math.isfinite(after) and after > lo[rule.after]:
                 lo[rule.after], changed = after, True
         if not changed:
             break

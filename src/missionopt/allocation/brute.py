@@ -103,7 +103,8 @@ def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
     if best_sequences is None:
         status = "time_limit" if stopped else "infeasible"
         message = ("time limit reached before any feasible plan" if stopped
-                   else "no plan meets coverage, capacity, range and serve_all")
+                   else "no plan meets coverage, capacity, range and serve_all"
+                   + ("" if problem.plain else ", the time windows and the rules"))
         return AllocatorResult(Allocation.empty(problem), status, "brute", None, seed,
                                timings, None, info, message)
     allocation = Allocation.from_sequences(problem, best_sequences)

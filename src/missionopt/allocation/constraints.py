@@ -129,7 +129,7 @@ class Precedence(Constraint):
         return ((self.before, self.after, float(self.gap)),)
 
     def milp_rows(self, milp: Any, block: Any) -> None:
-        md = milp.model
+        md = block.model()
         block.served = _row(md.y[self.after] <= md.y[self.before])
         block.after = _row(md.t[self.after] >= md.t[self.before] + self.gap
                            - milp.time_big_m(self.before, self.after, self.gap)
@@ -161,7 +161,7 @@ class Forbid(Constraint):
         return not self._forbids(i, j)
 
     def milp_rows(self, milp: Any, block: Any) -> None:
-        md = milp.model
+        md = block.model()
         cells = [(self.uav, j) for j in range(milp.problem.n_targets)
                  if self._forbids(self.uav, j) and milp.cand[self.uav, j]]
         block.rows = _rows([md.x[c] == 0 for c in cells])
@@ -194,7 +194,7 @@ class Require(Constraint):
     def milp_rows(self, milp: Any, block: Any) -> None:
         # A pair the MILP leaves out (out of range or time) makes it infeasible (its
         # ``hopeless``): x is fixed at 0 there.
-        md = milp.model
+        md = block.model()
         block.rows = _rows([md.x[self.uav, self.target] == 1]
                            if milp.cand[self.uav, self.target] else [])
 
@@ -226,7 +226,7 @@ class MaxCoalition(Constraint):
         return not self._applies(j) or len(members) <= self.size
 
     def milp_rows(self, milp: Any, block: Any) -> None:
-        md = milp.model
+        md = block.model()
         block.rows = _rows([sum(md.x[i, j] for i in range(milp.problem.n_uavs)
                                 if milp.cand[i, j]) <= self.size
                             for j in range(milp.problem.n_targets) if self._applies(j)])
@@ -258,7 +258,7 @@ class MaxTargets(Constraint):
         return not self._applies(i) or len(seq) <= self.count
 
     def milp_rows(self, milp: Any, block: Any) -> None:
-        md = milp.model
+        md = block.model()
         block.rows = _rows([sum(md.x[i, j] for j in range(milp.problem.n_targets)
                                 if milp.cand[i, j]) <= self.count
                             for i in range(milp.problem.n_uavs) if self._applies(i)])

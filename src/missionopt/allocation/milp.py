@@ -48,6 +48,7 @@ from ._exact import (
     check_objective_signs,
     required_members,
     shortest_chain_lengths,
+    timely_members,
     travel_times,
 )
 from .constraints import UnsupportedModel
@@ -163,6 +164,8 @@ class AllocationMILP:
         self.start_time, self.leg_time = travel_times(p)
         cand = candidate_members(p)
         cand &= self._coverable(cand)[None, :]
+        # Targets left uncoverable take their precedences' ``after`` targets along.
+        cand = timely_members(p, cand)
         self.cand = cand
         self.earliest = shortest_chain_lengths(p) / p.speed[:, None]
         self.lo, self.hi = arrival_time_bounds(p, cand)
@@ -520,7 +523,7 @@ class AllocationMILP:
         has_extra = not _is_zero(model.objective_extra.expr)
 
         best: tuple[float, Allocation, float] | None = None  # (lower bound, plan, utility)
-        if not p.serve_all and not has_extra:
+        if self._empty_feasible() and not has_extra:
             best = (0.0, Allocation.empty(p), 0.0)
         upper = math.inf if has_extra else self._trivial_bound()
         history: list[dict[str, Any]] = []
@@ -533,7 +536,7 @@ class AllocationMILP:
                                 gap_tolerance, random_seed, time.perf_counter() - started)
         if not self.breakpoints and not has_extra:
             # Nothing can be served: no model to solve (HiGHS would see an empty one).
-            if p.serve_all and p.n_targets:
+            if (p.serve_all and p.n_targets) or not self._empty_feasible():
                 infeasible = True
             else:
                 best, upper, termination = (0.0, Allocation.empty(p), 0.0), 0.0, "trivial"
@@ -628,7 +631,7 @@ class AllocationMILP:
         verdict = None if start is None else evaluate(p, start)
         if verdict is not None and verdict.feasible and verdict.utility is not None:
             best = (verdict.utility, start, verdict.utility)
-        elif not p.serve_all:
+        elif self._empty_feasible():
             best = (0.0, Allocation.empty(p), 0.0)
         result = self._result(best, self._trivial_bound(), True, False, "not run", 0, [], [],
                               gap_tolerance, seed, time.perf_counter() - started)
@@ -636,6 +639,11 @@ class AllocationMILP:
             result.message = (f"time limit reached while building the model ({self.interrupted}"
                               " and the rest not built); HiGHS not run")
         return result
+
+    def _empty_feasible(self) -> bool:
+        """Serving nothing is a plan: no serve_all, and no rule needs a member."""
+        p = self.problem
+        return not p.serve_all and (p.plain or evaluate(p, Allocation.empty(p)).feasible)
 
     def _load_plan(self, plan: Allocation) -> bool:
         """Set every model variable to represent ``plan`` at its true arrival times and
@@ -1111,7 +1119,7 @@ def _is_zero(expr: Any) -> bool:
 
 def _infeasible_reason(problem: AllocationProblem) -> str:
     short = problem.shortfall()
-    if short["short_types"] or short["unservable_targets"]:
+    if problem.serve_all and (short["short_types"] or short["unservable_targets"]):
         return f"no feasible plan: resources short {short}"
     if not problem.plain:
         return ("no feasible plan meets coverage, capacity, range, serve_all, the time "
