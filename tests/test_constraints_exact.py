@@ -25,6 +25,7 @@ from missionopt.allocation.constraints import (
     UnsupportedModel,
 )
 from missionopt.allocation.milp import AllocationMILP
+from missionopt.allocation.routes import route_bound
 
 KINDS = ("earliest", "latest", "service", "precedence", "forbid", "require", "max_coalition",
          "max_targets")
@@ -92,14 +93,15 @@ def close(a: float, b: float) -> bool:
     return abs(a - b) <= RTOL * max(1.0, abs(a), abs(b))
 
 
-def check_exact(problem: AllocationProblem, **milp_cg: Any) -> float | None:
-    """brute (pruned and plain) = milp = milp-cg; bounds at least the optimum; every plan
-    feasible. The optimum (None when infeasible)."""
+def check_exact(problem: AllocationProblem) -> float | None:
+    """brute (pruned and plain) = milp = milp-cg; their bounds and milp-cg's route bound at
+    least the optimum; every plan feasible. The optimum (None when infeasible)."""
     brute = allocate(problem, "brute")
     plain = allocate(problem, "brute", prune=False)
+    # Small shares for milp-cg's lns and route bound: tiny instances need little of either.
     results = {"milp": allocate(problem, "milp", seed=0),
                "milp-cg": allocate(problem, "milp-cg", seed=0, time_limit=20, lns_share=0.02,
-                                   **milp_cg)}
+                                   bound_share=0.05, plan_share=0.02)}
     if plain.status == "infeasible":
         assert brute.status == "infeasible"
         for name, result in results.items():
@@ -114,6 +116,8 @@ def check_exact(problem: AllocationProblem, **milp_cg: Any) -> float | None:
         assert verdict.feasible, (name, verdict.violations)
         assert close(verdict.utility, best.utility), (name, verdict.utility, best.utility)
         assert result.bound >= best.utility - RTOL * max(1.0, abs(best.utility)), name
+    relaxed = route_bound(problem, time_limit=1.0).bound
+    assert relaxed is None or relaxed >= best.utility - RTOL * max(1.0, abs(best.utility))
     return best.utility
 
 
