@@ -238,3 +238,17 @@ def test_the_written_model_holds_the_rules_rows(tmp_path: Any) -> None:
     for n, rule in enumerate(problem.constraints):
         if rule.kind != "forbid":  # a forbidden pair is no candidate: no row left
             assert f"rule{n}_{rule.kind}" in text, rule
+
+
+def test_a_zero_gap_precedence_against_a_zero_length_leg_is_no_cycle_for_the_milp() -> None:
+    # T1 and T2 coincide; T2 before T1 with no gap. Flying T1 -> T2 meets the time rows at
+    # equal times but waits in a cycle: the MILP must order the two as the precedence says.
+    problem = AllocationProblem(
+        uav_ids=("U1",), target_ids=("T1", "T2"), resources=np.full((1, 1), 2),
+        requirement=np.ones((2, 1), int), value=np.array([30.0, 10.0]),
+        speed=np.array([20.0]), max_range=np.array([1e5]),
+        start_leg=np.array([[400.0, 400.0]]), leg=np.zeros((1, 2, 2)), serve_all=True,
+        constraints=(Precedence(1, 0, 0.0),))
+    result = allocate(problem, "milp")
+    assert result.status == "optimal" and result.allocation.sequences == ((1, 0),)
+    assert evaluate(problem, result.allocation).feasible
