@@ -90,7 +90,8 @@ class AllocationMILP:
     exp(-beta lo_j) (0 turns that off); ``blocks`` replaces named constraint blocks
     (:data:`BLOCKS`) by your own builders ``f(milp, block)`` or leaves them out (None); a
     built block can also be switched off, ``milp.model.cuts.deactivate()``; ``symmetry_breaking``
-    orders interchangeable UAVs (turn off when your constraints tell them apart);
+    orders interchangeable UAVs (those no rule names; turn off when your own raw Pyomo rows
+    tell them apart);
     ``integer_consumption`` makes ``c`` integer and reads the plan's consumption from it
     (needed only when your constraints involve ``c``; otherwise ``c`` is continuous, which is
     exact by the integrality of flows, and the consumption is recomputed by max flow).
