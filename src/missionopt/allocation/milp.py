@@ -141,6 +141,8 @@ class AllocationMILP:
         self._entry_vars: dict[tuple[int, int, int], list[tuple[Any, float]]] = {}
         self._analyse(problem)
         model = pyo.ConcreteModel(name=f"allocation[{problem.name}]")
+        # The blocks' builders (and the rules' milp_rows) may read it as ``milp.model``.
+        self.model = model
         self._variables(model)
         self._solver = None
         for name in BLOCKS:
