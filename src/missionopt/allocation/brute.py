@@ -54,15 +54,30 @@ DEFAULT_MAX_PLANS = 2_000_000
 _CLOCK_EVERY = 2048  # plans scored between deadline checks
 
 
-def count_ordered_subsets(n: int) -> int:
-    """Ordered subsets (sequences without repetition, the empty one included) of n items."""
-    return sum(math.perm(n, k) for k in range(n + 1))
+def count_ordered_subsets(n: int, most: int | None = None) -> int:
+    """Ordered subsets (sequences without repetition, the empty one included) of n items, of
+    at most ``most`` items (None: any)."""
+    return sum(math.perm(n, k) for k in range(min(n, n if most is None else most) + 1))
 
 
 def count_joint_plans(problem: AllocationProblem, prune: bool = True) -> int:
     """The number of joint plans the oracle would enumerate, before any bounding."""
     cand = candidate_members(problem, prune)
-    return math.prod(count_ordered_subsets(int(c)) for c in cand.sum(axis=1))
+    most = most_targets(problem) if prune else [None] * problem.n_uavs
+    return math.prod(count_ordered_subsets(int(c), k)
+                     for c, k in zip(cand.sum(axis=1), most, strict=True))
+
+
+def most_targets(problem: AllocationProblem) -> list[int]:
+    """Per UAV the most targets a plan gives it: its max_targets rules' least count (such a
+    rule's ``allows_sequence`` refuses longer sequences in any order)."""
+    most = [problem.n_targets] * problem.n_uavs
+    for rule in problem.constraints:
+        if isinstance(rule, MaxTargets):
+            for i in range(problem.n_uavs):
+                if rule.uav is None or rule.uav == i:
+                    most[i] = min(most[i], rule.count)
+    return most
 
 
 def _check_brute_options(options: Mapping[str, Any]) -> None:
@@ -177,7 +192,7 @@ class _Search:
         serving more than its max_targets."""
         p = self.problem
         required = required_members(p) if self.prune else np.zeros_like(cand)
-        most = self._most_targets()
+        most = most_targets(p) if self.prune else [p.n_targets] * p.n_uavs
         per_uav = []
         for i in range(p.n_uavs):
             allowed = np.flatnonzero(cand[i])
@@ -194,19 +209,6 @@ class _Search:
         if self.prune and p.constraints and len(member):
             member = member[self._coalitions_allowed(member)]
         return member
-
-    def _most_targets(self) -> list[int]:
-        """Per UAV the most targets a pruned search gives it: its max_targets rules' least
-        count (a rule's ``allows_sequence`` refuses longer sequences in any order)."""
-        p = self.problem
-        most = [p.n_targets] * p.n_uavs
-        if self.prune:
-            for rule in p.constraints:
-                if isinstance(rule, MaxTargets):
-                    for i in range(p.n_uavs):
-                        if rule.uav is None or rule.uav == i:
-                            most[i] = min(most[i], rule.count)
-        return most
 
     def _coalitions_allowed(self, member: np.ndarray) -> np.ndarray:
         """Rows whose every coalition the rules allow (``allows_coalition``, looked up per
