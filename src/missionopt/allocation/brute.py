@@ -45,7 +45,7 @@ from ._exact import (
     required_members,
     shortest_chain_lengths,
 )
-from .constraints import MaxTargets
+from .constraints import MaxTargets, Precedence
 from .evaluate import evaluate
 from .problem import Allocation, AllocationProblem, AllocatorResult, register_allocator
 from .scoring import Scorer, batch_terms
@@ -244,13 +244,19 @@ class _Search:
 
     def _optimistic_utility(self, member: np.ndarray) -> np.ndarray:
         """Utility of each membership with every t_j at its members' shortest-chain bound
-        (services left out: they only delay), and no earlier than earliest_j."""
+        (services left out: they only delay), no earlier than earliest_j nor than a served
+        precedence's ``before`` bound plus its gap."""
         p = self.problem
         earliest = shortest_chain_lengths(p) / p.speed[:, None]  # (N, M)
         served = member.any(axis=1)
         tau = np.where(member, earliest[None], 0.0).max(axis=1)  # (rows, M)
         if p.timed:
             tau = np.maximum(tau, p.earliest[None, :])
+            precedences = [r for r in p.constraints if isinstance(r, Precedence)]
+            for _ in range(p.n_targets if precedences else 0):  # longest paths of a DAG
+                for rule in precedences:
+                    tau[:, rule.after] = np.maximum(tau[:, rule.after],
+                                                    tau[:, rule.before] + rule.gap)
         speed_sum = np.einsum("rij,i->rj", member.astype(float), p.speed)
         terms = batch_terms(p, tau, speed_sum)
         return np.where(served, terms, 0.0).sum(axis=1)
