@@ -86,6 +86,7 @@ def _check_brute_options(options: Mapping[str, Any]) -> None:
 
 
 @register_allocator("brute", exact=True, anytime=True, honours=ALL_FEATURES,
+                    fallback="negotiation",
                     validate=_check_brute_options, limits=(
     SizeLimit("UAVs", uavs, 8, "use --allocator milp"),
     SizeLimit("targets", targets, 6, "use --allocator milp")))

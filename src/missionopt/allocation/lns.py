@@ -572,6 +572,8 @@ class _Search:
         # The temperature scales with the rewards at stake: worsening by a third of a mean
         # target's reward is accepted with probability 1/e at the start.
         hot = _ANNEAL_START * float(np.mean(p.w1 * p.value))
+        if not hot > 0:  # no reward at stake: no temperature to anneal at
+            return built
         found = anneal((built or best).sequences, self.score, self.resource_check, self.cand,
                        self.rng, self.anneal_steps, hot, hot * _ANNEAL_COOLING, self.late)
         return None if found is None else self.confirm(found[1], None)

@@ -1007,6 +1007,7 @@ def _check_milp_options(options: Mapping[str, Any]) -> None:
 
 
 @register_allocator("milp", exact=True, anytime=True, honours=ALL_FEATURES,
+                    fallback="negotiation",
                     validate=_check_milp_options, limits=(
     SizeLimit("sequencing arcs (UAVs x targets x targets)", cells, 20_000,
               "use --allocator negotiation"),))

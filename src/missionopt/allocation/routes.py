@@ -749,6 +749,7 @@ def _check_shares(options: Mapping[str, Any]) -> None:
 
 
 @register_allocator("milp-cg", exact=True, anytime=True, honours=ALL_FEATURES,
+                    fallback="negotiation",
                     validate=_check_shares)
 def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             time_limit: float | None = None, feedback: Any = None, lns_share: float = 0.1,
