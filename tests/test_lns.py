@@ -286,3 +286,17 @@ def test_lns_builds_its_repair_model_within_its_own_budget() -> None:
     _utility(problem, result)
     assert "passed while the repair MILP was" in result.info["milp_error"]
     assert "milp" not in result.info.get("operators", {})
+
+
+def test_no_reward_at_stake_is_searched_without_annealing() -> None:
+    # Every value 0: the annealer's start temperature, a share of the mean reward, was 0 and
+    # lns divided by it (ZeroDivisionError); now the greedy plan stands for that step.
+    from dataclasses import replace
+
+    problem = random_problem(903, 4, 4, 2, force_coalitions=True)
+    unvalued = replace(problem, value=problem.value * 0.0)
+    # Restarting after every iteration reaches the annealing restart at once.
+    result = allocate(unvalued, "lns", seed=2, iterations=6, time_limit=60, max_stall=None,
+                      restart_after=1)
+    assert result.status == "feasible"
+    assert _utility(unvalued, result) <= 0.0  # only the cost term of Eq. 6 is left
