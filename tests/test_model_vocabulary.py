@@ -278,3 +278,16 @@ def test_check_agrees_with_solve_on_the_paper(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr
     verdict = json.loads((tmp_path / "v.json").read_text())
     assert verdict["utility"] == json.loads(out.read_text())["utility"]
+
+
+def test_bench_records_a_model_the_solver_cannot_honour_as_skipped(tmp_path: Path) -> None:
+    instance = Path(__file__).resolve().parents[1] / "benchmarks" / "constrained" / \
+        "cf-3x3-s33-c-000.toml"
+    run = _cli("bench", "--instances", str(instance), "--solvers", "cbba,brute", "--jobs", "1",
+               "--no-progress", "--out", str(tmp_path / "out"))
+    assert run.returncode == 0, run.stderr
+    rows = {r["solver"]: r for r in map(json.loads, (tmp_path / "out" / "results.jsonl")
+                                         .read_text().splitlines())}
+    assert rows["cbba"]["status"] == "skipped"
+    assert "cannot honour the model's precedence constraints" in rows["cbba"]["message"]
+    assert rows["brute"]["status"] == "optimal" and rows["brute"]["feasible"]

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..allocation.constraints import UnsupportedModel
 from ..faults import table_legs
 from ..jsonsafe import finite
 from ..limits import SizeLimitError, check_size
@@ -219,8 +220,9 @@ def skipped_row(spec: RunSpec, reason: str) -> dict[str, Any]:
 
 
 def execute(spec: RunSpec) -> dict[str, Any]:
-    """Run one spec and return its row; never raises (an exception becomes an error row,
-    a refusal as too large, such as brute force's joint-plan limit, a skipped row)."""
+    """Run one spec and return its row; never raises (an exception becomes an error row; a
+    refusal as too large, such as brute force's joint-plan limit, or of a model the solver
+    cannot honour, a skipped row)."""
     if spec.invalid is not None:
         return error_row(spec, spec.invalid)
     if spec.skip is not None:
@@ -229,7 +231,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         for module in spec.plugins:
             load_plugin(module)
         return _execute(spec)
-    except SizeLimitError as exc:
+    except (SizeLimitError, UnsupportedModel) as exc:
         return skipped_row(spec, str(exc))
     except Exception as exc:
         return error_row(spec, _one_line(exc))
