@@ -564,22 +564,15 @@ def _bounded(kind: type, minimum: float, strict: bool) -> Callable[[str], Any]:
     return parse
 
 
-def _check_creatable(folder: Path, text: str) -> None:
-    """Fail now, not after a long solve, when ``folder`` can neither be found nor made."""
-    existing = folder.absolute()
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: {existing} is not a folder")
-    if not os.access(existing, os.W_OK):
-        raise argparse.ArgumentTypeError(f"{text}: cannot write in {existing}")
-
-
 def _output_file(text: str) -> str:
-    """An argparse type: a file that can be written."""
-    if Path(text).is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: is a folder, not a file")
-    _check_creatable(Path(text).parent, text)
+    """An argparse type: a file that can be written (missing or a regular file, in a folder
+    that exists or can be made)."""
+    from .outputs import OutputPathError, check_file
+
+    try:
+        check_file(text)
+    except OutputPathError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return text
 
 
@@ -625,10 +618,13 @@ def _jobs(text: str) -> int | str:
 
 
 def _output_folder(text: str) -> str:
-    """An argparse type: a folder that exists or can be made."""
-    if Path(text).exists() and not Path(text).is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: exists and is not a folder")
-    _check_creatable(Path(text), text)
+    """An argparse type: a folder that exists or can be made, and be written in."""
+    from .outputs import OutputPathError, check_folder
+
+    try:
+        check_folder(text)
+    except OutputPathError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return text
 
 

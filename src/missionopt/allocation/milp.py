@@ -23,11 +23,9 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import secrets
 import time
 from collections.abc import Callable, Mapping
 from itertools import pairwise
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,6 +37,7 @@ from pyomo.core.expr.numeric_expr import LinearExpression
 
 from ..deadline import left as deadline_left
 from ..limits import SizeLimit, cells
+from ..outputs import atomic_path
 from ..registry import ALL_FEATURES, OptionValueError
 from ..results import Termination, relative_gap, termination_of
 from ._exact import (
@@ -450,16 +449,9 @@ class AllocationMILP:
             raise ValueError(f"unknown model format {fmt!r} (use {' or '.join(EXPORT_FORMATS)})")
         if self._block_breakpoints != self.breakpoints:
             self._add_piecewise(self.model)
-        target = Path(path)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.{secrets.token_hex(6)}.tmp")
-        try:
+        with atomic_path(path) as tmp:
             self.model.write(str(tmp), format=fmt,
                              io_options={"symbolic_solver_labels": True})
-            os.replace(tmp, target)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
 
     # ------------------------------------------------------------------ solve
     def load(self, time_limit: float | None = None) -> bool:

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..outputs import check_folder
 from ..scenario import (
     EVENT_KINDS,
     UAV,
@@ -360,15 +361,14 @@ def generate_suite(out: str | os.PathLike[str], *, uavs: int, targets: int, coun
     if seed < 0:
         raise ValueError(f"generate needs seed >= 0, got {seed}")
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{out}: exists and is not a folder")
     tag = "cf" if coalitions else "mc"
     width = max(3, len(str(count - 1)))
+    names = [f"{tag}-{uavs}x{targets}-s{seed}-" + (f"e{events}-" if events else "")
+             + ("c-" if constraints else "") + f"{k:0{width}d}" for k in range(count)]
+    check_folder(out, [f"{name}.toml" for name in names])  # before the first file is written
     written = []
-    for k in range(count):
+    for k, name in enumerate(names):
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(k,)))
-        name = f"{tag}-{uavs}x{targets}-s{seed}-" + (f"e{events}-" if events else "") + (
-            "c-" if constraints else "") + f"{k:0{width}d}"
         scenario = generate_scenario(rng, uavs=uavs, targets=targets, obstacles=obstacles,
                                      coalitions=coalitions, name=name,
                                      meta={"seed": str(seed), "index": str(k)}, events=events,

@@ -46,6 +46,9 @@ CSV_COLUMNS = ("suite", "instance", "solver", "seed", "status", "termination",
 GAP_COLUMNS = ("suite", "instance", "n_uavs", "n_targets", "estimator", "planner", "seed",
                "solver", "status", "utility", "bound", "bound_solver", "gap", "gap_kind",
                "best", "runtime")
+# The files finalize writes into --out besides results.jsonl (checked before a sweep starts).
+REPORT_FILES = ("results.csv", "results.json", "gaps.csv", "report.html", "summary.txt")
+FIGURES_FOLDER = "figures"
 BEST_TOLERANCE = 1e-6  # relative: utilities this close to the group's best all count as best
 
 GroupKey = tuple[str, str, str, str, int]

@@ -29,11 +29,12 @@ from ..allocation.constraints import UnsupportedModel
 from ..faults import table_legs
 from ..jsonsafe import finite
 from ..limits import SizeLimitError, check_size
+from ..outputs import OutputPathError, check_folder
 from ..parallel import signals_deferred, spawn_pool
 from ..registry import ALLOCATORS, ESTIMATORS, NO_PLANNER, load_plugin, planner_registration
 from ..results import confirmed
 from ..scenario import write_atomic
-from .report import finalize
+from .report import FIGURES_FOLDER, REPORT_FILES, finalize
 from .suites import Suite, discover
 
 ALL_SOLVERS = "all"  # --solvers all: every registered allocator
@@ -657,6 +658,21 @@ def _check_runs(options: BenchOptions, specs: Sequence[RunSpec]) -> None:
                     "plugins (--plugin MODULE), or use jobs=1")
 
 
+def check_bench_outputs(out: Path) -> None:
+    """Refuse (``ValueError`` naming ``--out``) an ``out`` that is not a folder, or holding
+    a file the bench writes that exists and is not a regular file, before any run."""
+    try:
+        check_folder(out, (RESULTS_LOG, *REPORT_FILES))
+        figures = out / FIGURES_FOLDER
+        if figures.is_dir():
+            check_folder(figures, sorted(p.name for p in figures.iterdir()
+                                         if p.suffix == ".png"))
+        else:
+            check_folder(figures)
+    except OutputPathError as exc:
+        raise ValueError(f"{exc} (--out)") from None
+
+
 def run_bench(options: BenchOptions,
               on_row: Callable[[dict[str, Any]], None] | None = None,
               on_plan: Callable[[SweepPlan], None] | None = None) -> Any:
@@ -672,8 +688,7 @@ def run_bench(options: BenchOptions,
     specs = plan_runs(suites, options)
     _check_runs(options, specs)
     out = Path(options.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{out}: exists and is not a folder (--out)")
+    check_bench_outputs(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

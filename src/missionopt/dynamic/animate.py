@@ -140,7 +140,7 @@ def animate(result: Mapping[str, Any], scenario: Scenario, path: str | os.PathLi
     from PIL import Image
     from tqdm import tqdm
 
-    from ..scenario import write_atomic
+    from ..outputs import write_atomic
 
     if not 1 <= frames <= MAX_FRAMES:
         raise ValueError(f"frames must be between 1 and {MAX_FRAMES}, got {frames}")

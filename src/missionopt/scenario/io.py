@@ -11,7 +11,6 @@ import json
 import math
 import numbers
 import os
-import secrets
 import stat
 import tomllib
 from collections.abc import Iterable, Mapping
@@ -20,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ..outputs import write_atomic
 from .comms import CommsError, read_comms
 from .geo_input import geo_to_dict, localise
 from .model import (
@@ -1074,24 +1074,6 @@ def save_scenario(scenario: Scenario, path: str | os.PathLike[str]) -> None:
     else:
         raise ScenarioError(str(path), "", f"unknown file type {suffix!r} (use .toml or .json)")
     write_atomic(path, text)
-
-
-def write_atomic(path: str | os.PathLike[str], text: str | bytes) -> None:
-    """Write to a temporary file beside ``path`` and rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    data = text.encode("utf-8") if isinstance(text, str) else text
-    # Mode 0o666 leaves the permissions to the umask, as open() would; mkstemp's 0o600 made
-    # every result and figure readable by its owner only.
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _toml_value(value: Any) -> str:
