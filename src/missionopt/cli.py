@@ -10,9 +10,7 @@ import argparse
 import json
 import math
 import os
-import signal
 import sys
-import threading
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -22,6 +20,7 @@ from typing import Any, NoReturn
 from . import __version__
 from .compile_notice import announce_compiling
 from .faults import SolverFault
+from .interrupts import Terminated, handled
 from .scenario import ScenarioError, load_scenario
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
@@ -32,15 +31,6 @@ EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143  # the shell's 128 + SIGINT / SIGTE
 
 class UsageError(Exception):
     """Bad input that is not a scenario file (a flag value, a result file, a size limit)."""
-
-
-class Terminated(BaseException):
-    """SIGTERM, raised in the main thread so that it unwinds like Ctrl-C: workers are
-    stopped, files closed, the bench lock released."""
-
-
-def _raise_terminated(signum: int, frame: Any) -> None:
-    raise Terminated
 
 
 @contextmanager
@@ -858,13 +848,8 @@ def _plugin_flags(p: argparse.ArgumentParser, option_help: str) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main_thread else None
-    try:
+    with handled():  # SIGTERM unwinds like Ctrl-C; a second signal ends the process
         return _run(args)
-    finally:
-        if in_main_thread:
-            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -36,6 +36,7 @@ from pyomo.contrib.solver.common.results import SolutionStatus, TerminationCondi
 from pyomo.core.expr.numeric_expr import LinearExpression
 
 from ..deadline import left as deadline_left
+from ..interrupts import check as check_interrupt
 from ..limits import SizeLimit, cells
 from ..outputs import atomic_path
 from ..registry import ALL_FEATURES, OptionValueError
@@ -564,6 +565,7 @@ class AllocationMILP:
                                 "output_flag": bool(tee), "mip_abs_gap": _MIP_ABS_GAP,
                                 "mip_feasibility_tolerance": _FEASIBILITY_TOLERANCE,
                                 "primal_feasibility_tolerance": _FEASIBILITY_TOLERANCE})
+            check_interrupt()  # HiGHS's callbacks catch Ctrl-C and report an error instead
             condition = results.termination_condition
             termination = condition.name
             count = getattr(results.extra_info, "mip_node_count", None)

@@ -32,6 +32,7 @@ import numba
 import numpy as np
 from pyomo.common.tee import capture_output
 
+from ..interrupts import check as check_interrupt
 from ..registry import ALL_FEATURES, OptionValueError
 from ..results import relative_gap
 from ._exact import (
@@ -717,6 +718,7 @@ class _Master:
                 return None
             h.setOptionValue("time_limit", left / (1 if covering or not self.slacks else 2))
             h.run()
+            check_interrupt()  # HiGHS's callbacks catch Ctrl-C and carry on
             if h.getInfo().primal_solution_status == 2:  # a feasible solution
                 values = np.asarray(h.getSolution().col_value)[self.first:]
                 chosen: list[tuple[int, ...]] = [() for _ in range(problem.n_uavs)]
@@ -730,6 +732,7 @@ class _Master:
         """The master's value, its duals as multipliers (lambda per target row, then nu per
         (target, type) and rho per (UAV, type) with ``resources``) and mu per UAV."""
         self.highs.run()
+        check_interrupt()
         dual = -np.asarray(self.highs.getSolution().row_dual)
         objective = -float(self.highs.getInfo().objective_function_value)
         rows, uavs = self.rows, self.uavs

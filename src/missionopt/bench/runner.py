@@ -27,6 +27,7 @@ import numpy as np
 
 from ..allocation.constraints import UnsupportedModel
 from ..faults import table_legs
+from ..interrupts import check as check_interrupt
 from ..jsonsafe import finite
 from ..limits import SizeLimitError, check_size
 from ..outputs import OutputPathError, check_folder
@@ -420,7 +421,9 @@ def _json_line(row: Mapping[str, Any]) -> str:
 
 def _serial(specs: Sequence[RunSpec]) -> Iterator[dict[str, Any]]:
     for spec in specs:
-        yield execute(spec)
+        row = execute(spec)
+        check_interrupt()  # one a solver's native code swallowed: the run is dropped
+        yield row
 
 
 def _process_pool(specs: Sequence[RunSpec], jobs: int) -> Iterator[dict[str, Any]]:
