@@ -857,10 +857,17 @@ def _run(args: argparse.Namespace) -> int:
     # result's warnings; spawned workers inherit the filter through the environment.
     saved_filter = os.environ.get("PYTHONWARNINGS")
     os.environ["PYTHONWARNINGS"] = "ignore"
+    from .watchdog import SolverOverrun, hard_exit
+
+    # A solver stuck past its cap in native code ends solve and simulate (exit 1, one line).
+    hard_exit(args.command in ("solve", "simulate"))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return int(args.handler(args))
+    except SolverOverrun as exc:  # a solver's fault, not missionopt's
+        print(f"missionopt: error: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
     except ScenarioError as exc:
         print(f"missionopt: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

@@ -15,6 +15,7 @@ from ..faults import check_allocator_result, solver_call
 from ..legs import LegsOnDemand
 from ..registry import ALLOCATORS as _REGISTRY
 from ..registry import Registration
+from ..watchdog import watched
 from .constraints import (
     Constraint,
     Forbid,
@@ -84,8 +85,10 @@ def allocate(problem: AllocationProblem, name: str = "negotiation", *, seed: int
         if not entry.legs_on_demand:
             raise ValueError(f"allocator {name!r} does not take legs on demand")
         checked["legs"] = legs
-    # What the solver returns is checked here, where it comes back into missionopt.
-    with solver_call("allocator", name, entry.factory):
+    # What the solver returns is checked here, where it comes back into missionopt; past its
+    # budget plus a grace, the watchdog stops it (missionopt.watchdog).
+    with watched(f"allocator {name!r}", getattr(entry.factory, "__module__", "?"), time_limit), \
+            solver_call("allocator", name, entry.factory):
         result = entry.factory(problem, seed=seed, time_limit=time_limit, feedback=feedback,
                                **checked)
     return check_allocator_result(name, entry.factory, result, problem.n_uavs,

@@ -17,8 +17,6 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -31,12 +29,14 @@ from ..interrupts import check as check_interrupt
 from ..jsonsafe import finite
 from ..limits import SizeLimitError, check_size
 from ..outputs import OutputPathError, check_folder
-from ..parallel import signals_deferred, spawn_pool
+from ..parallel import signals_deferred
 from ..registry import ALLOCATORS, ESTIMATORS, NO_PLANNER, load_plugin, planner_registration
 from ..results import confirmed
 from ..scenario import write_atomic
+from ..watchdog import SolverOverrun, cap
 from .report import FIGURES_FOLDER, REPORT_FILES, finalize
 from .suites import Suite, discover
+from .watched import run_watched
 
 ALL_SOLVERS = "all"  # --solvers all: every registered allocator
 # Without --solvers: the heuristics of the paper's Fig. 7 and both exact methods. A suite whose
@@ -221,6 +221,15 @@ def skipped_row(spec: RunSpec, reason: str) -> dict[str, Any]:
             "solver_status": "skipped"}
 
 
+def overrun_row(spec: RunSpec, elapsed: float, message: str | None = None) -> dict[str, Any]:
+    """A run the watchdog stopped past its cap: ``time_limit``, without a plan."""
+    message = message or (f"{spec.solver} ran past its time limit: killed after "
+                          f"{elapsed:.1f} s, budget {spec.time_limit:g} s + grace "
+                          f"{cap(spec.time_limit) - spec.time_limit:.1f} s")
+    return {**error_row(spec, message), "status": "time_limit", "termination": "time_limit",
+            "solver_status": "time_limit", "runtime": elapsed}
+
+
 def execute(spec: RunSpec) -> dict[str, Any]:
     """Run one spec and return its row; never raises (an exception becomes an error row; a
     refusal as too large, such as brute force's joint-plan limit, or of a model the solver
@@ -235,6 +244,8 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         return _execute(spec)
     except (SizeLimitError, UnsupportedModel) as exc:
         return skipped_row(spec, str(exc))
+    except SolverOverrun as exc:
+        return overrun_row(spec, exc.elapsed, str(exc))
     except Exception as exc:
         return error_row(spec, _one_line(exc))
 
@@ -419,41 +430,43 @@ def _json_line(row: Mapping[str, Any]) -> str:
 # ---------------------------------------------------------------------------- executors
 
 
+def trusted(solver: str) -> bool:
+    """A built-in allocator, known to keep its budget: with ``--jobs 1`` it runs in the
+    bench's own process. Any other runs in a worker the watchdog can kill."""
+    entry = ALLOCATORS.get(solver)
+    return (solver in ALLOCATORS.builtin
+            and getattr(entry.factory, "__module__", "").startswith("missionopt."))
+
+
+def _for_worker(spec: RunSpec) -> RunSpec | None:
+    """``spec`` with the module that registers its solver among the worker's imports; None
+    for a solver defined in the main script, which a worker cannot import."""
+    module = getattr(ALLOCATORS.get(spec.solver).factory, "__module__", None)
+    if module is None or module == "__main__":
+        return None
+    return spec if module in spec.plugins else replace(spec, plugins=(*spec.plugins, module))
+
+
+def _watched(specs: Sequence[RunSpec], jobs: int) -> Iterator[dict[str, Any]]:
+    yield from run_watched(specs, jobs, execute, overrun_row, _lost_row, _POOL_RETRIES)
+
+
+def _lost_row(spec: RunSpec, attempts: int) -> dict[str, Any]:
+    return error_row(spec, f"worker died {attempts} times running it")
+
+
 def _serial(specs: Sequence[RunSpec]) -> Iterator[dict[str, Any]]:
+    """``--jobs 1``: built-ins (and solvers of the main script) in this process, one run at a
+    time; every other solver in one watched worker."""
+    remote = [r for r in (None if trusted(s.solver) else _for_worker(s) for s in specs) if r]
+    watched = {r.key for r in remote}
     for spec in specs:
-        row = execute(spec)
-        check_interrupt()  # one a solver's native code swallowed: the run is dropped
-        yield row
-
-
-def _process_pool(specs: Sequence[RunSpec], jobs: int) -> Iterator[dict[str, Any]]:
-    """A spawn-context pool; if a worker dies, the pool is rebuilt and the unfinished runs are
-    resubmitted, each at most ``_POOL_RETRIES`` times before it is recorded as an error."""
-    pending = list(specs)
-    attempts = dict.fromkeys((s.key for s in specs), 0)
-    while pending:
-        lost: list[RunSpec] = []
-        with spawn_pool(min(jobs, len(pending))) as pool:
-            # Leaving early (Ctrl-C, SIGTERM, the consumer stopping) ends the workers at once:
-            # the runs in flight are dropped, never written.
-            futures = {pool.submit(execute, spec): spec for spec in pending}
-            while futures:
-                done, _ = wait(futures, return_when=FIRST_COMPLETED)
-                for future in done:
-                    spec = futures.pop(future)
-                    try:
-                        row = future.result()
-                    except BrokenProcessPool:
-                        lost.append(spec)
-                        continue
-                    yield row
-        pending = []
-        for spec in lost:
-            attempts[spec.key] += 1
-            if attempts[spec.key] > _POOL_RETRIES:
-                yield error_row(spec, f"worker died {attempts[spec.key]} times running it")
-            else:
-                pending.append(spec)
+        if spec.key not in watched:
+            row = execute(spec)
+            check_interrupt()  # one a solver's native code swallowed: the run is dropped
+            yield row
+    if remote:
+        yield from _watched(remote, 1)
 
 
 def dask_client(address: str) -> Any:
@@ -506,7 +519,7 @@ def execute_all(specs: Sequence[RunSpec], options: BenchOptions,
     if options.scheduler is not None:
         yield from _dask(runs, client if client is not None else dask_client(options.scheduler))
     elif options.jobs > 1:
-        yield from _process_pool(runs, options.jobs)
+        yield from _watched([_for_worker(s) or s for s in runs], options.jobs)
     else:
         yield from _serial(runs)
 
