@@ -721,7 +721,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator and HiGHS, as for solve")
     p.add_argument("--time-limit", type=_positive_float, default=60.0,
-                   help="wall-time budget in seconds for the MILP's breakpoint refinement")
+                   help="wall-time budget in seconds for the leg estimates and the MILP's "
+                        "breakpoint refinement; the model is then built and written whole")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes for the leg table")
 

@@ -16,6 +16,8 @@ import time
 from collections.abc import Iterator
 from contextvars import ContextVar
 
+from .interrupts import check as check_interrupt
+
 _DEADLINE: ContextVar[float | None] = ContextVar("missionopt_deadline", default=None)
 
 
@@ -38,7 +40,9 @@ def current() -> float | None:
 
 
 def passed() -> bool:
-    """Whether the deadline in force (if any) has passed."""
+    """Whether the deadline in force (if any) has passed. Every long loop asks, so this is
+    also where an interrupt that native code swallowed is raised again."""
+    check_interrupt()
     instant = _DEADLINE.get()
     return instant is not None and time.monotonic() >= instant
 

@@ -4,9 +4,10 @@ The first SIGINT or SIGTERM raises ``KeyboardInterrupt`` or :class:`Terminated` 
 thread, which unwinds as usual (workers stopped, files closed, the bench lock released). Two
 things can defeat that, and are handled here:
 
-- native code that calls back into Python (HiGHS's callbacks) catches the exception and
-  carries on, reporting an error; the signal is remembered, and :func:`check` raises it again
-  where such a call returns (after each HiGHS solve, before a bench row is written);
+- native code that calls back into Python (HiGHS's callbacks, numba's compiler through
+  ctypes) catches the exception and carries on; the signal is remembered, and :func:`check`
+  raises it again where such a call returns (after each HiGHS solve, before a bench row is
+  written, at every check of the solve's deadline);
 - native code that never returns to Python in time (a long HiGHS presolve, a numba kernel)
   delays the handler itself; a watcher thread, woken by the signal through
   ``signal.set_wakeup_fd``, ends the process after :data:`STUCK_AFTER` seconds with the usual
@@ -21,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -96,11 +98,21 @@ def handled() -> Iterator[None]:
     watched = [s for s in _SIGNALS if signal.getsignal(s) != signal.SIG_IGN]
     previous = {s: signal.signal(s, _handler) for s in watched}
     previous_fd = signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+    previous_hook = sys.unraisablehook
+
+    def unraisable(info: Any) -> None:
+        # The interrupt raised inside a ctypes callback (numba compiling) is printed as
+        # "Exception ignored" there; check() raises it again, once, cleanly.
+        if not isinstance(info.exc_value, KeyboardInterrupt | Terminated):
+            previous_hook(info)
+
+    sys.unraisablehook = unraisable
     threading.Thread(target=_watch, args=(read_fd,), daemon=True,
                      name="missionopt-signal-watch").start()
     try:
         yield
     finally:
+        sys.unraisablehook = previous_hook
         signal.set_wakeup_fd(previous_fd)
         for signum, handler in previous.items():
             signal.signal(signum, handler)

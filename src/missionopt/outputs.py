@@ -44,8 +44,8 @@ def _status(path: Path) -> os.stat_result | None:
         return path.stat()
     except FileNotFoundError:
         return None
-    except NotADirectoryError:
-        raise OutputPathError(f"{path}: a parent is not a folder") from None
+    except NotADirectoryError:  # a parent is a file: _check_creatable says so
+        return None
     except OSError as exc:
         raise OutputPathError(f"{path}: cannot be checked ({exc.strerror or exc})") from None
 
@@ -56,20 +56,26 @@ def _destination(path: str | os.PathLike[str]) -> Path:
     return Path(os.path.realpath(path)) if path.is_symlink() else path
 
 
-def _check_creatable(folder: Path, path: Path) -> None:
+def _check_creatable(folder: Path, path: Path, what: str) -> None:
     """The nearest existing ancestor of ``folder`` is a folder a file can be created in
     (probed, since ``os.access`` says yes to root on ``/proc`` and read-only mounts)."""
     existing = folder.absolute()
-    while _status(existing) is None and existing != existing.parent:
-        existing = existing.parent
-    found = _status(existing)
-    if found is None or not stat.S_ISDIR(found.st_mode):
-        raise OutputPathError(f"{path}: {existing} is not a folder")
+    while True:
+        try:
+            found = existing.stat()
+            break
+        except (FileNotFoundError, NotADirectoryError):
+            existing = existing.parent
+        except OSError as exc:
+            raise OutputPathError(f"{path}: {what}: cannot check {existing} "
+                                  f"({exc.strerror or exc})") from None
+    if not stat.S_ISDIR(found.st_mode):
+        raise OutputPathError(f"{path}: {what}: {existing} is not a folder")
     probe = existing / f".missionopt-probe-{secrets.token_hex(6)}"
     try:
         os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
     except OSError as exc:
-        raise OutputPathError(f"{path}: cannot write in {existing} "
+        raise OutputPathError(f"{path}: {what}: cannot write in {existing} "
                               f"({exc.strerror or exc})") from None
     with contextlib.suppress(OSError):
         probe.unlink()
@@ -84,7 +90,7 @@ def check_file(path: str | os.PathLike[str]) -> Path:
         shown = f"{path} (a link to {target})" if target != Path(path) else f"{path}"
         raise OutputPathError(f"{shown}: exists and is {_kind(found.st_mode)}; missionopt "
                               "writes only regular files")
-    _check_creatable(target.parent, Path(path))
+    _check_creatable(target.parent, Path(path), "cannot create the file")
     return target
 
 
@@ -95,7 +101,7 @@ def check_folder(path: str | os.PathLike[str], files: Iterable[str] = ()) -> Pat
     found = _status(folder)
     if found is not None and not stat.S_ISDIR(found.st_mode):
         raise OutputPathError(f"{folder}: exists and is {_kind(found.st_mode)}, not a folder")
-    _check_creatable(folder, folder)
+    _check_creatable(folder, folder, "cannot create the output folder")
     for name in files:
         check_file(folder / name)
     return folder

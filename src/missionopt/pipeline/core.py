@@ -802,8 +802,12 @@ def export_milp(scenario: Scenario, path: str | os.PathLike[str], fmt: str = "lp
                               f"(use {' or '.join(EXPORT_FORMATS)})")
     check_options(scenario, options)
     seeds = spawn_seeds(options.seed, 3) if options.seed is not None else [None] * 3
-    problem = estimated_problem(scenario, options, seeds[0])
     started = time.perf_counter()
+    # The budget covers the leg estimates too (legs after it get their visibility-graph
+    # length, as in solve); the model is always built and written whole.
+    stop = None if options.time_limit is None else time.monotonic() + options.time_limit
+    with deadline.deadline_at(stop):
+        problem = estimated_problem(scenario, options, seeds[0])
     milp = AllocationMILP(problem)
     remaining = (None if options.time_limit is None
                  else max(0.0, options.time_limit - (time.perf_counter() - started)))
