@@ -139,3 +139,4 @@ def test_an_interrupt_swallowed_by_native_code_is_raised_again() -> None:
             pass
         with pytest.raises(KeyboardInterrupt):
             check()
+    check()  # outside the command, nothing is raised again

@@ -112,6 +112,7 @@ def handled() -> Iterator[None]:
     try:
         yield
     finally:
+        _received.clear()  # the command is over: nothing is left to raise again
         sys.unraisablehook = previous_hook
         signal.set_wakeup_fd(previous_fd)
         for signum, handler in previous.items():
