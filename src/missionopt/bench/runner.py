@@ -519,7 +519,8 @@ def execute_all(specs: Sequence[RunSpec], options: BenchOptions,
     if options.scheduler is not None:
         yield from _dask(runs, client if client is not None else dask_client(options.scheduler))
     elif options.jobs > 1:
-        yield from _watched([_for_worker(s) or s for s in runs], options.jobs)
+        yield from _watched([s if trusted(s.solver) else _for_worker(s) or s for s in runs],
+                            options.jobs)
     else:
         yield from _serial(runs)
 
