@@ -20,14 +20,14 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
-GRACE = 5.0  # s a solver may run past its budget before the watchdog stops it ...
-GRACE_SHARE = 0.2  # ... plus this share of the budget (a loaded machine slows everyone)
+GRACE = 10.0  # s a solver may run past its budget before the watchdog stops it ...
+GRACE_SHARE = 0.5  # ... plus this share of the budget (a loaded machine slows everyone)
 KILL_AFTER = 2.0  # s after the cap a solver stuck in native code gets before the kill
 _EXIT_INTERNAL = 1  # the CLI's exit status for a solver's fault
 
 
 def cap(budget: float) -> float:
-    """The most a run with ``budget`` seconds may take: ``budget * 1.2 + 5`` seconds."""
+    """The most a run with ``budget`` seconds may take: ``budget * 1.5 + 10`` seconds."""
     return budget + GRACE + GRACE_SHARE * budget
 
 
