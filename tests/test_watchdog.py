@@ -63,6 +63,17 @@ def _alive_in_session(session: int) -> list[int]:
     return alive
 
 
+def _none_left(session: int) -> bool:
+    """No process of ``session`` outlives it for long (the resource tracker exits once the
+    last process holding it has)."""
+    deadline = time.monotonic() + 20
+    while _alive_in_session(session):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
+
+
 def _rows(out: Path) -> list[dict]:
     path = out / "results.jsonl"
     return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
@@ -104,7 +115,7 @@ def test_bench_records_an_overrunning_plugin_as_time_limit_and_moves_on(
         assert not row["feasible"] and row["coalitions"] is None
         assert "ran past its time limit" in row["message"]
     assert rows["negotiation"]["status"] == "feasible"
-    assert not _alive_in_session(process.pid)
+    assert _none_left(process.pid)
 
 
 @needs_proc
@@ -127,7 +138,7 @@ def test_a_signal_during_highs_with_jobs_1_stops_the_bench_without_an_error_row(
     assert code == 128 + how, err
     assert [r["solver"] for r in _rows(out)] == ["negotiation"]  # no error row for the MILP
     assert "Traceback" not in err and err.count("\n") == 1
-    assert not _alive_in_session(process.pid)
+    assert _none_left(process.pid)
 
 
 def test_an_interrupt_swallowed_by_native_code_is_raised_again() -> None:

@@ -33,6 +33,7 @@ _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _received: list[int] = []  # signals the main thread's handler has seen, first first
 _arrived: list[int] = []  # signals the watcher thread has seen
 _stderr = [2]  # a duplicate of the stderr the command started with
+_session = [0]  # counts the blocks of handled() entered and left: a watcher's is over once moved
 
 
 class Terminated(BaseException):
@@ -66,16 +67,18 @@ def _watch(read_fd: int) -> None:
                 if _arrived:
                     os._exit(128 + signum)  # a second signal while the first is handled
                 _arrived.append(signum)
-                threading.Thread(target=_end_if_stuck, args=(signum,), daemon=True,
-                                 name="missionopt-stuck-watch").start()
+                threading.Thread(target=_end_if_stuck, args=(signum, _session[0]),
+                                 daemon=True, name="missionopt-stuck-watch").start()
 
 
-def _end_if_stuck(signum: int) -> None:
+def _end_if_stuck(signum: int, session: int) -> None:
     deadline = time.monotonic() + STUCK_AFTER
     while time.monotonic() < deadline:
-        if _received:
-            return  # the main thread has it
+        if _received or _session[0] != session:
+            return  # the main thread has it, or the command is over
         time.sleep(0.02)
+    if _received or _session[0] != session:
+        return
     with contextlib.suppress(OSError):
         # To the stderr of the start: a solver may be capturing file descriptor 2 right now.
         os.write(_stderr[0], f"missionopt: {_word(signum)}\n".encode())
@@ -91,6 +94,7 @@ def handled() -> Iterator[None]:
         return
     _received.clear()
     _arrived.clear()
+    _session[0] += 1
     _stderr[0] = os.dup(2)
     read_fd, write_fd = os.pipe()
     os.set_blocking(write_fd, False)
@@ -112,6 +116,7 @@ def handled() -> Iterator[None]:
     try:
         yield
     finally:
+        _session[0] += 1
         _received.clear()  # the command is over: nothing is left to raise again
         sys.unraisablehook = previous_hook
         signal.set_wakeup_fd(previous_fd)
