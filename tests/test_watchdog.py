@@ -86,7 +86,8 @@ def test_solve_stops_an_allocator_past_its_cap_in_one_line(solver: str) -> None:
                           "--time-limit", "0.5")
     code, err = _finish(process)
     assert code == 1 and err.count("\n") == 1, err
-    assert f"allocator '{solver}' (watchdog_plugins) ran past its time limit" in err
+    assert err.startswith(f"missionopt: solver fault: allocator '{solver}' (module "
+                          "watchdog_plugins) ran past its time limit")
     assert "Traceback" not in err
 
 

@@ -867,7 +867,7 @@ def _run(args: argparse.Namespace) -> int:
             warnings.simplefilter("ignore")
             return int(args.handler(args))
     except SolverOverrun as exc:  # a solver's fault, not missionopt's
-        print(f"missionopt: error: {exc}", file=sys.stderr)
+        print(f"missionopt: solver fault: {exc}", file=sys.stderr)
         return EXIT_INTERNAL
     except ScenarioError as exc:
         print(f"missionopt: error: {exc}", file=sys.stderr)

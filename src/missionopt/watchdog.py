@@ -37,7 +37,7 @@ class SolverOverrun(BaseException):
 
     def __init__(self, solver: str, module: str, budget: float, elapsed: float) -> None:
         self.solver, self.module, self.budget, self.elapsed = solver, module, budget, elapsed
-        super().__init__(f"{solver} ({module}) ran past its time limit: stopped after "
+        super().__init__(f"{solver} (module {module}) ran past its time limit: stopped after "
                          f"{elapsed:.1f} s, budget {budget:g} s + grace "
                          f"{cap(budget) - budget:.1f} s")
 
@@ -87,7 +87,7 @@ def watched(solver: str, module: str, budget: float | None) -> Iterator[None]:
         if done.wait(KILL_AFTER) or not _hard_exit[0]:
             return
         with contextlib.suppress(OSError):
-            os.write(2, f"missionopt: error: {overrun}\n".encode())
+            os.write(2, f"missionopt: solver fault: {overrun}\n".encode())
         os._exit(_EXIT_INTERNAL)
 
     previous = signal.signal(signal.SIGALRM, _alarm)
