@@ -47,7 +47,8 @@ def _commands(special: Path, tmp_path: Path) -> list[tuple[str, list[str]]]:
             ("--out", ["export", MODEL, "--format", "mps", "--out", s]),
             ("--out", ["show", MODEL, "--out", s + ".png"]),
             ("--out", ["plot", str(result), "--out", s + ".png"]),
-            ("--json", ["follow", str(result), "--json", s])]
+            ("--json", ["follow", str(result), "--json", s]),
+            ("--json", ["check", MODEL, str(result), "--json", s])]
 
 
 @pytest.mark.parametrize("kind", sorted(SPECIALS))
