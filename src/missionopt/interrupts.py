@@ -57,17 +57,17 @@ def _word(signum: int) -> str:
     return "interrupted" if signum == signal.SIGINT else "terminated"
 
 
-def _watch(read_fd: int) -> None:
+def _watch(read_fd: int, session: int) -> None:
     """Read the signal numbers the C-level handler writes, however busy the main thread."""
     with open(read_fd, "rb", buffering=0) as pipe:
         while data := pipe.read(64):
             for signum in data:
-                if signum not in _SIGNALS:
-                    continue
+                if signum not in _SIGNALS or _session[0] != session:
+                    continue  # read late, after its command was over
                 if _arrived:
                     os._exit(128 + signum)  # a second signal while the first is handled
                 _arrived.append(signum)
-                threading.Thread(target=_end_if_stuck, args=(signum, _session[0]),
+                threading.Thread(target=_end_if_stuck, args=(signum, session),
                                  daemon=True, name="missionopt-stuck-watch").start()
 
 
@@ -111,7 +111,7 @@ def handled() -> Iterator[None]:
             previous_hook(info)
 
     sys.unraisablehook = unraisable
-    threading.Thread(target=_watch, args=(read_fd,), daemon=True,
+    threading.Thread(target=_watch, args=(read_fd, _session[0]), daemon=True,
                      name="missionopt-signal-watch").start()
     try:
         yield
