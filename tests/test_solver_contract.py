@@ -317,7 +317,9 @@ UNDECLARED = {"loss": (1.5, -0.1), "delay": (-1.0, [2.0, 1.0]), "timeout": (0.0,
 def _option_cases() -> list[tuple[str, str, str, Any]]:
     cases = []
     for kind, registry in REGISTRIES.items():
-        for name in registry.names():
+        # The built-in solvers (the example plugin has its own test below): other test
+        # modules register solvers that fail on purpose, and collection order would add them.
+        for name in sorted(registry.builtin):
             entry = registry.get(name)
             if entry.options is None:
                 values = {k: v for k, v in UNDECLARED.items()
