@@ -181,7 +181,7 @@ class SolveOptions:
     estimator_options: Mapping[str, Any] = field(default_factory=dict)
     planner_options: Mapping[str, Any] = field(default_factory=dict)
     # Legs on demand and the free-space table (docs/paths.md); False (or the environment
-    # variable MISSIONOPT_FAST_LEGS=0) runs the eager table of every leg, as before issue 14.
+    # variable MISSIONOPT_FAST_LEGS=0) estimates the eager table of every leg up front.
     fast_legs: bool = True
 
 
