@@ -456,7 +456,7 @@ def _findable(module: str) -> bool:
 ALLOCATORS = Registry("allocator", {
     name: f"missionopt.allocation.{module}" for name, module in {
         "negotiation": "negotiation", "negotiation-dist": "negotiation_dist", "brute": "brute",
-        "milp": "milp", "milp-cg": "routes", "pso": "pso", "welfare": "welfare", "lns": "lns",
+        "milp": "milp", "milp-cg": "milp_cg", "pso": "pso", "welfare": "welfare", "lns": "lns",
         "cbba": "cbba"}.items()})
 ESTIMATORS = Registry("estimator", {
     "straight": "missionopt.paths.estimators", "visgraph": "missionopt.paths.estimators",

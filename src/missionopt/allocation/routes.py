@@ -21,9 +21,7 @@ HiGHS) supplies good multipliers, and the best ``L`` over its iterations is retu
 from __future__ import annotations
 
 import math
-import sys
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,25 +31,17 @@ import numpy as np
 from pyomo.common.tee import capture_output
 
 from ..interrupts import check as check_interrupt
-from ..registry import ALL_FEATURES, OptionValueError
-from ..results import relative_gap
 from ._exact import (
     arrival_time_bounds,
     candidate_members,
     check_objective_signs,
-    required_members,
     travel_times,
 )
-from .constraints import UnsupportedModel
 from .evaluate import evaluate
-from .lns import lns
-from .milp import GAP_TOLERANCE, AllocationMILP, refuse_inexact
 from .problem import (
     RANGE_TOLERANCE,
     Allocation,
     AllocationProblem,
-    AllocatorResult,
-    register_allocator,
 )
 
 # Grid resolution: points evenly spaced in exp(-beta t) by this fraction of exp(0) = 1, so a
@@ -71,10 +61,6 @@ _MAX_STEP = 1.0
 _MAX_POINTS = 400_000
 # Legs shorter than this (seconds) would need a finer grid than _MAX_POINTS allows.
 _MIN_LEG_TIME = 1e-3
-# milp-cg's lns runs from further seeds: this many without a time limit; none shorter than
-# _MIN_RESTART_TIME seconds (lns would only return the negotiation plan).
-_RESTARTS = 10
-_MIN_RESTART_TIME = 1.0
 
 
 @dataclass
@@ -741,197 +727,3 @@ class _Master:
             types = self.problem.n_types
             point = np.concatenate([point, dual[rows + uavs:rows + uavs + (rows + uavs) * types]])
         return objective, point, dual[rows:rows + uavs]
-
-
-def _check_shares(options: Mapping[str, Any]) -> None:
-    """milp-cg's shares, each in [0, 1] (the registration's ``validate``)."""
-    for name in ("lns_share", "bound_share", "plan_share"):
-        share = options.get(name, 0.0)
-        if not 0.0 <= share <= 1.0:
-            raise OptionValueError(f"milp-cg: {name} must be in [0, 1], got {share}")
-
-
-@register_allocator("milp-cg", exact=True, anytime=True, honours=ALL_FEATURES,
-                    fallback="negotiation",
-                    validate=_check_shares)
-def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
-            time_limit: float | None = None, feedback: Any = None, lns_share: float = 0.1,
-            bound_share: float = 0.35, plan_share: float = 0.1,
-            milp_max_cells: int = 20_000, milp_max_arcs: int = 1000,
-            gap_tolerance: float = GAP_TOLERANCE, start: Allocation | None = None
-            ) -> AllocatorResult:
-    """The exact method at the paper's sizes (``docs/milp.md``): lns's plan as the incumbent
-    (its default budget, at most ``lns_share`` of ``time_limit``), the route bound by column
-    generation seeded with it (up to ``bound_share``, or until it converges if that takes
-    longer: all but ``plan_share`` of what is left) and the master solved in integers over
-    its routes (up to ``plan_share``, 60 s without a limit: often a better plan than lns's at
-    20 targets and more). Then, while the gap is open, every membership, arc and first target
-    that the route bound shows cannot beat the incumbent is fixed to 0 (reduced-cost
-    fixing); when that leaves at most ``milp_max_arcs`` sequencing arcs free (and the model
-    has at most ``milp_max_cells`` UAVs x targets x targets), the ``milp`` refinement from
-    that plan runs for the rest, otherwise lns from further seeds (10 runs without a limit).
-    The bound is the lower of the two certified ones; the plan the best found. ``start``: a
-    further plan to start from. ``feedback`` is accepted for the common signature and
-    unused."""
-    del feedback
-    _check_shares({"lns_share": lns_share, "bound_share": bound_share,
-                   "plan_share": plan_share})
-    check_objective_signs(problem)
-    refuse_inexact(problem, "milp-cg")
-    started = time.perf_counter()
-    deadline = None if time_limit is None else started + max(0.0, time_limit)
-
-    def remaining(share: float = 1.0) -> float | None:
-        if deadline is None or time_limit is None:
-            return None
-        return max(0.0, min(deadline - time.perf_counter(), share * time_limit))
-
-    timings: dict[str, float] = {}
-    tick = time.perf_counter()
-    # lns's own default budget (10 s + 10 x negotiation's time), capped by its share.
-    heuristic = _lns(problem, seed=seed, time_limit=remaining(lns_share))
-    timings["lns"] = time.perf_counter() - tick
-    best: tuple[float, Allocation] | None = None
-    # Every plan is re-evaluated: only those feasible under the whole model count.
-    for plan in (None if heuristic is None else heuristic.allocation, start):
-        verdict = None if plan is None else evaluate(problem, plan)
-        if verdict is not None and verdict.feasible and verdict.utility is not None and (
-                best is None or verdict.utility > best[0]):
-            best = (verdict.utility, plan)
-    info: dict[str, Any] = {"lns_utility": None if best is None else best[0]}
-    tick = time.perf_counter()
-    plan_time = remaining(plan_share)
-    left = remaining()
-    # Unconverged, the bound is what is missing (6 x 30 under load): it gets the MILP's time.
-    routes = route_bound(problem, time_limit=remaining(bound_share),
-                         plans=[] if best is None else [best[1]],
-                         plan_time=60.0 if plan_time is None else plan_time,
-                         converge_time=None if left is None or plan_time is None
-                         else left - plan_time)
-    timings["bound"] = time.perf_counter() - tick
-    info["route_bound"] = routes.info()
-    if routes.plan is not None and routes.plan_value is not None and (
-            best is None or routes.plan_value > best[0]):
-        best = (routes.plan_value, routes.plan)
-    upper = math.inf if routes.bound is None else routes.bound
-    milp_result = None
-    floor = -math.inf
-    n_cells = problem.n_uavs * problem.n_targets ** 2
-    searched = False
-    gap_open = _open(upper, best, gap_tolerance)
-    fixing, arcs = None, 0
-    if gap_open and best is not None and routes.relaxation is not None:
-        # Reduced-cost fixing: what cannot beat the incumbent is left out, so the MILP's
-        # bound certifies the rest and the incumbent the part left out.
-        fixing = excluded(routes, best[0], remaining())
-        # Every feasible plan holds a required membership: fixing it at 0 would leave none.
-        required = required_members(problem)
-        fixing = ({(i, j) for i, j in fixing[0] if not required[i, j]}, *fixing[1:])
-        counts = routes.relaxation.cand.sum(axis=1)
-        arcs = int(np.sum(counts * (counts - 1)))
-    free = arcs - (0 if fixing is None else len(fixing[1]))
-    if (fixing is not None and best is not None and free > milp_max_arcs
-            and (deadline is None or deadline > time.perf_counter())):
-        # The MILP proves nothing with this many arcs left free (6 x 15 with 934 free in
-        # 170 s, 6 x 20-30: no better bound or plan); lns's local optima differ by seed (by
-        # up to 2% at 6 x 30), so the rest goes to lns from further seeds.
-        info["fixed"] = {"memberships": len(fixing[0]), "arcs": len(fixing[1]),
-                         "starts": len(fixing[2]), "of_arcs": arcs}
-        tick = time.perf_counter()
-        found_by_seed = []
-        for k in range(1, (1 + _RESTARTS) if deadline is None else sys.maxsize):
-            budget = remaining()
-            if budget is not None and budget < _MIN_RESTART_TIME:
-                searched = True
-                break
-            again = _lns(problem, seed=None if seed is None else seed + k, time_limit=budget)
-            if again is None:
-                searched = True
-                break
-            verdict = evaluate(problem, again.allocation)
-            if verdict.feasible and verdict.utility is not None:
-                found_by_seed.append(verdict.utility)
-                if verdict.utility > best[0]:
-                    best = (verdict.utility, again.allocation)
-        timings["restarts"] = time.perf_counter() - tick
-        info["restarts"] = found_by_seed
-    elif gap_open and n_cells <= milp_max_cells and (
-            deadline is None or deadline > time.perf_counter()):
-        tick = time.perf_counter()
-        exact = AllocationMILP(problem, time_limit=remaining())
-        if fixing is not None and best is not None and exact.interrupted is None:
-            info["fixed"] = _fix(exact, *fixing)
-            floor = best[0]
-        # remaining() is measured after the build: what is left is the solve's.
-        milp_result = exact.solve(remaining(), seed=seed, gap_tolerance=gap_tolerance,
-                                  start=None if best is None else best[1])
-        timings["milp"] = time.perf_counter() - tick
-        info["milp"] = {k: milp_result.info.get(k) for k in ("gap", "termination", "nodes",
-                                                              "iterations")}
-        info["milp"]["bound"] = milp_result.bound
-        info["milp"]["status"] = milp_result.status
-        if milp_result.status == "infeasible" and floor > -math.inf:
-            # No plan beats the incumbent outside the fixed elements: it is optimal.
-            upper = min(upper, floor)
-        elif milp_result.status == "infeasible":
-            return AllocatorResult(Allocation.empty(problem), "infeasible", "milp-cg", None,
-                                   seed, timings, None, info, milp_result.message)
-        if milp_result.bound is not None:
-            upper = min(upper, max(milp_result.bound, floor))
-        found = milp_result.info.get("utility")
-        if found is not None and (best is None or found > best[0]):
-            best = (float(found), milp_result.allocation)
-    timings["allocate"] = time.perf_counter() - started
-    if best is None:
-        status = "time_limit" if deadline is not None and time.perf_counter() >= deadline \
-            else "infeasible"
-        return AllocatorResult(Allocation.empty(problem), status, "milp-cg",
-                               None if math.isinf(upper) else upper, seed, timings, None, info,
-                               (heuristic.message if heuristic is not None else "")
-                               or "no feasible plan found")
-    upper = max(upper, best[0])  # float noise must not put the bound below the plan
-    gap = relative_gap(upper if math.isfinite(upper) else None, best[0])
-    info["gap"], info["utility"] = gap, best[0]
-    if gap is not None and gap <= gap_tolerance:
-        status, message = "optimal", ""
-    elif deadline is not None and (searched or time.perf_counter() >= deadline - 1e-3):
-        status, message = "time_limit", "time limit reached before the gap closed"
-    else:
-        status, message = "feasible", f"gap {gap:.3g} left" if gap is not None else "no bound"
-    return AllocatorResult(best[1], status, "milp-cg", upper if math.isfinite(upper) else None,
-                           seed, timings, None, info, message)
-
-
-def _lns(problem: AllocationProblem, *, seed: int | None, time_limit: float | None
-         ) -> AllocatorResult | None:
-    """lns with its default budget, or None when it cannot honour the model."""
-    try:
-        return lns(problem, seed=seed, time_limit=time_limit, default_budget=True)
-    except UnsupportedModel:
-        return None
-
-
-def _fix(milp: AllocationMILP, visits: set[tuple[int, int]], arcs: set[tuple[int, int, int]],
-         starts: set[tuple[int, int]]) -> dict[str, int]:
-    """Fix the MILP's variables of excluded elements to 0; the counts fixed."""
-    md = milp.model
-    count = {"memberships": 0, "arcs": 0, "starts": 0}
-    for i, j in visits:
-        if (i, j) in md.P and not md.x[i, j].fixed:
-            md.x[i, j].fix(0)
-            count["memberships"] += 1
-    for key in arcs:
-        if key in md.A and not md.arc[key].fixed:
-            md.arc[key].fix(0)
-            count["arcs"] += 1
-    for key in starts:
-        if key in md.P and not md.start[key].fixed:
-            md.start[key].fix(0)
-            count["starts"] += 1
-    count["of_arcs"] = len(md.A)
-    return count
-
-
-def _open(upper: float, best: tuple[float, Allocation] | None, tolerance: float) -> bool:
-    gap = relative_gap(upper if math.isfinite(upper) else None, None if best is None else best[0])
-    return gap is None or gap > tolerance
