@@ -365,7 +365,7 @@ def test_an_output_that_cannot_be_written_is_an_input_error(
     # Was an internal error (exit 1) once the solve had finished.
     import errno
 
-    import missionopt.pipeline.core as core
+    import missionopt.pipeline.mission as core
     import missionopt.scenario.io as scenario_io
 
     def full_disk(path: object, text: object) -> None:

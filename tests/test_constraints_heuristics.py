@@ -31,7 +31,7 @@ from missionopt.allocation.rounds import target_rules
 from missionopt.allocation.scoring import term_utility
 from missionopt.legs import LegsOnDemand
 from missionopt.limits import SizeLimitError
-from missionopt.pipeline.core import _heuristic_fallback
+from missionopt.pipeline.stages import _heuristic_fallback
 from missionopt.results import SolutionStatus
 from missionopt.scenario import load_scenario
 

@@ -196,7 +196,7 @@ def test_constrained_instances_are_feasible_and_their_rules_cut_the_unconstraine
     from dataclasses import replace
 
     from missionopt.allocation import allocate, evaluate
-    from missionopt.pipeline.core import estimate_legs
+    from missionopt.pipeline.stages import estimate_legs
 
     paths = [*generate_suite(tmp_path, uavs=3, targets=3, count=3, seed=33, obstacles=2,
                              coalitions=True, constraints=True),

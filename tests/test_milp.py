@@ -299,7 +299,7 @@ def test_no_false_infeasible_at_extreme_valid_time_scales(tmp_path) -> None:
     """A UAV at 1e-3 m/s (arrival times near 1e10 s, within the documented bounds) made HiGHS
     call the model infeasible; the negotiation heuristic's plan proves it is not."""
     from missionopt.pipeline import SolveOptions
-    from missionopt.pipeline.core import estimated_problem
+    from missionopt.pipeline.stages import estimated_problem
     from missionopt.scenario import load_scenario
 
     path = tmp_path / "slow.toml"

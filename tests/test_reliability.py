@@ -293,7 +293,7 @@ def test_failed_serialisation_keeps_the_previous_result(
     assert main(argv) == 0
     before = out.read_bytes()
 
-    import missionopt.pipeline.core as core
+    import missionopt.pipeline.mission as core
 
     def half_written(value: Any, *args: Any, **kwargs: Any) -> str:
         raise TypeError("Object of type Unserialisable is not JSON serializable")

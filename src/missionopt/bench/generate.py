@@ -397,7 +397,7 @@ def constrain_scenario(rng: np.random.Generator, scenario: Scenario) -> Scenario
 
     from ..allocation import AllocationProblem, allocate, evaluate
     from ..allocation.timing import arrival_times
-    from ..pipeline.core import estimate_legs
+    from ..pipeline.stages import estimate_legs
 
     legs = estimate_legs(scenario, "straight", None)
     plain = AllocationProblem.from_scenario(scenario, legs)

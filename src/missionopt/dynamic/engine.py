@@ -34,7 +34,7 @@ from ..faults import check_coalition_plan, solver_call
 from ..geometry import World
 from ..limits import SizeLimitError
 from ..pipeline import MissionPlan, SolveInputError, SolveOptions, plan
-from ..pipeline.core import ScenarioGeometryError
+from ..pipeline.options import ScenarioGeometryError
 from ..registry import planner_registration
 from ..scenario import UAV, Event, Obstacle, Rule, Scenario, ScenarioError, Target
 from ..scenario.io import unreachable_targets

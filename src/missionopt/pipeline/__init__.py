@@ -1,20 +1,22 @@
-"""The hierarchical planner: ``plan(scenario, SolveOptions(...)) -> MissionPlan``."""
+"""The hierarchical planner: ``plan(scenario, SolveOptions(...)) -> MissionPlan``.
 
-from .core import (
-    MissionPlan,
+``options`` (what a solve is asked, checked before any work), ``clock`` (its budget),
+``stages`` (estimate -> allocate -> plan -> evaluate), ``coalitions`` (path planning in the
+rounds), ``mission`` (the result and its JSON), ``export`` (the MILP to a file), ``check``
+(a plan made elsewhere), ``report`` (the terminal summary), ``result`` (reading a result JSON).
+"""
+
+from .export import export_milp
+from .mission import MissionPlan
+from .options import (
     ScenarioGeometryError,
     SolveInputError,
     SolveOptions,
     check_clearance,
     check_options,
-    estimate_legs,
-    estimated_problem,
-    export_milp,
-    flight_order,
-    plan,
-    planned_problem,
 )
 from .report import summary_text
+from .stages import estimate_legs, estimated_problem, flight_order, plan, planned_problem
 
 __all__ = ["MissionPlan", "ScenarioGeometryError", "SolveInputError", "SolveOptions",
            "check_clearance", "check_options", "estimate_legs", "estimated_problem",

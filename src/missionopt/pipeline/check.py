@@ -14,7 +14,8 @@ from typing import Any
 
 from ..allocation import Allocation, AllocationProblem, Evaluation, assign_consumption, evaluate
 from ..scenario import Scenario
-from .core import SolveOptions, estimated_problem
+from .options import SolveOptions
+from .stages import estimated_problem
 
 
 class PlanError(ValueError):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .core import MissionPlan
+from .mission import MissionPlan
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:
