@@ -9,6 +9,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..registry import NO_PLANNER
+from .rows import scored_row
 
 DYNAMIC_COLUMNS = ("achieved_utility", "clairvoyant_utility", "regret", "replans",
                    "replan_time", "max_replan_time", "max_spread", "unserved_targets")
@@ -20,7 +21,6 @@ def execute_dynamic(spec: Any, scenario: Any) -> dict[str, Any]:
     arrival spread. ``time_limit`` budgets each plan and replan."""
     from ..dynamic import simulate_mission
     from ..pipeline import SolveOptions
-    from .runner import _scored_row
 
     # Dynamic runs need flyable paths: with the bench's planner none they use solve's default.
     planner = spec.planner if spec.planner != NO_PLANNER else SolveOptions().planner
@@ -32,7 +32,7 @@ def execute_dynamic(spec: Any, scenario: Any) -> dict[str, Any]:
     runtime = time.perf_counter() - tic
     data = result.initial.to_json()
     planned = data.get("planned") or {}
-    row = _scored_row(spec, str(data["status"]), bool(data["feasible"]), data["utility"],
+    row = scored_row(spec, str(data["status"]), bool(data["feasible"]), data["utility"],
                       planned.get("utility"), planned.get("mission_time", data["mission_time"]),
                       runtime, (data.get("timings") or {}).get("estimate"), data.get("bound"),
                       "; ".join(data.get("violations", [])[:3]), str(data.get("termination")),

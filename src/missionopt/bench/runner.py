@@ -31,10 +31,10 @@ from ..limits import SizeLimitError, check_size
 from ..outputs import OutputPathError, check_folder
 from ..parallel import signals_deferred
 from ..registry import ALLOCATORS, ESTIMATORS, NO_PLANNER, load_plugin, planner_registration
-from ..results import confirmed
 from ..scenario import write_atomic
 from ..watchdog import SolverOverrun, cap
 from .report import FIGURES_FOLDER, REPORT_FILES, finalize
+from .rows import scored_row
 from .suites import Suite, discover
 from .watched import run_watched
 
@@ -270,7 +270,7 @@ def _execute(spec: RunSpec) -> dict[str, Any]:
                       **dict(spec.options))
     runtime = time.perf_counter() - tic
     evaluation = evaluate(problem, result.allocation)
-    return _scored_row(spec, result.status, evaluation.feasible, evaluation.utility, None,
+    return scored_row(spec, result.status, evaluation.feasible, evaluation.utility, None,
                        evaluation.mission_time, runtime, estimate_time, result.bound,
                        result.message or "; ".join(evaluation.violations[:3]),
                        str(result.termination), result.solution_status,
@@ -290,32 +290,11 @@ def _execute_planned(spec: RunSpec, scenario: Any) -> dict[str, Any]:
     runtime = time.perf_counter() - tic
     planned = data.get("planned") or {}
     timings = data.get("timings") or {}
-    return _scored_row(spec, str(data["status"]), bool(data["feasible"]), data["utility"],
+    return scored_row(spec, str(data["status"]), bool(data["feasible"]), data["utility"],
                        planned.get("utility"), planned.get("mission_time", data["mission_time"]),
                        runtime, timings.get("estimate"), data.get("bound"),
                        "; ".join(data.get("violations", [])[:3]), str(data["termination"]),
                        str(data["solution_status"]), data)
-
-
-def _scored_row(spec: RunSpec, solver_status: str, feasible: bool, utility: float | None,
-                planned_utility: float | None, mission_time: float | None, runtime: float,
-                estimate_time: float | None, bound: float | None, message: str,
-                termination: str, solution_claim: str, plan: Mapping[str, Any]
-                ) -> dict[str, Any]:
-    """The row of a finished run; ``plan`` holds its ``coalitions`` and ``sequences`` (by
-    id), kept so that a bad gap can be inspected without solving again."""
-    # The evaluator overrules a solver that calls an infeasible plan optimal or feasible.
-    status = solver_status
-    if not feasible and solver_status in ("optimal", "feasible"):
-        status = "infeasible"
-    return {**spec.base_row(), "status": status, "termination": termination,
-            "solution_status": str(confirmed(solution_claim, feasible)),
-            "solver_status": solver_status,
-            "feasible": feasible, "utility": utility if feasible else None,
-            "planned_utility": planned_utility,
-            "mission_time": mission_time if feasible else None, "runtime": runtime,
-            "estimate_time": estimate_time, "solver_bound": bound, "message": message,
-            "coalitions": dict(plan["coalitions"]), "sequences": dict(plan["sequences"])}
 
 
 # ---------------------------------------------------------------------------- results log
