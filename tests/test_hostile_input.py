@@ -214,17 +214,17 @@ def test_generated_targets_leave_room_to_turn(tmp_path: Path) -> None:
     assert shipped.read_text() == (tmp_path / "mc-6x10-s10-001.toml").read_text()
 
 
-def test_allocator_out_of_time_without_a_plan_falls_back_to_negotiation(
-        scenario, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_allocator_out_of_time_without_a_plan_falls_back_to_negotiation(scenario) -> None:
     """A solver stopped by its time limit before any plan (the MILP on a large instance)
     must not turn a feasible mission into an infeasible one (exit 3)."""
-    from missionopt.allocation import ALLOCATORS, Allocation, AllocatorResult
+    from missionopt.allocation import Allocation, AllocatorResult, register_allocator
 
     def stopped(problem, *, seed=None, time_limit=None, feedback=None, **options):
         return AllocatorResult(Allocation.empty(problem), "time_limit", "stopped", bound=99.0,
                                seed=seed, message="time limit reached before the gap closed")
 
-    monkeypatch.setitem(ALLOCATORS, "stopped", stopped)
+    # The fallback is a capability of the registration, as the built-in exact solvers have it.
+    register_allocator("stopped", stopped, fallback="negotiation", replace=True)
     mission = plan(scenario, allocator="stopped", time_limit=5.0, **FAST)
     assert mission.feasible and mission.status == "time_limit"
     assert "negotiation heuristic" in mission.result.message
