@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from processes import alive_in_session, default_sigint
 
 from missionopt.allocation import allocator_names
 from missionopt.bench import BenchOptions, generate_suite, run_bench
@@ -169,10 +170,6 @@ def test_skipped_runs_are_not_counted_as_runs_in_the_eta(tmp_path, monkeypatch):
 # ---------------------------------------------------------------------------- real processes
 
 
-def _default_sigint() -> None:
-    # A suite started in the background (pytest &) ignores SIGINT, and an ignored signal
-    # survives exec: the CLI gets a terminal job's disposition, or Ctrl-C would not reach it.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _missionopt(*argv: str) -> subprocess.Popen:
@@ -184,24 +181,9 @@ def _missionopt(*argv: str) -> subprocess.Popen:
         env["MISSIONOPT_FAST_LEGS"] = "0"
     return subprocess.Popen([sys.executable, "-m", "missionopt", *argv], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True, preexec_fn=_default_sigint)
+                            start_new_session=True, preexec_fn=default_sigint)
 
 
-def _alive_in_session(session: int) -> list[int]:
-    """Live (not zombie) processes of ``session``: the CLI and anything it started."""
-    alive = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            if os.getsid(int(entry)) != session:
-                continue
-            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue
-        if state != "Z":
-            alive.append(int(entry))
-    return alive
 
 
 def _wait_until(condition, timeout: float = 120.0) -> None:
@@ -256,7 +238,7 @@ def test_signals_stop_a_two_job_bench_keeping_finished_rows_and_no_process(tmp_p
             os.killpg(process.pid, signal.SIGINT)
     code, err = _finish(process)
     # Well before the in-flight runs' 120 s: they were stopped, not waited for.
-    _wait_until(lambda: not _alive_in_session(process.pid), timeout=10)
+    _wait_until(lambda: not alive_in_session(process.pid), timeout=10)
     rows = _log_rows(out)
     assert rows == before and [r["solver"] for r in rows] == ["negotiation"] * 2
     if how == "sigterm":
@@ -293,19 +275,19 @@ def test_workers_do_not_outlive_a_killed_parent(tmp_path, command):
     else:
         process = _missionopt("solve", str(PAPER_MC_10), "--estimator", "ph-pso",
                               "--jobs", "2", "--planner", "none")
-        _wait_until(lambda: len(_alive_in_session(process.pid)) >= 3)
+        _wait_until(lambda: len(alive_in_session(process.pid)) >= 3)
     os.kill(process.pid, signal.SIGKILL)
     _finish(process, timeout=60)
-    _wait_until(lambda: not _alive_in_session(process.pid), timeout=60)
+    _wait_until(lambda: not alive_in_session(process.pid), timeout=60)
 
 
 @needs_proc
 def test_ctrl_c_of_a_two_job_solve_is_one_line_and_leaves_no_process(tmp_path):
     process = _missionopt("solve", str(PAPER_MC_10), "--jobs", "2", "--planner", "none")
-    _wait_until(lambda: len(_alive_in_session(process.pid)) >= 3)  # workers are starting
+    _wait_until(lambda: len(alive_in_session(process.pid)) >= 3)  # workers are starting
     os.killpg(process.pid, signal.SIGINT)
     code, err = _finish(process)
-    _wait_until(lambda: not _alive_in_session(process.pid), timeout=10)
+    _wait_until(lambda: not alive_in_session(process.pid), timeout=10)
     # Workers used to print a KeyboardInterrupt traceback each.
     assert code == 130 and err == "missionopt: interrupted\n"
 
@@ -338,11 +320,11 @@ def _long_flight(path: Path, length: float = 40_000.0) -> Path:
 @pytest.mark.parametrize("how", ["sigterm", "sigkill"])
 def test_follow_jobs_workers_stop_with_their_parent(tmp_path, how):
     process = _missionopt("follow", str(_long_flight(tmp_path / "long.json")), "--jobs", "2")
-    _wait_until(lambda: len(_alive_in_session(process.pid)) >= 3)  # both workers started
+    _wait_until(lambda: len(alive_in_session(process.pid)) >= 3)  # both workers started
     time.sleep(1.0)  # flying
     os.kill(process.pid, signal.SIGTERM if how == "sigterm" else signal.SIGKILL)
     # The flights take minutes: a parent that waited for them would not end within this.
     code, err = _finish(process, timeout=20)
-    _wait_until(lambda: not _alive_in_session(process.pid), timeout=10)
+    _wait_until(lambda: not alive_in_session(process.pid), timeout=10)
     if how == "sigterm":
         assert code == 143 and err == "missionopt: terminated\n"

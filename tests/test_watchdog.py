@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from processes import alive_in_session, default_sigint
 
 from missionopt.bench import generate_suite
 from missionopt.interrupts import check, handled
@@ -23,9 +24,6 @@ DYNAMIC = str(ROOT / "models" / "paper_5_1_dynamic.toml")
 needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 
 
-def _default_sigint() -> None:
-    # A job started from a non-interactive shell inherits SIGINT ignored; a terminal's is not.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _missionopt(*argv: str) -> subprocess.Popen:
@@ -34,7 +32,7 @@ def _missionopt(*argv: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "missionopt", *argv],
                             env={**os.environ, "PYTHONPATH": path}, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=_default_sigint)
+                            preexec_fn=default_sigint)
 
 
 def _finish(process: subprocess.Popen, timeout: float = 120.0) -> tuple[int, str]:
@@ -47,27 +45,13 @@ def _finish(process: subprocess.Popen, timeout: float = 120.0) -> tuple[int, str
     return process.returncode, err
 
 
-def _alive_in_session(session: int) -> list[int]:
-    alive = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            if os.getsid(int(entry)) != session:
-                continue
-            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue
-        if state != "Z":
-            alive.append(int(entry))
-    return alive
 
 
 def _none_left(session: int) -> bool:
     """No process of ``session`` outlives it for long (the resource tracker exits once the
     last process holding it has)."""
     deadline = time.monotonic() + 20
-    while _alive_in_session(session):
+    while alive_in_session(session):
         if time.monotonic() > deadline:
             return False
         time.sleep(0.1)

@@ -1,0 +1,31 @@
+"""Helpers for tests that signal a real CLI subprocess and look for processes it leaves."""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` of such a subprocess: a job started from a non-interactive shell (or a
+    suite run in the background) inherits SIGINT ignored, and an ignored signal survives
+    exec; a terminal's job has the default disposition, which Ctrl-C needs."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def alive_in_session(session: int) -> list[int]:
+    """Live (not zombie) processes of ``session``: the CLI and anything it started."""
+    alive = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            if os.getsid(int(entry)) != session:
+                continue
+            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if state != "Z":
+            alive.append(int(entry))
+    return alive
