@@ -143,15 +143,15 @@ def test_numerical_warnings_are_recorded_in_the_plan(scenario,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     import warnings
 
-    from missionopt.pipeline import core
+    from missionopt.pipeline import stages
 
-    real = core.evaluate
+    real = stages.evaluate
 
     def noisy(*args, **kwargs):
         warnings.warn("overflow encountered in multiply", RuntimeWarning, stacklevel=1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(core, "evaluate", noisy)
+    monkeypatch.setattr(stages, "evaluate", noisy)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a warning escaping plan() would fail here
         mission = plan(scenario, **FAST)
@@ -161,11 +161,12 @@ def test_numerical_warnings_are_recorded_in_the_plan(scenario,
 def test_no_python_warning_reaches_the_terminal(tmp_path: Path) -> None:
     """A warning raised inside a solve (here injected) goes to the JSON, not to stderr."""
     out = tmp_path / "r.json"
-    probe = ("import sys, warnings; from missionopt.pipeline import core; real = core.evaluate\n"
+    probe = ("import sys, warnings; from missionopt.pipeline import stages\n"
+             "real = stages.evaluate\n"
              "def noisy(*a, **k):\n"
              "    warnings.warn('invalid value encountered in divide', RuntimeWarning)\n"
              "    return real(*a, **k)\n"
-             "core.evaluate = noisy\n"
+             "stages.evaluate = noisy\n"
              "from missionopt.cli import main; sys.exit(main(sys.argv[1:]))")
     run = subprocess.run([sys.executable, "-W", "default", "-c", probe, "solve", str(MODEL),
                           "--estimator", "straight", "--planner", "none", "--json", str(out)],
