@@ -88,9 +88,8 @@ def required_members(problem: AllocationProblem) -> np.ndarray:
     """``req[i, j]``: every feasible plan has UAV i as a member of target j (the rules'
     ``required`` pairs)."""
     req = np.zeros((problem.n_uavs, problem.n_targets), dtype=bool)
-    for rule in problem.constraints:
-        for i, j in rule.required(problem):
-            req[i, j] = True
+    for i, j in problem.required_pairs:
+        req[i, j] = True
     return req
 
 

@@ -172,9 +172,8 @@ class _Search:
             for i in range(p.n_uavs):
                 for j in range(p.n_targets):
                     self.cand[i, j] = self.cand[i, j] and p.allows_member(i, j)
-            for rule in p.constraints:
-                for i, j in rule.required(p):
-                    self.cand[i, j] = p.allows_member(i, j)
+            for i, j in p.required_pairs:
+                self.cand[i, j] = p.allows_member(i, j)
         between = p.leg.min(axis=0) if p.n_uavs else np.zeros((p.n_targets,) * 2)
         self.closeness = between / max(float(between.max(initial=0.0)), 1e-12)
         self.evaluations = 0

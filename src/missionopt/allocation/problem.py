@@ -97,6 +97,12 @@ class AllocationProblem:
         return tuple(w for rule in self.constraints for w in rule.waits(self))
 
     @cached_property
+    def required_pairs(self) -> frozenset[tuple[int, int]]:
+        """Every rule's required ``(i, j)`` pairs: UAV i is a member of target j in every
+        feasible plan."""
+        return frozenset(pair for rule in self.constraints for pair in rule.required(self))
+
+    @cached_property
     def timed(self) -> bool:
         """Arrival times depend on more than the legs: windows' earliest, services, waits."""
         return bool((self.earliest > 0).any() or (self.service > 0).any() or self.waits)

@@ -54,7 +54,7 @@ import numpy as np
 
 from ..legs import LegsOnDemand
 from ..results import SolutionStatus, Termination
-from .constraints import Precedence
+from .constraints import MaxCoalition, Precedence
 from .problem import (
     RANGE_TOLERANCE,
     Allocation,
@@ -103,10 +103,7 @@ def target_rules(problem: AllocationProblem, target: int,
                  max_size: int | None = None) -> TargetRules:
     """:class:`TargetRules` of ``target``, the size cap the least of ``max_size`` and the
     rules' (built-in ``max_coalition``; other rules are checked by ``allows_coalition``)."""
-    from .constraints import MaxCoalition
-
-    forced = sorted({i for rule in problem.constraints for i, j in rule.required(problem)
-                     if j == target})
+    forced = sorted({i for i, j in problem.required_pairs if j == target})
     for rule in problem.constraints:
         if isinstance(rule, MaxCoalition) and rule.target in (None, target):
             max_size = rule.size if max_size is None else min(max_size, rule.size)
@@ -124,10 +121,9 @@ class _RuledRounds:
         self.problem = problem
         self.required_of: dict[int, set[int]] = {}
         self.required_at: dict[int, set[int]] = {}
-        for rule in problem.constraints:
-            for i, j in rule.required(problem):
-                self.required_of.setdefault(i, set()).add(j)
-                self.required_at.setdefault(j, set()).add(i)
+        for i, j in problem.required_pairs:
+            self.required_of.setdefault(i, set()).add(j)
+            self.required_at.setdefault(j, set()).add(i)
         self.waits_on: dict[int, list[tuple[int, float]]] = {}
         for before, after, gap in problem.waits:
             self.waits_on.setdefault(after, []).append((before, gap))

@@ -68,26 +68,26 @@ def check_plan(scenario: Scenario, plan: Any, estimator: str | None = None,
 
 def read_plan(problem: AllocationProblem, plan: Mapping[str, Any]) -> Allocation:
     """The :class:`Allocation` a plan JSON describes, its ids checked against ``problem``."""
-    ui = {u: n for n, u in enumerate(problem.uav_ids)}
-    ti = {t: n for n, t in enumerate(problem.target_ids)}
+    uav = _Ids(problem.uav_ids, "UAV")
+    target = _Ids(problem.target_ids, "target")
     for key in ("coalitions", "sequences"):
         if key not in plan:
             raise PlanError(key, "missing (a plan gives coalitions and sequences)")
-    coalitions = {ti_of(ti, t, f"coalitions.{t}"): tuple(
-        ui_of(ui, u, f"coalitions.{t}[{n}]") for n, u in enumerate(_ids(members,
-                                                                       f"coalitions.{t}")))
+    coalitions = {target(t, f"coalitions.{t}"): tuple(
+        uav(u, f"coalitions.{t}[{n}]")
+        for n, u in enumerate(_ids(members, f"coalitions.{t}")))
         for t, members in _table(plan["coalitions"], "coalitions").items()}
     sequences = [()] * problem.n_uavs
     for u, targets in _table(plan["sequences"], "sequences").items():
-        sequences[ui_of(ui, u, f"sequences.{u}")] = tuple(
-            ti_of(ti, t, f"sequences.{u}[{n}]") for n, t in enumerate(_ids(targets,
-                                                                            f"sequences.{u}")))
+        sequences[uav(u, f"sequences.{u}")] = tuple(
+            target(t, f"sequences.{u}[{n}]")
+            for n, t in enumerate(_ids(targets, f"sequences.{u}")))
     if "consumption" in plan and plan["consumption"] is not None:
         consumption = {}
         for t, row in _table(plan["consumption"], "consumption").items():
-            j = ti_of(ti, t, f"consumption.{t}")
-            consumption[j] = {ui_of(ui, u, f"consumption.{t}.{u}"): _amounts(
-                problem, amounts, f"consumption.{t}.{u}")
+            consumption[target(t, f"consumption.{t}")] = {
+                uav(u, f"consumption.{t}.{u}"): _amounts(problem, amounts,
+                                                         f"consumption.{t}.{u}")
                 for u, amounts in _table(row, f"consumption.{t}").items()}
     else:
         consumption = assign_consumption(problem, coalitions) or {}
@@ -96,16 +96,17 @@ def read_plan(problem: AllocationProblem, plan: Mapping[str, Any]) -> Allocation
                       unserved=tuple(j for j in range(problem.n_targets) if j not in coalitions))
 
 
-def ui_of(index: Mapping[str, int], ident: Any, field: str) -> int:
-    if not isinstance(ident, str) or ident not in index:
-        raise PlanError(field, f"unknown UAV {ident!r}")
-    return index[ident]
+class _Ids:
+    """Index of an id among the problem's UAVs or targets, or a :class:`PlanError`."""
 
+    def __init__(self, ids: tuple[str, ...], what: str) -> None:
+        self.index = {ident: n for n, ident in enumerate(ids)}
+        self.what = what
 
-def ti_of(index: Mapping[str, int], ident: Any, field: str) -> int:
-    if not isinstance(ident, str) or ident not in index:
-        raise PlanError(field, f"unknown target {ident!r}")
-    return index[ident]
+    def __call__(self, ident: Any, field: str) -> int:
+        if not isinstance(ident, str) or ident not in self.index:
+            raise PlanError(field, f"unknown {self.what} {ident!r}")
+        return self.index[ident]
 
 
 def _table(value: Any, field: str) -> Mapping[str, Any]:
