@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 from pathlib import Path
 
 
@@ -29,3 +30,15 @@ def alive_in_session(session: int) -> list[int]:
         if state != "Z":
             alive.append(int(entry))
     return alive
+
+
+def finish(process: subprocess.Popen, timeout: float, hung: str) -> tuple[int, str]:
+    """The subprocess's exit status and stderr; killed with its session and an
+    AssertionError saying ``hung`` when it is still running after ``timeout`` s."""
+    try:
+        _, err = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.communicate()
+        raise AssertionError(hung) from None
+    return process.returncode, err

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from processes import alive_in_session, default_sigint
+from processes import alive_in_session, default_sigint, finish
 
 from missionopt.allocation import allocator_names
 from missionopt.bench import BenchOptions, generate_suite, run_bench
@@ -170,8 +170,6 @@ def test_skipped_runs_are_not_counted_as_runs_in_the_eta(tmp_path, monkeypatch):
 # ---------------------------------------------------------------------------- real processes
 
 
-
-
 def _missionopt(*argv: str) -> subprocess.Popen:
     """The CLI in a session of its own, as a terminal runs it (its pid is the group id)."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get(
@@ -182,8 +180,6 @@ def _missionopt(*argv: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "missionopt", *argv], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True, preexec_fn=default_sigint)
-
-
 
 
 def _wait_until(condition, timeout: float = 120.0) -> None:
@@ -212,13 +208,7 @@ def _bench_in_flight(tmp_path: Path, jobs: str, *extra: str) -> tuple[subprocess
 
 
 def _finish(process: subprocess.Popen, timeout: float = 30.0) -> tuple[int, str]:
-    try:
-        _, err = process.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        process.communicate()
-        raise AssertionError("the process hung after the signal") from None
-    return process.returncode, err
+    return finish(process, timeout, "the process hung after the signal")
 
 
 needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")

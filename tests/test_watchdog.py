@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from processes import alive_in_session, default_sigint
+from processes import alive_in_session, default_sigint, finish
 
 from missionopt.bench import generate_suite
 from missionopt.interrupts import check, handled
@@ -22,8 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 MODEL = str(ROOT / "models" / "paper_5_1.toml")
 DYNAMIC = str(ROOT / "models" / "paper_5_1_dynamic.toml")
 needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-
-
 
 
 def _missionopt(*argv: str) -> subprocess.Popen:
@@ -36,15 +34,7 @@ def _missionopt(*argv: str) -> subprocess.Popen:
 
 
 def _finish(process: subprocess.Popen, timeout: float = 120.0) -> tuple[int, str]:
-    try:
-        _, err = process.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        process.communicate()
-        raise AssertionError("still running long past the watchdog's cap") from None
-    return process.returncode, err
-
-
+    return finish(process, timeout, "still running long past the watchdog's cap")
 
 
 def _none_left(session: int) -> bool:
