@@ -26,3 +26,21 @@ def scenario():
 @pytest.fixture(scope="module")
 def world(scenario):
     return World.from_scenario(scenario)
+
+
+@pytest.fixture
+def registrations():
+    """Solvers a test registers are gone afterwards, and the built-ins it replaced are back."""
+    from missionopt.registry import REGISTRIES
+
+    before = {kind: (dict(registry.entries), set(registry._replaced))
+              for kind, registry in REGISTRIES.items()}
+    yield
+    for kind, registry in REGISTRIES.items():
+        entries, replaced = before[kind]
+        for name, entry in list(registry.entries.items()):
+            if name in entries:
+                registry.entries[name] = entries[name]
+            elif getattr(entry.factory, "__module__", None) != registry.builtin.get(name):
+                del registry.entries[name]  # a test's own, or its replacement of a built-in
+        registry._replaced = replaced

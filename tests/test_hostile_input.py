@@ -233,18 +233,17 @@ def test_allocator_out_of_time_without_a_plan_falls_back_to_negotiation(scenario
     assert mission.result.bound == 99.0
 
 
-def test_planner_none_gives_the_allocator_the_whole_budget(
-        scenario, monkeypatch: pytest.MonkeyPatch) -> None:
-    from missionopt.allocation import ALLOCATORS, get_allocator
+def test_planner_none_gives_the_allocator_the_whole_budget(scenario, registrations: None) -> None:
+    from missionopt.allocation import get_allocator, register_allocator
 
     seen = []
     real = get_allocator("negotiation")
 
-    def spy(problem, *, seed=None, time_limit=None, feedback=None, **options):
+    def spy(problem, *, seed=None, time_limit=None, **options):
         seen.append(time_limit)
-        return real(problem, seed=seed, time_limit=time_limit, feedback=feedback, **options)
+        return real(problem, seed=seed, time_limit=time_limit, **options)
 
-    monkeypatch.setitem(ALLOCATORS, "spy", spy)
+    register_allocator("spy", spy)
     plan(scenario, allocator="spy", time_limit=10.0, **FAST)
     assert seen and seen[0] > 9.0
 

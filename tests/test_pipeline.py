@@ -244,16 +244,15 @@ def test_a_solver_stopped_before_any_plan_reports_time_limit_not_infeasible(
     assert "total resources short" in mission.to_json()["reason"]
 
 
-def test_round_plans_are_reused_and_match_planning_afresh(monkeypatch) -> None:
+def test_round_plans_are_reused_and_match_planning_afresh(registrations: None) -> None:
     """The negotiation's rounds plan every coalition; the pipeline takes those plans instead of
     planning again, and they equal what planning the same allocation afresh gives."""
-    from missionopt.allocation import AllocatorResult
-    from missionopt.allocation.problem import ALLOCATORS
+    from missionopt.allocation import AllocatorResult, register_allocator
 
-    def replay(problem, *, seed=None, time_limit=None, feedback=None, allocation=None):
+    def replay(problem, *, seed=None, time_limit=None, allocation=None):
         return AllocatorResult(allocation, "feasible", "test-replay", seed=seed)
 
-    monkeypatch.setitem(ALLOCATORS, "test-replay", replay)
+    register_allocator("test-replay", replay, options={"allocation": "the plan to return"})
 
     scenario = load_scenario(MODELS / "paper_5_2.toml")
     rounds = plan(scenario, SolveOptions(estimator="straight", planner="cpso", seed=3))
@@ -324,17 +323,16 @@ def test_a_target_out_of_range_of_the_uavs_it_needs_is_named_in_the_reason(tmp_p
     assert "can reach them within range" in reason and "T1" in reason
 
 
-def test_lns_replans_only_the_coalitions_its_search_changed(monkeypatch) -> None:
+def test_lns_replans_only_the_coalitions_its_search_changed(registrations: None) -> None:
     """lns plans its negotiation start round by round; after the search the pipeline reuses
     the plans of coalitions flown from unchanged member states and plans the others. The
     result equals planning lns's allocation from scratch."""
-    from missionopt.allocation import AllocatorResult
-    from missionopt.allocation.problem import ALLOCATORS
+    from missionopt.allocation import AllocatorResult, register_allocator
 
-    def replay(problem, *, seed=None, time_limit=None, feedback=None, allocation=None):
+    def replay(problem, *, seed=None, time_limit=None, allocation=None):
         return AllocatorResult(allocation, "feasible", "test-replay", seed=seed)
 
-    monkeypatch.setitem(ALLOCATORS, "test-replay", replay)
+    register_allocator("test-replay", replay, options={"allocation": "the plan to return"})
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "benchmarks" / "small"
                              / "cf-4x3-s43-002.toml")
     searched = plan(scenario, SolveOptions(estimator="straight", planner="cpso", seed=0,

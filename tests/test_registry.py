@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -10,7 +11,6 @@ from instances import DirectPlanner, random_problem
 
 import missionopt
 from missionopt.allocation import (
-    ALLOCATORS,
     Allocation,
     AllocatorResult,
     allocate,
@@ -18,56 +18,108 @@ from missionopt.allocation import (
     register_allocator,
 )
 from missionopt.bench import add_gaps
-from missionopt.paths import PLANNERS, planner_info, register_planner
+from missionopt.paths import planner_info, register_planner
 from missionopt.pipeline import SolveInputError, SolveOptions, plan
-from missionopt.registry import ALLOCATORS as ALLOCATOR_REGISTRY
-from missionopt.registry import Option
+from missionopt.registry import ALLOCATORS, REGISTRIES, Option, RoundHook
 from missionopt.results import legacy_status, relative_gap
 from missionopt.scenario import load_scenario
 
 PAPER = Path(__file__).resolve().parents[1] / "models" / "paper_5_1.toml"
 
 
-@pytest.fixture
-def registered():
-    """Names registered by a test, removed afterwards."""
-    names: list[str] = []
-    yield names
-    for name in names:
-        ALLOCATORS.pop(name, None)
-        PLANNERS.pop(name, None)
-
-
 def test_builtins_declare_what_the_pipeline_asks() -> None:
-    assert allocator_info("negotiation").round_planning
-    assert allocator_info("welfare").round_planning
-    lns = allocator_info("lns")
-    assert lns.takes_feedback and not lns.round_planning and lns.anytime
-    assert allocator_info("milp").exact and allocator_info("brute").exact
-    assert not allocator_info("pso").takes_feedback
+    assert allocator_info("negotiation").hook == RoundHook(legs_on_demand=True)
+    assert allocator_info("welfare").hook == RoundHook(legs_on_demand=True)
+    assert allocator_info("negotiation-dist").hook == RoundHook()
+    assert allocator_info("lns").hook == RoundHook(every_round=False)
+    assert allocator_info("pso").hook is None and allocator_info("milp").hook is None
     assert planner_info("ipopt").backup == "cpso" and planner_info("cpso").backup is None
     assert allocator_info("pso").option("inertia").type == (float, float)
-    # Option docs are read off the docstrings: "``name``: text".
+    # Option docs are declared with the schema, one for every option of every built-in.
     assert allocator_info("lns").option("iterations").doc.startswith("destroy-repair")
     assert allocator_info("milp").option("start").doc.startswith("a plan (e.g. another")
+    for kind, registry in REGISTRIES.items():
+        for name in registry.builtin:
+            for option in registry.get(name).options or ():
+                assert option.doc, f"{kind} {name!r} option {option.name!r} has no doc"
 
 
-def test_every_registration_form_still_works(registered: list[str]) -> None:
-    def empty(problem, *, seed=None, time_limit=None, feedback=None, **options):
+def test_every_registration_form_works(registrations: None) -> None:
+    def empty(problem, *, seed=None, time_limit=None, **options):
         return AllocatorResult(Allocation.empty(problem), "feasible", "empty", seed=seed)
 
     problem = random_problem(1, 2, 2, serve_all=False)
     register_allocator("t-decorated")(empty)
-    register_allocator("t-call", empty, anytime=True)
-    ALLOCATORS["t-dict"] = empty  # older code wrote into the dict itself
-    registered.extend(["t-decorated", "t-call", "t-dict"])
-    for name in registered:
+    register_allocator("t-call", empty, fallback="negotiation")
+    for name in ("t-decorated", "t-call"):
         assert allocate(problem, name).status == "feasible"
         assert allocator_info(name).options is None  # **options: undeclared, passed through
-    assert allocator_info("t-call").anytime and not allocator_info("t-dict").anytime
-    del ALLOCATORS["t-dict"]
-    with pytest.raises(ValueError, match="unknown allocator 't-dict'"):
-        allocate(problem, "t-dict")
+    assert allocator_info("t-call").fallback == "negotiation"
+    assert ALLOCATORS.get("t-call").factory is empty
+
+
+def test_the_legacy_name_to_function_dicts_are_gone() -> None:
+    """One store: the registrations. Nothing else maps names to solver functions."""
+    for module, name in [("missionopt.allocation", "ALLOCATORS"),
+                         ("missionopt.allocation.problem", "ALLOCATORS"),
+                         ("missionopt.paths", "ESTIMATORS"), ("missionopt.paths", "PLANNERS"),
+                         ("missionopt.paths.base", "ESTIMATORS"),
+                         ("missionopt.paths.base", "PLANNERS")]:
+        with pytest.raises(ImportError):
+            exec(f"from {module} import {name}")
+    assert not hasattr(ALLOCATORS, "factories")
+    assert all(type(entry).__name__ == "Registration" for registry in REGISTRIES.values()
+               for entry in registry.entries.values())
+
+
+def _takes_everything(problem, *, seed=None, time_limit=None, feedback=None, legs=None):
+    return allocate(problem, "negotiation", feedback=feedback)
+
+
+@pytest.mark.parametrize(("capabilities", "message"), [
+    ({"hook": RoundHook(every_round=False, legs_on_demand=True)},
+     "allocator 't-bad': RoundHook(legs_on_demand=True) needs every_round=True"),
+    ({"hook": True}, "allocator 't-bad': hook must be a RoundHook"),
+    ({"round_planning": True}, "allocator 't-bad': unknown capability round_planning"),
+])
+def test_an_impossible_round_hook_is_refused_at_registration(
+        registrations: None, capabilities: dict[str, Any], message: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(message)) as raised:
+        register_allocator("t-bad", _takes_everything, **capabilities)
+    assert "\n" not in str(raised.value)
+    with pytest.raises(ValueError, match="unknown allocator 't-bad'"):
+        allocator_info("t-bad")
+
+
+def test_a_hook_needs_a_function_that_takes_it(registrations: None) -> None:
+    def no_hook(problem, *, seed=None, time_limit=None):
+        raise AssertionError("never run")
+
+    def no_legs(problem, *, seed=None, time_limit=None, feedback=None):
+        raise AssertionError("never run")
+
+    with pytest.raises(ValueError, match="its hook needs the function to take feedback="):
+        register_allocator("t-no-hook", no_hook, hook=RoundHook())
+    with pytest.raises(ValueError, match="to take legs="):
+        register_allocator("t-no-legs", no_legs, hook=RoundHook(legs_on_demand=True))
+    with pytest.raises(ValueError, match="only an allocator takes a round hook"):
+        register_planner("t-planner-hook", hook=RoundHook())(DirectPlanner)
+    problem = random_problem(1, 2, 2, serve_all=False)
+    with pytest.raises(ValueError, match="'pso' takes no round hook"):
+        allocate(problem, "pso", feedback=lambda *args: {})
+
+
+def test_option_docs_are_declared_not_parsed(registrations: None) -> None:
+    def documented(problem, *, seed=None, time_limit=None, order: str = "value"):
+        """``order``: this docstring text is not an option's documentation."""
+        raise AssertionError("never run")
+
+    register_allocator("t-plain", documented)
+    assert allocator_info("t-plain").option("order").doc == ""
+    register_allocator("t-documented", documented, options={"order": "serve in this order"})
+    assert allocator_info("t-documented").option("order").doc == "serve in this order"
+    with pytest.raises(ValueError, match="documented options ordre are not among its options"):
+        register_allocator("t-typo", documented, options={"ordre": "x"})
 
 
 def test_options_are_typed_and_validated_once() -> None:
@@ -93,26 +145,24 @@ def test_options_are_typed_and_validated_once() -> None:
                                                 allocator_options={"iterationz": 3}))
 
 
-@pytest.mark.parametrize(("capabilities", "gets_feedback"), [
-    ({"round_planning": True}, True), ({"takes_feedback": True}, True), ({}, False)])
-def test_the_pipeline_passes_feedback_by_capability(registered: list[str],
-                                                    capabilities: dict[str, bool],
-                                                    gets_feedback: bool) -> None:
+@pytest.mark.parametrize(("hook", "gets_feedback"), [
+    (RoundHook(), True), (RoundHook(every_round=False), True), (None, False)])
+def test_the_pipeline_passes_feedback_by_hook(registrations: None, hook: RoundHook | None,
+                                              gets_feedback: bool) -> None:
     seen: dict[str, Any] = {}
 
     def recording(problem, *, seed=None, time_limit=None, feedback=None):
         seen["feedback"], seen["time_limit"] = feedback, time_limit
         return allocate(problem, "negotiation", feedback=feedback)
 
-    register_allocator("t-recording", recording, **capabilities)
+    register_allocator("t-recording", recording, hook=hook)
     register_planner("t-straight-in", backup=None)(DirectPlanner)
-    registered.extend(["t-recording", "t-straight-in"])
     mission = plan(load_scenario(PAPER), SolveOptions(
         estimator="straight", allocator="t-recording", planner="t-straight-in",
         time_limit=600))
     assert (seen["feedback"] is not None) == gets_feedback
-    # A round-planning allocator's budget is enforced through the hook instead.
-    assert (seen["time_limit"] is None) == capabilities.get("round_planning", False)
+    # An allocator planning every round has its budget enforced through the hook instead.
+    assert (seen["time_limit"] is None) == (hook is not None and hook.every_round)
     assert mission.coalition_plans
     if gets_feedback:
         assert all("planned_lengths" in r for r in mission.result.rounds)
@@ -157,4 +207,4 @@ def test_public_face_lists_what_users_import() -> None:
         assert getattr(missionopt, name) is not None
     assert missionopt.register_allocator is register_allocator
     assert missionopt.allocate is allocate
-    assert ALLOCATOR_REGISTRY.get("negotiation").factory is ALLOCATORS["negotiation"]
+    assert ALLOCATORS.get("negotiation").factory.__module__ == "missionopt.allocation.negotiation"

@@ -128,14 +128,11 @@ def test_ipopt_non_convergence_falls_back_to_pso_in_the_leg_table(paper: Scenari
     assert np.isfinite(problem.start_leg).all()
 
 
-def test_unsynchronised_coalition_is_a_warning(paper: Scenario) -> None:
-    from missionopt.paths import PLANNERS, register_planner
+def test_unsynchronised_coalition_is_a_warning(paper: Scenario, registrations: None) -> None:
+    from missionopt.paths import register_planner
 
     register_planner("direct-unsynchronised")(DirectPlanner)
-    try:
-        mission = plan(paper, SolveOptions(estimator="straight", planner="direct-unsynchronised"))
-    finally:
-        del PLANNERS["direct-unsynchronised"]
+    mission = plan(paper, SolveOptions(estimator="straight", planner="direct-unsynchronised"))
     doc = mission.to_json()
     assert doc["planned"]["synchronised"] is False
     spreads = doc["planned"]["spread"]

@@ -17,7 +17,7 @@ import pytest
 
 from missionopt.allocation import AllocationProblem, allocate
 from missionopt.allocation.negotiation_dist import negotiation_dist
-from missionopt.cli import EXIT_INPUT, EXIT_INTERNAL, main
+from missionopt.cli import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, main
 from missionopt.dynamic import simulate_mission
 from missionopt.faults import SolverFault
 from missionopt.limits import SizeLimitError
@@ -117,6 +117,14 @@ def plugin_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         def mine(problem, **_):
             raise AssertionError("never run")
         '''))
+    (folder / "impossible_hook.py").write_text(textwrap.dedent('''
+        from missionopt import RoundHook, register_allocator
+
+        @register_allocator("impossible-hook",
+                            hook=RoundHook(every_round=False, legs_on_demand=True))
+        def mine(problem, *, feedback=None, legs=None, **_):
+            raise AssertionError("never run")
+        '''))
     return folder
 
 
@@ -206,16 +214,41 @@ def test_a_plugin_cannot_take_a_built_in_name_unasked(plugin_dir: Path,
         "missionopt.allocation.negotiation")
 
 
-def test_replace_true_replaces_a_built_in() -> None:
+def test_a_plugin_with_an_impossible_round_hook_exits_2(plugin_dir: Path,
+                                                        monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.syspath_prepend(str(plugin_dir))
+    code = main(["solve", str(PAPER), "--plugin", "impossible_hook", *FAST])
+    assert code == EXIT_INPUT
+    line = _one_line(capsys.readouterr().err)
+    assert "--plugin impossible_hook" in line and "allocator 'impossible-hook'" in line
+    assert "legs_on_demand=True) needs every_round=True" in line
+
+
+@pytest.mark.parametrize(("kind", "name"), [
+    (kind, name) for kind, registry in REGISTRIES.items() for name in sorted(registry.builtin)])
+def test_the_options_the_cli_prints_are_the_schema(capsys: pytest.CaptureFixture, kind: str,
+                                                   name: str) -> None:
+    entry = REGISTRIES[kind].get(name)
+    assert main(["solvers", name]) == EXIT_OK
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"{kind} {name}: {entry.doc}"
+    shown = [line.strip() for line in lines if line.startswith("    ")]
+    assert len(shown) == len(entry.options or ())
+    for line, option in zip(shown, entry.options or (), strict=True):
+        default = option.default
+        text = ("none" if default is None else str(default).lower() if isinstance(default, bool)
+                else ",".join(map(str, default)) if isinstance(default, tuple) else str(default))
+        assert line.startswith(f"{option.name} ({option.type_name}, default {text}")
+        assert line.endswith(f"): {option.doc}") and option.doc
+
+
+def test_replace_true_replaces_a_built_in(registrations: None) -> None:
     from missionopt.allocation import register_allocator
 
     original = ALLOCATORS.get("welfare")
-    try:
-        register_allocator("welfare", lambda problem, **_: None, replace=True)
-        assert ALLOCATORS.get("welfare").factory is not original.factory
-    finally:
-        ALLOCATORS.entries["welfare"] = original
-        ALLOCATORS.factories["welfare"] = original.factory
+    register_allocator("welfare", lambda problem, **_: None, replace=True)
+    assert ALLOCATORS.get("welfare").factory is not original.factory
 
 
 @pytest.mark.parametrize("name", [42, "", None])

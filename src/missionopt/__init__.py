@@ -36,8 +36,8 @@ _LAZY = {
                     "missionopt.paths"),
     **dict.fromkeys(("Results", "Termination", "SolutionStatus", "relative_gap"),
                     "missionopt.results"),
-    **dict.fromkeys(("Option", "OptionValueError", "Registration", "SizeLimit", "load_plugin"),
-                    "missionopt.registry"),
+    **dict.fromkeys(("Option", "OptionValueError", "Registration", "RoundHook", "SizeLimit",
+                     "load_plugin"), "missionopt.registry"),
     "SolverFault": "missionopt.faults",
     **dict.fromkeys(("BenchOptions", "run_bench"), "missionopt.bench"),
     "LegTable": "missionopt.legs",
@@ -73,7 +73,14 @@ if TYPE_CHECKING:
         register_planner,
     )
     from .pipeline import MissionPlan, SolveInputError, SolveOptions, plan
-    from .registry import Option, OptionValueError, Registration, SizeLimit, load_plugin
+    from .registry import (
+        Option,
+        OptionValueError,
+        Registration,
+        RoundHook,
+        SizeLimit,
+        load_plugin,
+    )
     from .results import Results, SolutionStatus, Termination, relative_gap
 
 
@@ -112,6 +119,7 @@ __all__ = [
     "Registration",
     "Results",
     "RoundFeedback",
+    "RoundHook",
     "RoundPlan",
     "Scenario",
     "ScenarioError",

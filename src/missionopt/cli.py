@@ -268,6 +268,51 @@ def _load_plugins(modules: Sequence[str]) -> None:
             raise UsageError(f"--plugin {module}: {exc}") from None
 
 
+def _cmd_solvers(args: argparse.Namespace) -> int:
+    from .registry import NO_PLANNER, REGISTRIES
+
+    _load_plugins(args.plugin)
+    if not args.names:
+        for kind, registry in REGISTRIES.items():
+            print(f"{kind}s:")
+            for name in registry.names():
+                print(f"  {name:<17} {_registration(kind, name).doc}")
+        print(f"  {NO_PLANNER:<17} score on the estimated legs, plan no paths")
+        return EXIT_OK
+    for name in args.names:
+        found = [entry for registry in REGISTRIES.values() if name in registry.names()
+                 for entry in [_registration(registry.kind, name)]]
+        if not found:
+            known = "; ".join(f"{kind}s: {', '.join(r.names())}" for kind, r in REGISTRIES.items())
+            raise UsageError(f"unknown solver {name!r} ({known})")
+        for entry in found:
+            print("\n".join(_described(entry)))
+    return EXIT_OK
+
+
+def _described(entry: Any) -> list[str]:
+    """A registration as ``missionopt solvers NAME`` shows it: its doc, capabilities and the
+    options of its schema, one line each."""
+    lines = [f"{entry.kind} {entry.name}: {entry.doc}"]
+    if entry.hook is not None:
+        lines.append("  round hook: " + ("every round" if entry.hook.every_round
+                                         else "part of its work")
+                     + (", legs on demand" if entry.hook.legs_on_demand else ""))
+    if entry.fallback is not None:
+        lines.append(f"  fallback: {entry.fallback}")
+    if entry.backup is not None:
+        lines.append(f"  backup: {entry.backup}")
+    lines.extend(f"  limit: {limit.what} at most {limit.limit:,}" for limit in entry.limits)
+    if entry.options is None:
+        lines.append("  options: undeclared (passed through unchecked)")
+    elif not entry.options:
+        lines.append("  options: none")
+    else:
+        lines.append(f"  options (--option {entry.name}.KEY=VALUE):")
+        lines.extend(f"    {option.help_line()}" for option in entry.options)
+    return lines
+
+
 def _split_option(item: str) -> tuple[str, str]:
     key, sep, text = item.partition("=")
     if not sep or not key.strip():
@@ -643,10 +688,14 @@ _positive_int = _bounded(int, 1, strict=False)
 _nonnegative_int = _bounded(int, 0, strict=False)
 
 
-# The built-in allocators, for solve's and simulate's --help (not read off the registry: the
-# parser is built before any solver module is imported).
-_ALLOCATOR_NAMES = ("negotiation, negotiation-dist, cbba, milp, milp-cg, brute, pso, welfare, "
-                    "lns (or a registered one)")
+def _names_help(kind: str) -> str:
+    """A solver flag's help: the built-in names (read off the registry without importing a
+    solver module, so the parser stays fast) and where their options are described."""
+    from .registry import NO_PLANNER, REGISTRIES
+
+    names = [*REGISTRIES[kind].builtin, *([NO_PLANNER] if kind == "planner" else [])]
+    return (f"{', '.join(names)}, or a plugin's (missionopt solvers NAME describes one and "
+            "its options)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -673,16 +722,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     command("versions", _cmd_versions, "print versions of missionopt and its solvers")
 
+    p = command("solvers", _cmd_solvers,
+                "list the registered solvers, or describe the ones named: capabilities and "
+                "options")
+    p.add_argument("names", nargs="*", metavar="NAME")
+    p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import MODULE (on the Python path) first, so that it registers its "
+                        "solvers (repeatable; entry-point plugins need no flag)")
+
     p = command("solve", _cmd_solve, "plan a mission: estimate, allocate, plan, evaluate")
     p.add_argument("scenario")
     p.add_argument("--estimator", default="ph-pso",
-                   help="leg-length estimator: straight, visgraph, ph-pso, ph-ipopt")
+                   help=f"leg-length estimator: {_names_help('estimator')}")
     p.add_argument("--allocator", default="negotiation",
-                   help=f"{_ALLOCATOR_NAMES}; lns searches for --time-limit, "
-                        "or without it 10 s + 10x the negotiation's runtime, and stops earlier "
-                        "once it stalls (20 iterations and half its time without a better "
-                        "plan)")
-    p.add_argument("--planner", default="cpso", help="coalition path planner: none, cpso, ipopt")
+                   help=f"allocator: {_names_help('allocator')}")
+    p.add_argument("--planner", default="cpso",
+                   help=f"coalition path planner: {_names_help('planner')}")
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator, allocator and planner")
     p.add_argument("--time-limit", type=_positive_float, default=None,
@@ -730,10 +785,11 @@ def build_parser() -> argparse.ArgumentParser:
                 "fly a mission with its [[events]], replanning at each (docs/dynamic.md)")
     p.add_argument("scenario")
     p.add_argument("--estimator", default="ph-pso",
-                   help="leg-length estimator: straight, visgraph, ph-pso, ph-ipopt")
+                   help=f"leg-length estimator: {_names_help('estimator')}")
     p.add_argument("--allocator", default="negotiation",
-                   help=_ALLOCATOR_NAMES)
-    p.add_argument("--planner", default="cpso", help="coalition path planner: cpso, ipopt")
+                   help=f"allocator: {_names_help('allocator')}")
+    p.add_argument("--planner", default="cpso",
+                   help=f"coalition path planner: {_names_help('planner')}")
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator, allocator and planner")
     p.add_argument("--tracking", default="replay", choices=["replay", "nmpc"],

@@ -17,7 +17,6 @@ from __future__ import annotations
 import importlib
 import inspect
 import math
-import re
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping
@@ -76,6 +75,17 @@ class Option:
     doc: str = ""
     nullable: bool = False
     choices: tuple[Any, ...] | None = None
+
+    def help_line(self) -> str:
+        """The option as ``--help`` of a solver shows it: name, type, default, choices, doc."""
+        default: Any = self.default
+        if default is None or isinstance(default, bool):
+            default = str(default).lower()
+        elif isinstance(default, tuple):
+            default = ",".join(map(str, default))
+        choices = "" if self.choices is None else f", one of {', '.join(map(str, self.choices))}"
+        line = f"{self.name} ({self.type_name}, default {default}{choices})"
+        return f"{line}: {self.doc}" if self.doc else line
 
     @property
     def type_name(self) -> str:
@@ -153,30 +163,48 @@ def _check_scalar(kind: type, value: Any) -> Any:
 
 
 @dataclass(frozen=True)
+class RoundHook:
+    """How an allocator takes the coalition planner's hook (Algorithm 1, line 12): called as
+    ``feedback(target, coalition, previous)`` after a round allocates ``target``, it returns the
+    members' planned leg lengths into it (:class:`missionopt.allocation.RoundFeedback`).
+
+    ``every_round``: every target is allocated by a round that calls the hook, as in
+    Algorithm 1; the pipeline then enforces the solve's budget through the hook (the
+    allocator gets no time limit of its own) and scores the plan on the legs its rounds used.
+    False: the hook plans only part of the work (lns plans its start this way, then searches
+    on), so the allocator gets a time limit like any other. ``legs_on_demand``: it also takes
+    ``legs=`` (a :class:`missionopt.legs.LegsOnDemand`) and fetches only the legs its rounds
+    read; only with ``every_round``, since the plan is scored on the legs the rounds fetched.
+    """
+
+    every_round: bool = True
+    legs_on_demand: bool = False
+
+
+@dataclass(frozen=True)
 class Registration:
     """A registered solver and what it can do.
 
-    Allocators: ``round_planning`` (calls the coalition planner after each round, Algorithm 1
-    line 12: the pipeline then enforces its budget through the planning hook and scores on the
-    legs the rounds used), ``takes_feedback`` (accepts the planning hook at all; true when
-    ``round_planning`` is), ``anytime`` (stops at a time limit with its best plan so far),
-    ``exact`` (returns a certified bound), ``legs_on_demand`` (a round-planning allocator that
-    takes ``legs=``, a :class:`missionopt.legs.LegsOnDemand`, and fetches only the legs its
-    rounds read). Estimators: ``table`` (a function scenario ->
-    LegTable that needs no geometry: no world, no clearance check, no re-estimation from
-    arrival headings), ``time_budget`` (takes a per-batch ``time_limit`` option the pipeline
-    sets from a solve's budget). Planners: ``backup`` (the planner tried when this one finds
-    no flyable paths). Every kind: ``limits`` (documented size limits, checked before work
-    starts), ``options`` (the schema of its keyword options; None when undeclared, then
-    options are passed through unchecked) and ``validate`` (checks option values without
-    running, raising :class:`OptionValueError` for a value the solver refuses, so that the
-    pipeline and the bench refuse it up front). Allocators: ``honours``, the model features
-    beyond the paper's it honours (``earliest``, ``latest``, ``service``, the rule kinds
-    ``precedence``, ``forbid``, ``require``, ``max_coalition``, ``max_targets``, and ``custom``
-    for rules of a user's own class); a model with any other feature is refused before it
-    starts (:data:`ALL_FEATURES` honours all of them); ``fallback``, the allocator whose plan
-    the pipeline takes when this one stops at its time limit without a feasible plan (None:
-    none is tried).
+    Allocators: ``hook`` (a :class:`RoundHook`: it takes the coalition planner's hook, and
+    how; None: it takes none, and is never passed one). Estimators: ``table`` (a function
+    scenario -> LegTable that needs no geometry: no world, no clearance check, no
+    re-estimation from arrival headings), ``time_budget`` (takes a per-batch ``time_limit``
+    option the pipeline sets from a solve's budget). Planners: ``backup`` (the planner tried
+    when this one finds no flyable paths). Every kind: ``limits`` (documented size limits,
+    checked before work starts), ``options`` (the schema of its keyword options, each
+    :class:`Option` with its documentation; None when undeclared, then options are passed
+    through unchecked) and ``validate`` (checks option values without running, raising
+    :class:`OptionValueError` for a value the solver refuses, so that the pipeline and the
+    bench refuse it up front). Allocators: ``honours``, the model features beyond the paper's
+    it honours (``earliest``, ``latest``, ``service``, the rule kinds ``precedence``,
+    ``forbid``, ``require``, ``max_coalition``, ``max_targets``, and ``custom`` for rules of a
+    user's own class); a model with any other feature is refused before it starts
+    (:data:`ALL_FEATURES` honours all of them); ``fallback``, the allocator whose plan the
+    pipeline takes when this one stops at its time limit without a feasible plan (None: none
+    is tried).
+
+    The capabilities are checked here, once: an impossible one is a ValueError (one line)
+    naming the solver.
     """
 
     kind: str
@@ -185,11 +213,7 @@ class Registration:
     doc: str = ""
     options: tuple[Option, ...] | None = None
     limits: tuple[SizeLimit, ...] = ()
-    round_planning: bool = False
-    takes_feedback: bool = False
-    legs_on_demand: bool = False
-    anytime: bool = False
-    exact: bool = False
+    hook: RoundHook | None = None
     table: Callable[..., Any] | None = None
     time_budget: bool = False
     backup: str | None = None
@@ -203,6 +227,27 @@ class Registration:
             raise ValueError(f"{self.kind} {self.name!r}: honours lists model features "
                              f"({', '.join(ALL_FEATURES)}), got {self.honours!r}")
         object.__setattr__(self, "honours", frozenset(self.honours))
+        if self.hook is not None:
+            self._check_hook(self.hook)
+
+    def _check_hook(self, hook: Any) -> None:
+        """The round hook's invariants: an allocator's, a RoundHook, legs on demand only
+        with every round, and a factory that takes what the pipeline will pass it."""
+        where = f"{self.kind} {self.name!r}"
+        if self.kind != "allocator":
+            raise ValueError(f"{where}: only an allocator takes a round hook")
+        if not isinstance(hook, RoundHook) or not all(
+                isinstance(flag, bool) for flag in (hook.every_round, hook.legs_on_demand)):
+            raise ValueError(f"{where}: hook must be a RoundHook(every_round=bool, "
+                             f"legs_on_demand=bool), got {hook!r}")
+        if hook.legs_on_demand and not hook.every_round:
+            raise ValueError(f"{where}: RoundHook(legs_on_demand=True) needs every_round=True "
+                             "(its plan is scored on the legs its rounds fetched)")
+        wanted = ["feedback"] + (["legs"] if hook.legs_on_demand else [])
+        missing = [name for name in wanted if not _takes(self.factory, name)]
+        if missing:
+            raise ValueError(f"{where}: its hook needs the function to take "
+                             f"{' and '.join(f'{n}=' for n in missing)}")
 
     def option(self, name: str) -> Option | None:
         return next((o for o in self.options or () if o.name == name), None)
@@ -268,45 +313,36 @@ def options_from(target: Callable[..., Any], kind: str, docs: Mapping[str, str] 
                  exclude: Iterable[str] = (), closed: bool = False
                  ) -> tuple[Option, ...] | None:
     """The options schema read off a function's keyword parameters or a dataclass's fields
-    (their annotations and defaults); None when it takes ``**options`` (undeclared) unless
-    ``closed`` (it takes them only to refuse unknown ones)."""
-    docs = {**_documented(target), **(docs or {})}
+    (their annotations and defaults), each documented by ``docs`` (option name -> text; a
+    name there that is no option is a ValueError); None when it takes ``**options``
+    (undeclared) unless ``closed`` (it takes them only to refuse unknown ones)."""
+    docs = dict(docs or {})
     skip = _COMMON[kind] | set(exclude)
     try:
         hints = typing.get_type_hints(target.__init__ if inspect.isclass(target)
                                       and not is_dataclass(target) else target)
     except (NameError, TypeError):
         hints = {}
-    out = []
+    found: list[tuple[str, Any]] = []
     if is_dataclass(target):
-        for f in fields(target):
-            if f.name in skip or not f.init:
+        found = [(f.name, None if f.default is MISSING else f.default)
+                 for f in fields(target) if f.name not in skip and f.init]
+    else:
+        for p in inspect.signature(target).parameters.values():
+            if p.kind is p.VAR_KEYWORD:
+                if closed:
+                    continue
+                return None
+            if p.name in skip or p.kind in (p.VAR_POSITIONAL, p.POSITIONAL_ONLY):
                 continue
-            default = None if f.default is MISSING else f.default
-            out.append(_option(f.name, hints.get(f.name, Any), default, docs.get(f.name, "")))
-        return tuple(out)
-    for p in inspect.signature(target).parameters.values():
-        if p.kind is p.VAR_KEYWORD:
-            if closed:
-                continue
-            return None
-        if p.name in skip or p.kind in (p.VAR_POSITIONAL, p.POSITIONAL_ONLY):
-            continue
-        default = None if p.default is p.empty else p.default
-        out.append(_option(p.name, hints.get(p.name, Any), default, docs.get(p.name, "")))
-    return tuple(out)
-
-
-def _documented(target: Callable[..., Any]) -> dict[str, str]:
-    """Option docs from a docstring's ``name``: text (up to the next ``;``, sentence end or
-    bullet), ``a`` / ``b``: text documenting both."""
-    text = " ".join((inspect.getdoc(target) or "").split())
-    found = {}
-    pattern = r"((?:``\w+``\s*/\s*)*``(\w+)``): (.+?)(?=; |\.\s+[A-Z`(]|\* |\.?$)"
-    for match in re.finditer(pattern, text):
-        for name in re.findall(r"``(\w+)``", match.group(1)):
-            found.setdefault(name, match.group(3).strip())
-    return found
+            found.append((p.name, None if p.default is p.empty else p.default))
+    stray = sorted(set(docs) - {name for name, _ in found})
+    if stray:
+        raise ValueError(f"{getattr(target, '__name__', target)}: documented options "
+                         f"{', '.join(stray)} are not among its options "
+                         f"({', '.join(name for name, _ in found) or 'none'})")
+    return tuple(_option(name, hints.get(name, Any), default, docs.get(name, ""))
+                 for name, default in found)
 
 
 def _option(name: str, hint: Any, default: Any, doc: str) -> Option:
@@ -328,66 +364,66 @@ def _option(name: str, hint: Any, default: Any, doc: str) -> Option:
 
 @dataclass
 class Registry:
-    """Solvers of one kind by name. ``builtin`` maps built-in names to the modules that
-    register them when imported (imported on first use, so a solve loads only what it
-    runs)."""
+    """Solvers of one kind by name, each a :class:`Registration`. ``builtin`` maps built-in
+    names to the modules that register them when imported (imported on first use, so a solve
+    loads only what it runs)."""
 
     kind: str
     builtin: Mapping[str, str]
     entries: dict[str, Registration] = field(default_factory=dict)
-    # name -> bare factory, as the registries held before capabilities (still read by users)
-    factories: dict[str, Callable[..., Any]] = field(default_factory=dict)
     _entry_points_loaded: bool = False
     _replaced: set[str] = field(default_factory=set)  # built-in names a plugin replaced
 
     def register(self, name: str, factory: Callable[..., Any], *, replace: bool = False,
                  **capabilities: Any) -> Registration:
         """Register ``factory`` as ``name``. A built-in name is refused unless ``replace``
-        (a plugin must mean to replace the built-in solver)."""
+        (a plugin must mean to replace the built-in solver). ``options`` is a sequence of
+        :class:`Option`, or a mapping option name -> documentation whose types and defaults
+        are read off the factory's keyword parameters (the default: read off them,
+        undocumented)."""
         if not isinstance(name, str) or not name.strip():
             raise TypeError(_bad_name(self.kind, name))
         if not callable(factory):
             raise TypeError(f"{self.kind} {name!r}: the registered object must be callable "
                             f"(a function or factory), got {type(factory).__name__}")
+        known = {f.name for f in fields(Registration)} - {"kind", "name", "factory"}
+        unknown = sorted(set(capabilities) - known)
+        if unknown:
+            raise ValueError(f"{self.kind} {name!r}: unknown capabilit"
+                             f"{'ies' if len(unknown) > 1 else 'y'} {', '.join(unknown)} "
+                             f"(known: {', '.join(sorted(known))})")
         own_module = getattr(factory, "__module__", None) == self.builtin.get(name)
         if name in self.builtin and not own_module and not replace:
             raise ValueError(f"{self.kind} {name!r} is built in; register under another name, "
                              "or pass replace=True to replace the built-in one")
         if own_module and name in self._replaced and not replace:
             return self.entries[name]  # the built-in imported after its replacement
-        if replace and name in self.builtin:
-            self._replaced.add(name)
-        if "options" not in capabilities:
-            capabilities["options"] = options_from(factory, self.kind)
-        elif capabilities["options"] is not None:
-            capabilities["options"] = tuple(capabilities["options"])
+        options = capabilities.pop("options", {})
+        if options is None or not isinstance(options, Mapping):
+            options = None if options is None else tuple(options)
+        else:
+            options = options_from(factory, self.kind, options)
         capabilities["limits"] = tuple(capabilities.get("limits", ()))
-        if capabilities.get("round_planning"):
-            capabilities["takes_feedback"] = True
         doc = capabilities.pop("doc", None)
         if doc is None:
             doc = (inspect.getdoc(factory) or "").split("\n\n")[0].replace("\n", " ")
-        entry = Registration(self.kind, name, factory, doc, **capabilities)
+        entry = Registration(self.kind, name, factory, doc, options, **capabilities)
+        if replace and name in self.builtin:
+            self._replaced.add(name)
         self.entries[name] = entry
-        self.factories[name] = factory
         return entry
 
     def get(self, name: str) -> Registration:
         """The registration of ``name``; ValueError (one line, listing the known names) when
         neither a built-in, a registration nor an entry point provides it."""
-        if name in self.entries and self.entries[name].factory is not self.factories.get(name):
-            del self.entries[name]  # removed from, or replaced in, the bare dict directly
-        if name not in self.entries and name in self.builtin and name not in self.factories:
+        if name not in self.entries and name in self.builtin:
             importlib.import_module(self.builtin[name])
-        if name not in self.entries and name not in self.factories:
+        if name not in self.entries:
             self.load_entry_points(name)
-        if name not in self.entries and name not in self.factories:
+        if name not in self.entries:
             # A plugin module may register names of its own; a broken other plugin does not
             # stand in the way (it is reported when its own name is asked for).
             self.load_entry_points(skip_broken=True)
-        if name not in self.entries and name in self.factories:
-            # Put into the bare dict directly: registered with default capabilities.
-            self.register(name, self.factories[name])
         try:
             return self.entries[name]
         except KeyError:
@@ -398,7 +434,7 @@ class Registry:
 
     def names(self) -> list[str]:
         """Registered names, the built-ins present and the plugins' entry points."""
-        names = set(self.factories)
+        names = set(self.entries)
         names |= {n for n, module in self.builtin.items() if _findable(module)}
         names |= {ep.name for ep in entry_points(group=ENTRY_POINT_GROUPS[self.kind])}
         return sorted(names)
@@ -442,6 +478,16 @@ class Registry:
 def _bad_name(kind: str, name: Any) -> str:
     return (f"the name of a solver ({kind}) must be a non-empty str, got "
             f"{type(name).__name__} {name!r:.40}")
+
+
+def _takes(factory: Callable[..., Any], name: str) -> bool:
+    """``factory`` accepts the keyword argument ``name`` (by name or through ``**kwargs``)."""
+    try:
+        parameters = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):  # no signature to read (a builtin): trust it
+        return True
+    return any(p.kind is p.VAR_KEYWORD or (p.name == name and p.kind in (
+        p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)) for p in parameters)
 
 
 def _findable(module: str) -> bool:

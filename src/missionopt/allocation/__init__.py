@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from .. import registry
 from ..faults import check_allocator_result, solver_call
 from ..legs import LegsOnDemand
-from ..registry import ALLOCATORS as _REGISTRY
 from ..registry import Registration
 from ..watchdog import watched
 from .constraints import (
@@ -29,7 +29,6 @@ from .constraints import (
 )
 from .evaluate import Evaluation, arrival_times, evaluate
 from .problem import (
-    ALLOCATORS,
     Allocation,
     AllocationProblem,
     Allocator,
@@ -47,25 +46,26 @@ from .scoring import Scorer, term_utility
 def allocator_names() -> list[str]:
     """Names accepted by :func:`allocate`: built-in ones that are present, user ones and
     plugins' entry points."""
-    return _REGISTRY.names()
+    return registry.ALLOCATORS.names()
 
 
 def allocator_info(name: str) -> Registration:
     """The registration of allocator ``name``: its function and capabilities."""
-    return _REGISTRY.get(name)
+    return registry.ALLOCATORS.get(name)
 
 
 def get_allocator(name: str) -> Allocator:
-    return _REGISTRY.get(name).factory
+    return registry.ALLOCATORS.get(name).factory
 
 
 def allocate(problem: AllocationProblem, name: str = "negotiation", *, seed: int | None = None,
              time_limit: float | None = None, feedback: RoundFeedback | None = None,
              legs: LegsOnDemand | None = None, **options: Any) -> AllocatorResult:
     """Run the allocator registered as ``name`` on ``problem``; ``options`` are checked
-    against its options schema first. ``legs`` (legs on demand) goes only to an allocator
-    registered with ``legs_on_demand``. ``time_limit`` is None or a finite number of seconds
-    >= 0 (0: stop at the first check); ``seed`` None or an int >= 0."""
+    against its options schema first. ``feedback`` (the coalition planner's hook) goes only to
+    an allocator registered with a ``hook``, ``legs`` (legs on demand) only to one whose hook
+    has ``legs_on_demand``. ``time_limit`` is None or a finite number of seconds >= 0 (0: stop
+    at the first check); ``seed`` None or an int >= 0."""
     if not isinstance(problem, AllocationProblem):
         raise TypeError(f"expected an AllocationProblem, got {type(problem).__name__}")
     if not isinstance(name, str):
@@ -78,25 +78,27 @@ def allocate(problem: AllocationProblem, name: str = "negotiation", *, seed: int
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
                              or seed < 0):
         raise ValueError(f"seed must be an int >= 0 or None, got {seed!r}")
-    entry = _REGISTRY.get(name)
+    entry = registry.ALLOCATORS.get(name)
     refuse_unhonoured(problem, name, entry.honours)
     checked = entry.check_options(options)
+    if entry.hook is not None:
+        checked["feedback"] = feedback
+    elif feedback is not None:
+        raise ValueError(f"allocator {name!r} takes no round hook (registered without hook)")
     if legs is not None:
-        if not entry.legs_on_demand:
+        if entry.hook is None or not entry.hook.legs_on_demand:
             raise ValueError(f"allocator {name!r} does not take legs on demand")
         checked["legs"] = legs
     # What the solver returns is checked here, where it comes back into missionopt; past its
     # budget plus a grace, the watchdog stops it (missionopt.watchdog).
     with watched(f"allocator {name!r}", getattr(entry.factory, "__module__", "?"), time_limit), \
             solver_call("allocator", name, entry.factory):
-        result = entry.factory(problem, seed=seed, time_limit=time_limit, feedback=feedback,
-                               **checked)
+        result = entry.factory(problem, seed=seed, time_limit=time_limit, **checked)
     return check_allocator_result(name, entry.factory, result, problem.n_uavs,
                                   problem.n_targets)
 
 
 __all__ = [
-    "ALLOCATORS",
     "Allocation",
     "AllocationProblem",
     "Allocator",

@@ -85,22 +85,24 @@ def _check_brute_options(options: Mapping[str, Any]) -> None:
         raise OptionValueError(f"brute needs max_plans >= 1, got {options['max_plans']}")
 
 
-@register_allocator("brute", exact=True, anytime=True, honours=ALL_FEATURES,
-                    fallback="negotiation",
-                    validate=_check_brute_options, limits=(
+@register_allocator("brute", doc="exact enumeration of every joint plan (tiny instances: the "
+                    "oracle)", honours=ALL_FEATURES, fallback="negotiation",
+                    validate=_check_brute_options, options={
+    "max_plans": "joint plans enumerated at most; more is refused as a size limit",
+    "prune": "drop memberships and sequences that cannot be optimal before enumerating "
+             "(needs w1, w2, beta and values >= 0)"}, limits=(
     SizeLimit("UAVs", uavs, 8, "use --allocator milp"),
     SizeLimit("targets", targets, 6, "use --allocator milp")))
 def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
-                    time_limit: float | None = None, feedback: Any = None,
+                    time_limit: float | None = None,
                     max_plans: int = DEFAULT_MAX_PLANS, prune: bool = True) -> AllocatorResult:
     """Exact optimum by enumeration. Raises ValueError beyond ``max_plans`` joint plans.
 
     ``status`` is ``optimal`` (``bound`` = its utility), ``infeasible`` (no plan meets the
     constraints), or ``time_limit`` when ``time_limit`` seconds ran out first (best plan so far,
-    no bound). ``seed`` and ``feedback`` are accepted for the common allocator signature and
-    unused: the search is deterministic and sees only the leg table.
+    no bound). ``seed`` is accepted for the common allocator signature and unused: the search
+    is deterministic and sees only the leg table.
     """
-    del feedback
     _check_brute_options({"max_plans": max_plans})
     started = time.perf_counter()
     if prune:

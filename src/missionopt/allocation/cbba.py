@@ -70,7 +70,6 @@ from .problem import (
     Allocation,
     AllocationProblem,
     AllocatorResult,
-    RoundFeedback,
     register_allocator,
 )
 from .scoring import term_utility
@@ -316,16 +315,16 @@ class _Run:
         self.agents = [_Agent(self, i) for i in range(problem.n_uavs)]
 
 
-@register_allocator("cbba", fallback="negotiation", validate=comms_options_check("cbba"),
+@register_allocator("cbba", doc="consensus-based bundle algorithm over the [comms] radio "
+                    "links (single UAVs only); options: the [comms] keys",
+                    fallback="negotiation", validate=comms_options_check("cbba"),
                     honours={"earliest", "latest", "service", "forbid", "max_targets"}, limits=(
     SizeLimit("bundle-scoring cells (UAVs x targets x targets)", cells, 100_000,
               "use --allocator negotiation"),))
 def cbba(problem: AllocationProblem, *, seed: int | None = None,
-         time_limit: float | None = None, feedback: RoundFeedback | None = None,
-         **options: Any) -> AllocatorResult:
+         time_limit: float | None = None, **options: Any) -> AllocatorResult:
     """CBBA over the problem's communication model (module docstring); ``options`` are the
-    ``[comms]`` keys. ``seed`` drives losses and random delays; ``feedback`` is not used (CBBA
-    has no rounds to plan between)."""
+    ``[comms]`` keys. ``seed`` drives losses and random delays."""
     started = time.perf_counter()
     run = _Run(problem, options, seed)
     p, net = problem, run.network

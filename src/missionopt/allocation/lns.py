@@ -86,7 +86,7 @@ from typing import Any
 import numpy as np
 
 from ..deadline import left as solve_deadline_left
-from ..registry import ALL_FEATURES, Option, OptionValueError, options_from
+from ..registry import ALL_FEATURES, Option, OptionValueError, RoundHook, options_from
 from ..results import SolutionStatus, Termination
 from ._anneal import ResourceCheck, anneal, exchange_targets, small_enough, trade_members
 from ._exact import candidate_members
@@ -730,34 +730,41 @@ class _MilpRepair:
         return tuple(tuple(s) for s in result.allocation.sequences)
 
 
+# Each LnsOptions field's documentation: its options schema.
+OPTION_DOCS = {
+    "iterations": "destroy-repair iterations at most (none: until the time budget or the "
+                  "stall criterion)",
+    "max_stall": "the stall criterion: stop once this many iterations in a row found no new "
+                 "best plan and took at least stall_share of the time since the call (none: "
+                 "never stop for a stall)",
+    "stall_share": "the stall criterion's share of the time since the call (0: by iterations "
+                   "alone)",
+    "destroy_min": "targets destroyed per iteration, at least",
+    "destroy_max": "targets destroyed per iteration, at most",
+    "neighbourhood_uavs": "UAVs the MILP repair may re-route",
+    "swap_candidates": "UAVs tried per member swap",
+    "repair_time_limit": "seconds per MILP repair",
+    "milp_repair": "force the exact repair on or off (none: on when the model has at most "
+                   f"{MAX_MILP_ARCS} arc variables)",
+    "milp_share": "the fraction of iterations repaired by the MILP when it is on (a MILP "
+                  "repair costs 0.1-0.5 s, a greedy one or a kick milliseconds)",
+    "kick_share": "the fraction of iterations that kick",
+    "accept_within": f"after {_DIVERSIFY_AFTER} iterations without a new best in the episode, "
+                     "a repaired plan at most this fraction of |episode best| below it "
+                     "replaces the current one (record-to-record travel)",
+    "restart_after": "iterations without a new episode best before a restart (none: never)",
+    "anneal_steps": "annealing moves per restart on small instances (0: no annealing)",
+    "default_budget": "search for the default budget even when a time limit is given (then "
+                      "only capping it), e.g. under missionopt bench, which hands every "
+                      "solver its limit",
+}
+
+
 @dataclass(frozen=True)
 class LnsOptions:
     """lns's options, validated once (``LnsOptions(**kwargs)`` raises ``OptionValueError``
     naming the option); ``str()`` lists them. ``allocate(problem, "lns", **kwargs)`` takes
-    the same names.
-
-    * ``iterations``: destroy-repair iterations at most (None: until the time budget or the
-      stall criterion).
-    * ``max_stall``, ``stall_share``: the stall criterion - stop once this many iterations in a
-      row have found no new best plan and they took at least ``stall_share`` of the time
-      since the call (None: never stop for a stall; ``stall_share=0``: by iterations alone).
-    * ``destroy_min`` / ``destroy_max``: targets destroyed per iteration.
-    * ``neighbourhood_uavs``: UAVs the MILP repair may re-route.
-    * ``swap_candidates``: UAVs tried per member swap.
-    * ``repair_time_limit``: seconds per MILP repair.
-    * ``milp_repair``: force the exact repair on or off (None: on when the model has at most
-      ``MAX_MILP_ARCS`` arc variables).
-    * ``milp_share``: the fraction of iterations repaired by the MILP when it is on (a MILP
-      repair costs 0.1-0.5 s, a greedy one or a kick milliseconds).
-    * ``kick_share``: the fraction of iterations that kick (see the module docstring).
-    * ``accept_within``: after ``_DIVERSIFY_AFTER`` iterations without a new best in the
-      episode, a repaired plan at most this fraction of |episode best| below it replaces the
-      current one (record-to-record travel).
-    * ``restart_after``: iterations without a new episode best before a restart (None: never).
-    * ``anneal_steps``: annealing moves per restart on small instances (0: no annealing).
-    * ``default_budget``: search for the default budget even when ``time_limit`` is given
-      (then only capping it), e.g. under ``missionopt bench``, which hands every solver its
-      limit.
+    the same names; :data:`OPTION_DOCS` documents each (the schema ``--option`` reads).
     """
 
     iterations: int | None = None
@@ -818,9 +825,13 @@ def _check_lns_options(options: Mapping[str, Any]) -> None:
                             **{k: v for k, v in options.items() if k != "options"}})
 
 
-@register_allocator("lns", fallback="negotiation", takes_feedback=True, anytime=True,
+@register_allocator("lns", doc="large-neighbourhood search from the negotiation plan: it "
+                    "searches for the time limit, or without one for 10 s + 10x the "
+                    "negotiation's runtime, and stops earlier once it stalls (max_stall "
+                    "iterations and stall_share of its time without a better plan)",
+                    fallback="negotiation", hook=RoundHook(every_round=False),
                     validate=_check_lns_options, honours=ALL_FEATURES, options=(
-    *options_from(LnsOptions, "allocator"),
+    *options_from(LnsOptions, "allocator", OPTION_DOCS),
     Option("options", object, None, "an LnsOptions (its fields given as options override it)",
            nullable=True)))
 def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: float | None = None,

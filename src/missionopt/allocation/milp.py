@@ -1000,21 +1000,28 @@ def _check_milp_options(options: Mapping[str, Any]) -> None:
                                f"{options['chord_tolerance']}")
 
 
-@register_allocator("milp", exact=True, anytime=True, honours=ALL_FEATURES,
-                    fallback="negotiation",
-                    validate=_check_milp_options, limits=(
+@register_allocator("milp", doc="the exact allocation MILP (Pyomo + HiGHS), with a certified "
+                    "bound (small instances)", honours=ALL_FEATURES, fallback="negotiation",
+                    validate=_check_milp_options, options={
+    "initial_segments": "even pieces of each arrival-time reward's first piecewise-linear "
+                        "bound",
+    "chord_tolerance": "refine the reward chords until they overstate by at most this "
+                       "fraction",
+    "symmetry_breaking": "order interchangeable UAVs (off when your rules tell them apart)",
+    "gap_tolerance": "stop once the relative gap to the bound is at most this",
+    "max_iterations": "chord refinements at most (then feasible, with the gap in info)",
+    "start": "a plan (e.g. another allocator's) as HiGHS's first incumbent"}, limits=(
     SizeLimit("sequencing arcs (UAVs x targets x targets)", cells, 20_000,
               "use --allocator negotiation"),))
 def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
-                   time_limit: float | None = None, feedback: Any = None,
+                   time_limit: float | None = None,
                    initial_segments: int = 2, chord_tolerance: float = CHORD_TOLERANCE,
                    symmetry_breaking: bool = True, gap_tolerance: float = GAP_TOLERANCE,
                    max_iterations: int = 30, start: Allocation | None = None) -> AllocatorResult:
     """Build and solve :class:`AllocationMILP`; ``time_limit`` covers build and solve.
     ``start``: a plan (e.g. another allocator's) as HiGHS's first incumbent; with symmetry
     breaking on, a plan that orders interchangeable UAVs the other way is not representable
-    and is ignored. ``feedback`` is accepted for the common signature and unused."""
-    del feedback
+    and is ignored."""
     milp = AllocationMILP(problem, initial_segments=initial_segments,
                           chord_tolerance=chord_tolerance, symmetry_breaking=symmetry_breaking,
                           time_limit=time_limit)

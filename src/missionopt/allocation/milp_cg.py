@@ -40,11 +40,21 @@ def _check_shares(options: Mapping[str, Any]) -> None:
             raise OptionValueError(f"milp-cg: {name} must be in [0, 1], got {share}")
 
 
-@register_allocator("milp-cg", exact=True, anytime=True, honours=ALL_FEATURES,
-                    fallback="negotiation",
-                    validate=_check_shares)
+@register_allocator("milp-cg", doc="the exact method at the paper's sizes: lns's plan, a "
+                    "route bound by column generation, reduced-cost fixing, then the MILP",
+                    honours=ALL_FEATURES, fallback="negotiation",
+                    validate=_check_shares, options={
+    "lns_share": "fraction of the time limit lns's starting plan may take at most",
+    "bound_share": "fraction of the time limit the route bound may take (more if it needs "
+                   "it to converge)",
+    "plan_share": "fraction of the time limit for the integer master over the routes",
+    "milp_max_cells": "largest model (UAVs x targets x targets) the milp refinement runs on",
+    "milp_max_arcs": "most sequencing arcs left free by reduced-cost fixing for the milp "
+                     "refinement (else lns from further seeds)",
+    "gap_tolerance": "stop once the relative gap to the bound is at most this",
+    "start": "a further plan to start from"})
 def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
-            time_limit: float | None = None, feedback: Any = None, lns_share: float = 0.1,
+            time_limit: float | None = None, lns_share: float = 0.1,
             bound_share: float = 0.35, plan_share: float = 0.1,
             milp_max_cells: int = 20_000, milp_max_arcs: int = 1000,
             gap_tolerance: float = GAP_TOLERANCE, start: Allocation | None = None
@@ -60,9 +70,7 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     has at most ``milp_max_cells`` UAVs x targets x targets), the ``milp`` refinement from
     that plan runs for the rest, otherwise lns from further seeds (10 runs without a limit).
     The bound is the lower of the two certified ones; the plan the best found. ``start``: a
-    further plan to start from. ``feedback`` is accepted for the common signature and
-    unused."""
-    del feedback
+    further plan to start from."""
     _check_shares({"lns_share": lns_share, "bound_share": bound_share,
                    "plan_share": plan_share})
     check_objective_signs(problem)

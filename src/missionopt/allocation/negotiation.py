@@ -44,7 +44,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 
 from ..legs import LegsOnDemand
-from ..registry import ALL_FEATURES, Option, OptionValueError
+from ..registry import ALL_FEATURES, Option, OptionValueError, RoundHook
 from .problem import (
     RANGE_TOLERANCE,
     AllocationProblem,
@@ -441,8 +441,9 @@ def _check_negotiation_options(options: Mapping[str, Any]) -> None:
         raise OptionValueError(f"max_coalition_size must be at least 1, got {size}")
 
 
-@register_allocator("negotiation", fallback="negotiation", round_planning=True,
-                    legs_on_demand=True, validate=_check_negotiation_options,
+@register_allocator("negotiation", doc="the paper's negotiation (Algorithms 1-2), planning "
+                    "each round's coalition", fallback="negotiation",
+                    hook=RoundHook(legs_on_demand=True), validate=_check_negotiation_options,
                     honours=ALL_FEATURES, options=(
     Option("max_coalition_size", int, None, "members per coalition at most (none: no cap)",
            nullable=True),))

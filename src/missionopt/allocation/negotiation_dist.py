@@ -80,6 +80,7 @@ from typing import Any
 import numpy as np
 
 from ..limits import SizeLimit, consensus_hops
+from ..registry import RoundHook
 from ..scenario import Comms
 from .comms import (
     HEADER_BYTES,
@@ -779,7 +780,9 @@ def _coalition_size(value: Any) -> str | None:
     return None
 
 
-@register_allocator("negotiation-dist", fallback="negotiation", round_planning=True,
+@register_allocator("negotiation-dist", doc="Algorithms 1-2 by message passing over the "
+                    "[comms] radio links; options: max_coalition_size and the [comms] keys",
+                    fallback="negotiation", hook=RoundHook(),
                     validate=comms_options_check(
                         "negotiation-dist", {"max_coalition_size": _coalition_size}),
                     honours={"earliest", "latest", "service", "forbid", "max_targets",

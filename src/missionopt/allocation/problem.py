@@ -14,9 +14,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from .. import registry
 from ..legs import LegTable, straight_legs
-from ..registry import ALLOCATORS as ALLOCATOR_REGISTRY
-from ..registry import registrar
 from ..results import solution_status_of, termination_of
 from .constraints import Constraint, from_rules
 
@@ -384,27 +383,24 @@ AllocatorFunction = Callable[..., AllocatorResult]
 class Allocator(Protocol):
     """What an allocator is: a function of the problem returning an :class:`AllocatorResult`.
     ``feedback`` is the coalition planner's hook (:class:`RoundFeedback`), passed only to
-    allocators registered with ``takes_feedback``; the rest are the options of its schema."""
+    allocators registered with a ``hook`` (:class:`missionopt.registry.RoundHook`); the rest
+    are the options of its schema."""
 
     def __call__(self, problem: AllocationProblem, *, seed: int | None = None,
-                 time_limit: float | None = None, feedback: RoundFeedback | None = None,
-                 **options: Any) -> AllocatorResult: ...
-
-
-# name -> allocator function, as before capabilities (read-only; register with the function).
-ALLOCATORS: dict[str, AllocatorFunction] = ALLOCATOR_REGISTRY.factories
+                 time_limit: float | None = None, **options: Any) -> AllocatorResult: ...
 
 
 def register_allocator(name: str, allocator: AllocatorFunction | None = None,
                        **capabilities: Any) -> Any:
-    """Register ``fn(problem, *, seed=None, time_limit=None, feedback=None, **options)``
-    under ``name`` so that ``allocate(problem, name)``, ``plan`` and the CLI find it.
+    """Register ``fn(problem, *, seed=None, time_limit=None, **options)`` under ``name`` so
+    that ``allocate(problem, name)``, ``plan`` and the CLI find it.
 
-    As a decorator (``@register_allocator("name", round_planning=True)``) or a call
+    As a decorator (``@register_allocator("name", hook=RoundHook())``) or a call
     (``register_allocator("name", fn, ...)``). Capabilities (all optional, see
-    :class:`missionopt.registry.Registration`): ``round_planning``, ``takes_feedback``,
-    ``anytime``, ``exact``, ``limits``, ``options`` (default: read off the function's keyword
-    parameters), ``doc``, ``honours`` (the model features it honours; a model with others is
-    refused), ``fallback`` (the allocator whose plan replaces one stopped by its time limit
-    without a feasible plan; default none)."""
-    return registrar(ALLOCATOR_REGISTRY, name, allocator, capabilities)
+    :class:`missionopt.registry.Registration`): ``hook`` (a
+    :class:`missionopt.registry.RoundHook`: the function then takes ``feedback=``, and
+    ``legs=`` with legs on demand), ``limits``, ``options`` (default: read off the function's
+    keyword parameters), ``doc``, ``honours`` (the model features it honours; a model with
+    others is refused), ``fallback`` (the allocator whose plan replaces one stopped by its
+    time limit without a feasible plan; default none)."""
+    return registry.registrar(registry.ALLOCATORS, name, allocator, capabilities)

@@ -220,12 +220,21 @@ def _check_pso_options(options: Mapping[str, Any]) -> None:
                                f"{options['init_density']}")
 
 
-@register_allocator("pso", fallback="negotiation", anytime=True, validate=_check_pso_options,
-                    honours=ALL_FEATURES, limits=(
+@register_allocator("pso", doc="the paper's PSO allocation (Eq. 32)", fallback="negotiation",
+                    validate=_check_pso_options,
+                    honours=ALL_FEATURES, options={
+    "population": "particles",
+    "iterations": "iterations of the swarm",
+    "c1": "cognitive coefficient (pull to a particle's own best)",
+    "c2": "social coefficient (pull to the swarm's best)",
+    "inertia": "inertia at the first and at the last iteration (falls linearly)",
+    "v_max": "velocities clamped to +-v_max per entry (none: max(1, 0.2 M))",
+    "init_density": "probability that an initial entry is nonzero (none: min(0.5, 2 / M))",
+    "infeasible_fitness": "fitness of a plan the evaluator rejects"}, limits=(
     SizeLimit("particle cells (UAVs x targets x targets)", cells, 200_000,
               "use --allocator negotiation"),))
 def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
-                 time_limit: float | None = None, feedback: object = None,
+                 time_limit: float | None = None,
                  population: int = 50, iterations: int = 200, c1: float = 2.0, c2: float = 2.0,
                  inertia: tuple[float, float] = (0.9, 0.4), v_max: float | None = None,
                  init_density: float | None = None,
@@ -236,10 +245,8 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
     are clamped to +-``v_max`` (default max(1, 0.2 M)); initial entries are nonzero with
     probability ``init_density`` (default min(0.5, 2 / M)). ``time_limit`` (s) stops the loop
     early (then the result depends on the machine's speed, not only on ``seed``). The plan
-    returned is the best feasible particle seen, else the best particle. ``feedback`` (a path
-    planner hook) is not used: PSO has no rounds.
+    returned is the best feasible particle seen, else the best particle.
     """
-    del feedback
     started = time.perf_counter()
     n, m = problem.n_uavs, problem.n_targets
     _check_pso_options({"population": population, "iterations": iterations, "v_max": v_max,

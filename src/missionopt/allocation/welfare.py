@@ -41,7 +41,7 @@ from scipy.sparse import csr_matrix
 
 from ..legs import LegsOnDemand
 from ..limits import SizeLimit, targets, uavs
-from ..registry import ALL_FEATURES, OptionValueError
+from ..registry import ALL_FEATURES, OptionValueError, RoundHook
 from .problem import (
     RANGE_TOLERANCE,
     AllocationProblem,
@@ -225,9 +225,13 @@ def _check_welfare_options(options: Mapping[str, Any]) -> None:
         raise OptionValueError("welfare needs max_applicants >= 1 and extra_members >= 0")
 
 
-@register_allocator("welfare", fallback="negotiation", round_planning=True,
-                    legs_on_demand=True, validate=_check_welfare_options,
-                    honours=ALL_FEATURES, limits=(
+@register_allocator("welfare", doc="the resource-welfare baseline: balanced split, highest "
+                    "welfare, in Algorithm 1's rounds", fallback="negotiation",
+                    hook=RoundHook(legs_on_demand=True),
+                    validate=_check_welfare_options, honours=ALL_FEATURES, options={
+    "max_applicants": "applicants nearest by ETA a coalition is chosen from",
+    "extra_members": "members beyond the fewest that cover the requirement, at most"},
+                    limits=(
     SizeLimit("targets", targets, 1_000, "use --allocator negotiation"),
     SizeLimit("UAVs", uavs, 100, "use --allocator negotiation")))
 def welfare_allocate(problem: AllocationProblem, *, seed: int | None = None,

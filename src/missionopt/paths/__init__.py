@@ -13,13 +13,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from .. import registry
 from ..faults import solver_call
-from ..registry import ESTIMATORS as _ESTIMATOR_REGISTRY
-from ..registry import PLANNERS as _PLANNER_REGISTRY
 from ..registry import Registration
 from .base import (
-    ESTIMATORS,
-    PLANNERS,
     CoalitionPlan,
     CoalitionPlanner,
     Estimator,
@@ -36,17 +33,17 @@ from .verify import PathCheck, verify_path
 
 def estimator_info(name: str) -> Registration:
     """The registration of estimator ``name``: its factory and capabilities."""
-    return _ESTIMATOR_REGISTRY.get(name)
+    return registry.ESTIMATORS.get(name)
 
 
 def planner_info(name: str) -> Registration:
     """The registration of planner ``name``: its factory and capabilities."""
-    return _PLANNER_REGISTRY.get(name)
+    return registry.PLANNERS.get(name)
 
 
 def get_estimator(name: str, **options: Any) -> Estimator:
     """A fresh estimator registered as ``name``, its options checked against its schema."""
-    entry = _ESTIMATOR_REGISTRY.get(name)
+    entry = registry.ESTIMATORS.get(name)
     checked = entry.check_options(options)
     with solver_call("estimator", name, entry.factory):
         return entry.factory(**checked)
@@ -54,15 +51,13 @@ def get_estimator(name: str, **options: Any) -> Estimator:
 
 def get_planner(name: str, **options: Any) -> CoalitionPlanner:
     """A fresh coalition planner registered as ``name``, its options checked."""
-    entry = _PLANNER_REGISTRY.get(name)
+    entry = registry.PLANNERS.get(name)
     checked = entry.check_options(options)
     with solver_call("planner", name, entry.factory):
         return entry.factory(**checked)
 
 
 __all__ = [
-    "ESTIMATORS",
-    "PLANNERS",
     "CoalitionPlan",
     "CoalitionPlanner",
     "Estimator",

@@ -13,10 +13,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from .. import registry
 from ..geometry import PHPath, World
-from ..registry import ESTIMATORS as ESTIMATOR_REGISTRY
-from ..registry import PLANNERS as PLANNER_REGISTRY
-from ..registry import registrar
 
 
 @dataclass(frozen=True)
@@ -113,18 +111,13 @@ class CoalitionPlanner(Protocol):
 # Planner is the name the registries and the top-level package use.
 Planner = CoalitionPlanner
 
-# name -> factory, as before capabilities (read-only; register with the functions below).
-ESTIMATORS: dict[str, Callable[..., Estimator]] = ESTIMATOR_REGISTRY.factories
-PLANNERS: dict[str, Callable[..., CoalitionPlanner]] = PLANNER_REGISTRY.factories
-
-
 def register_estimator(name: str, factory: Callable[..., Estimator] | None = None,
                        **capabilities: Any) -> Any:
     """Register a factory ``(**options) -> Estimator`` under ``name`` (decorator or call).
     Capabilities (see :class:`missionopt.registry.Registration`): ``table``,
     ``time_budget``, ``limits``, ``options`` (default: read off the factory's parameters),
     ``doc``."""
-    return registrar(ESTIMATOR_REGISTRY, name, factory, capabilities)
+    return registry.registrar(registry.ESTIMATORS, name, factory, capabilities)
 
 
 def register_planner(name: str, factory: Callable[..., CoalitionPlanner] | None = None,
@@ -133,7 +126,7 @@ def register_planner(name: str, factory: Callable[..., CoalitionPlanner] | None 
     call). Capabilities: ``backup`` (default ``"cpso"``, the paper's planner, tried when this
     one finds no flyable paths; None for no backup), ``limits``, ``options``, ``doc``."""
     capabilities.setdefault("backup", "cpso")
-    return registrar(PLANNER_REGISTRY, name, factory, capabilities)
+    return registry.registrar(registry.PLANNERS, name, factory, capabilities)
 
 
 def check_members(members: Sequence[MemberState]) -> None:

@@ -101,10 +101,8 @@ class _Leg:
 
 @dataclass
 class CPSOPlanner:
-    """Options: sub-swarm ``population`` and ``iterations`` of the cooperative phase,
-    ``natural_iterations`` for the natural paths, ``sync_tolerance`` (seconds),
-    ``samples_per_segment`` of the clearance rule and ``freespace`` (natural paths from the
-    free-space table of :mod:`.freespace` where it answers; off by default, docs/paths.md)."""
+    """The paper's cooperative PSO planner (its options are documented by its registration's
+    schema; ``freespace`` is off by default, docs/paths.md)."""
 
     population: int = 50
     iterations: int = 150
@@ -480,7 +478,14 @@ def _failed(target: int, message: str) -> CoalitionPlan:
     return CoalitionPlan(target, {}, {}, {}, {}, math.inf, False, False, "no-path", message)
 
 
-@register_planner("cpso", backup=None, options=options_from(CPSOPlanner, "planner"), limits=(
+@register_planner("cpso", doc="simultaneous-arrival paths by cooperative PSO (Section 4.3)",
+                  backup=None, options=options_from(CPSOPlanner, "planner", {
+    "population": "particles per member's sub-swarm in the cooperative phase",
+    "iterations": "iterations of the cooperative phase",
+    "natural_iterations": "iterations for each member's natural (shortest) path",
+    "sync_tolerance": "arrival spread accepted as synchronised (s)",
+    "samples_per_segment": "samples per PH segment of the clearance rule",
+    "freespace": "natural paths from the free-space table where it answers"}), limits=(
     SizeLimit("coalitions to plan (targets)", targets, 500, "use --planner none"),
     SizeLimit("UAVs", uavs, 100, "use --planner none")))
 def make_cpso(**options: Any) -> CPSOPlanner:

@@ -81,12 +81,9 @@ class VisgraphEstimator:
 
 @dataclass
 class PHPSOEstimator:
-    """Options: PSO ``population``, ``iterations``, ``stall_iterations``, ``time_limit``
-    (seconds per batch), ``samples_per_segment`` of the clearance check, ``batch_size`` (legs
-    per swarm batch), ``verify`` (re-check each path at 1 m spacing with the world) and
-    ``freespace`` (answer legs whose chord is clear from the scale-free table of
-    :mod:`.freespace` when the table's curve passes the exact re-check in this world; the
-    pipeline's leg estimation turns it on)."""
+    """The ph-pso estimator: one PSO swarm per leg over the PH leg parametrisation (its
+    options are documented by its registration's schema; the pipeline's leg estimation turns
+    ``freespace`` on)."""
 
     population: int = 50
     iterations: int = 100
@@ -290,14 +287,16 @@ def finish(group: LegGroup, p: int, candidates: np.ndarray,
     )
 
 
-@register_estimator("straight", table=straight_legs, options=())
+@register_estimator("straight", doc="Euclidean leg lengths (the paper's baseline; no geometry)",
+                    table=straight_legs, options=())
 def make_straight(**options: Any) -> StraightEstimator:
     if options:
         raise OptionValueError(f"straight estimator takes no options, got {sorted(options)}")
     return StraightEstimator()
 
 
-@register_estimator("visgraph", options=(), limits=(
+@register_estimator("visgraph", doc="shortest obstacle-free polyline (visibility graph)",
+                    options=(), limits=(
     SizeLimit("shortest-path legs (N*M + M*(M-1))", visgraph_legs, 200_000,
               "use --estimator straight"),))
 def make_visgraph(**options: Any) -> VisgraphEstimator:
@@ -306,7 +305,17 @@ def make_visgraph(**options: Any) -> VisgraphEstimator:
     return VisgraphEstimator()
 
 
-@register_estimator("ph-pso", time_budget=True, options=options_from(PHPSOEstimator, "estimator"),
+@register_estimator("ph-pso", doc="flyable PH-curve legs by PSO (Section 4.2)", time_budget=True,
+                    options=options_from(PHPSOEstimator, "estimator", {
+    "population": "particles per leg's swarm",
+    "iterations": "PSO iterations at most",
+    "stall_iterations": "stop a swarm after this many iterations without a better leg",
+    "time_limit": "seconds per batch of legs (none: no limit)",
+    "samples_per_segment": "samples per PH segment of the clearance check",
+    "batch_size": "legs per swarm batch",
+    "verify": "re-check each path at 1 m spacing with the world",
+    "freespace": "answer legs whose chord is clear from the scale-free free-space table when "
+                 "its curve passes the exact re-check in this world"}),
                     limits=(SizeLimit("distinct PH legs (N*M + R*M*(M-1))", distinct_legs,
                                       PH_PSO_LEGS, "use --estimator straight or visgraph"),))
 def make_ph_pso(**options: Any) -> PHPSOEstimator:

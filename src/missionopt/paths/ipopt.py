@@ -388,11 +388,16 @@ class IpoptCoalitionPlanner:
                              message=message, info=details)
 
 
-@register_planner("ipopt", options=options_from(IpoptCoalitionPlanner, "planner"), limits=(
+@register_planner("ipopt", doc="simultaneous-arrival paths by one IPOPT NLP per coalition "
+                  "(Eq. 28)", options=options_from(IpoptCoalitionPlanner, "planner", {
+    "max_iter": "IPOPT iterations per solve at most",
+    "max_wall_time": "seconds per IPOPT call at most",
+    "tol": "IPOPT's convergence tolerance",
+    "max_rounds": "solves per leg at most (each retry with the obstacles grown further)",
+    "time_weight": "weight of T / T0 in the joint objective",
+    "polish": "run the joint NLP over all members",
+    "loops": "allow holding loops for members one excursion cannot lengthen enough"}), limits=(
     SizeLimit("coalitions to plan (targets)", targets, 100, "use --planner cpso"),
     SizeLimit("UAVs", uavs, 50, "use --planner cpso")))
 def make_ipopt_planner(**options: Any) -> IpoptCoalitionPlanner:
-    """``ipopt`` planner options: max_iter, max_wall_time (s per IPOPT call), tol, max_rounds,
-    time_weight (weight of T / T0 in the joint objective), polish (run the joint NLP), loops
-    (allow holding loops for members one excursion cannot lengthen enough)."""
     return IpoptCoalitionPlanner(**options)

@@ -406,10 +406,14 @@ def _estimate(result: LegResult, query: LegQuery, ref: float,
                        info=info)
 
 
-@register_estimator("ph-ipopt", options=options_from(PHIpoptEstimator, "estimator"), limits=(
+@register_estimator("ph-ipopt", doc="flyable PH-curve legs by IPOPT (Eqs. 24-25), ph-pso as its "
+                    "fallback", options=options_from(PHIpoptEstimator, "estimator", {
+    "max_iter": "IPOPT iterations per solve at most",
+    "max_wall_time": "seconds per IPOPT call at most",
+    "tol": "IPOPT's convergence tolerance",
+    "max_rounds": "solves per leg at most (each retry with the obstacles grown further)",
+    "pso_options": "options of the ph-pso fallback"}), limits=(
     SizeLimit("distinct PH legs (N*M + R*M*(M-1))", distinct_legs, 2_000,
               "use --estimator ph-pso or straight"),))
 def make_ph_ipopt(**options: Any) -> PHIpoptEstimator:
-    """``ph-ipopt`` options: max_iter, max_wall_time (s per IPOPT call), tol, max_rounds,
-    pso_options (for the ph-pso fallback)."""
     return PHIpoptEstimator(**options)

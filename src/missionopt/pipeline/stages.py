@@ -263,7 +263,8 @@ def _estimate(scenario: Scenario, options: SolveOptions, stages: Stages, own: np
     allocator fetches them itself (its problem then holds only their lower bounds)."""
     # Legs on demand: the rounds fetch only the legs Algorithm 1 reads, from real poses
     # (not with lengths already flown before the start, which shift the start legs).
-    on_demand = (fast_legs_enabled(options) and stages.allocator.legs_on_demand
+    hook = stages.allocator.hook
+    on_demand = (fast_legs_enabled(options) and hook is not None and hook.legs_on_demand
                  and stages.estimator.table is None and not own.any())
     tic = time.perf_counter()
     lazy = None
@@ -302,12 +303,12 @@ def _allocate(scenario: Scenario, options: SolveOptions, stages: Stages,
     headings)."""
     from ..geometry import NoPathError
 
-    feedback = None
-    if rounds is not None and stages.allocator.takes_feedback:
+    feedback, hook = None, stages.allocator.hook
+    if rounds is not None and hook is not None:
         feedback = rounds.feedback(problem)
         if stages.estimator.table is None and lazy is None:
             rounds.reestimator = _reestimator(scenario, options, seeds[0], rounds.world)
-    round_planned = feedback is not None and stages.allocator.round_planning
+    round_planned = feedback is not None and hook is not None and hook.every_round
     tic = time.perf_counter()
     # A round-planning allocator is fast; its budget is enforced through the planning hook.
     # Otherwise the allocator gets 60% of what is left when paths are planned after it, and

@@ -32,8 +32,7 @@ ORDERS = ("value", "index")
     Option("order", str, "value", "serve targets by descending value or by index",
            choices=ORDERS)])
 def greedy_eta(problem: AllocationProblem, *, seed: int | None = None,
-               time_limit: float | None = None, feedback: object = None,
-               order: str = "value") -> AllocatorResult:
+               time_limit: float | None = None, order: str = "value") -> AllocatorResult:
     """Targets one by one; each takes the UAVs that can reach it earliest (from where they
     stand, when they are free) until its requirement is covered, or stays unserved."""
     n, m = problem.n_uavs, problem.n_targets
