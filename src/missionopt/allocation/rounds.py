@@ -55,6 +55,7 @@ import numpy as np
 from ..legs import LegsOnDemand
 from ..results import SolutionStatus, Termination
 from .constraints import MaxCoalition, Precedence
+from .evaluate import evaluate
 from .problem import (
     RANGE_TOLERANCE,
     Allocation,
@@ -211,115 +212,194 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
     applicants it saw.
     """
     started = time.perf_counter()
-    n, m = problem.n_uavs, problem.n_targets
-    uid, tid = problem.uav_ids, problem.target_ids
-    speed = problem.speed.astype(float)
-    remaining = problem.resources.astype(np.int64).copy()
-    visible = remaining.view()
-    visible.flags.writeable = False  # strategies see the resources but cannot spend them
-    position: list[int | None] = [None] * n
-    leg_from: dict[int, np.ndarray] = {}  # legs re-estimated from a UAV's real arrival pose
-    flown = np.zeros(n)
-    available = np.zeros(n)
-    sequences: list[list[int]] = [[] for _ in range(n)]
-    coalitions: dict[int, tuple[int, ...]] = {}
-    consumption: dict[int, dict[int, tuple[int, ...]]] = {}
-    open_targets = list(range(m))
-    dropped: dict[str, str] = {}
-    rounds: list[dict[str, Any]] = []
+    loop = _RoundLoop(problem, formation, solver, feedback, no_coalition_reason, legs)
     stopped = False
-
-    ruled = None if problem.plain else _RuledRounds(problem)
-    # Beyond the paper's model every open leg is read each round (the rewards' bounds do not
-    # hold the windows and rules).
-    lazy = None if legs is None or ruled is not None else _LazyRewards(problem, legs)
-    while open_targets:
+    while loop.open_targets:
         if time_limit is not None and time.perf_counter() - started > time_limit:
             stopped = True
             break
-        if ruled is not None:
-            eta = _ruled_eta(problem, legs, position, leg_from, flown, available, open_targets,
-                             feedback is not None)
-            eta = np.maximum(eta, ruled.floor()[None, :])
-            reward = problem.value[None, :] * np.exp(-problem.beta * eta)
-        elif lazy is None:
-            rows = np.array([problem.start_leg[i] if position[i] is None
-                             else leg_from.get(i, problem.leg[i, position[i]])
-                             for i in range(n)])
-            eta = (flown[:, None] + rows) / speed[:, None]  # Eq. 15, (N, M)
-            reward = problem.value[None, :] * np.exp(-problem.beta * eta)  # Eq. 14
-        else:
-            lazy.start_round(position, flown, leg_from)
+        if not loop.play_round():
+            break
+    result = loop.result(stopped, seed, info)
+    result.timings["allocate"] = time.perf_counter() - started
+    return result
+
+
+@dataclass(frozen=True)
+class _Pick:
+    """A round's choice: its target, the manager, every active UAV's pre-allocation with the
+    rewards they were chosen by, and the coalition formed for the target."""
+
+    target: int
+    manager: int
+    pre: dict[int, int]
+    reward: np.ndarray
+    formed: FormedCoalition
+
+
+class _RoundLoop:
+    """The state of Algorithm 1's rounds (``run_rounds``) and one method per job of a round:
+    rewards, choices, pre-allocation, applicants, the coalition, its record, the members'
+    advance, and the result."""
+
+    def __init__(self, problem: AllocationProblem, formation: CoalitionFormation, solver: str,
+                 feedback: RoundFeedback | None, no_coalition_reason: str,
+                 legs: LegsOnDemand | None) -> None:
+        n = problem.n_uavs
+        self.problem, self.formation, self.solver = problem, formation, solver
+        self.feedback, self.no_coalition_reason, self.legs = feedback, no_coalition_reason, legs
+        self.speed = problem.speed.astype(float)
+        self.remaining = problem.resources.astype(np.int64).copy()
+        self.visible = self.remaining.view()
+        self.visible.flags.writeable = False  # strategies see the resources but cannot spend
+        self.position: list[int | None] = [None] * n
+        self.leg_from: dict[int, np.ndarray] = {}  # legs re-estimated from a real arrival pose
+        self.flown = np.zeros(n)
+        self.available = np.zeros(n)
+        self.sequences: list[list[int]] = [[] for _ in range(n)]
+        self.coalitions: dict[int, tuple[int, ...]] = {}
+        self.consumption: dict[int, dict[int, tuple[int, ...]]] = {}
+        self.open_targets = list(range(problem.n_targets))
+        self.dropped: dict[str, str] = {}
+        self.rounds: list[dict[str, Any]] = []
+        self.ruled = None if problem.plain else _RuledRounds(problem)
+        # Beyond the paper's model every open leg is read each round (the rewards' bounds do
+        # not hold the windows and rules).
+        self.lazy = (None if legs is None or self.ruled is not None
+                     else _LazyRewards(problem, legs))
+
+    def play_round(self) -> bool:
+        """Allocate one target (dropping those nobody can serve on the way); False when none
+        is left to allocate."""
+        eta, reward = self.rewards()
         excluded: list[str] = []
-        formed: FormedCoalition | None = None
-        while open_targets:
-            if ruled is not None and _drop_unneeded(ruled, open_targets, dropped, excluded,
-                                                    len(rounds) + 1):
+        pick = self.pick(eta, reward, excluded)
+        if pick is None:
+            return False
+        members = pick.formed.members
+        previous = {i: self.position[i] for i in members}
+        record = self.commit(pick, excluded)
+        self.advance(pick, previous, eta, record)
+        self.rounds.append(record)
+        return True
+
+    def rewards(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every UAV's ETA (Eq. 15) and reward (Eq. 14) at every target this round; with legs
+        on demand the lazy rewards are refreshed instead (their arrays come with the
+        pre-allocation), and both are empty."""
+        problem, n = self.problem, self.problem.n_uavs
+        if self.ruled is not None:
+            eta = _ruled_eta(problem, self.legs, self.position, self.leg_from, self.flown,
+                             self.available, self.open_targets, self.feedback is not None)
+            eta = np.maximum(eta, self.ruled.floor()[None, :])
+            return eta, problem.value[None, :] * np.exp(-problem.beta * eta)
+        if self.lazy is None:
+            rows = np.array([problem.start_leg[i] if self.position[i] is None
+                             else self.leg_from.get(i, problem.leg[i, self.position[i]])
+                             for i in range(n)])
+            eta = (self.flown[:, None] + rows) / self.speed[:, None]  # Eq. 15, (N, M)
+            return eta, problem.value[None, :] * np.exp(-problem.beta * eta)  # Eq. 14
+        self.lazy.start_round(self.position, self.flown, self.leg_from)
+        return np.empty((0, 0)), np.empty((0, 0))
+
+    def pick(self, eta: np.ndarray, reward: np.ndarray, excluded: list[str]) -> _Pick | None:
+        """The round's target and coalition (Eqs. 16-17, Algorithm 1 lines 9-11); a target no
+        coalition may serve is dropped (recorded in ``excluded``) and the next one tried.
+        None when every open target is gone."""
+        problem, ruled, tid = self.problem, self.ruled, self.problem.target_ids
+        while self.open_targets:
+            if ruled is not None and _drop_unneeded(ruled, self.open_targets, self.dropped,
+                                                    excluded, len(self.rounds) + 1):
                 continue
-            # A UAV with nothing left can still serve targets that require nothing.
-            free = [j for j in open_targets if not problem.requirement[j].any()]
-            if ruled is None:
-                choices = {i: open_targets if remaining[i].any() else free for i in range(n)}
-            else:
-                choices = _ruled_choices(problem, ruled, open_targets, free, remaining, eta,
-                                         sequences)
-            active = [i for i in range(n) if choices[i]]
+            choices = self.choices(eta)
+            active = [i for i in range(problem.n_uavs) if choices[i]]
             if not active:  # nobody holds resources and every open target needs some
-                for j in open_targets:
-                    dropped[tid[j]] = ("no UAV has resources left" if ruled is None else
-                                       "no UAV may still serve it (resources, window or rules)")
-                open_targets.clear()
-                break
-            if lazy is None:
+                for j in self.open_targets:
+                    self.dropped[tid[j]] = (
+                        "no UAV has resources left" if ruled is None
+                        else "no UAV may still serve it (resources, window or rules)")
+                self.open_targets.clear()
+                return None
+            if self.lazy is None:
                 pre = {i: choices[i][int(np.argmax(reward[i, choices[i]]))] for i in active}
             else:
-                pre = lazy.pre_allocate(active, choices)
-                reward = lazy.reward
+                pre = self.lazy.pre_allocate(active, choices)
+                reward = self.lazy.reward
             manager = max(active, key=lambda i: (reward[i, pre[i]], -i))  # Eq. 17
             target = pre[manager]
-            need = problem.requirement[target] > 0
-            if ruled is None:
-                applicants = ([i for i in active if (remaining[i][need] > 0).any()]
-                              if need.any() else active)
+            applicants = self.applicants(target, active, choices)
+            if self.lazy is None:
+                formed = self.formation.form(problem, target, eta[:, target], self.visible,
+                                             applicants)
             else:
-                forced = ruled.required_at.get(target, set())
-                applicants = [i for i in active if target in choices[i] and (
-                    not need.any() or (remaining[i][need] > 0).any() or i in forced)]
-            if lazy is None:
-                formed = formation.form(problem, target, eta[:, target], visible, applicants)
-            else:
-                formed = lazy.form(formation, target, visible, applicants)
-            if formed is None:
-                reason = no_coalition_reason
-            elif ruled is not None and not ruled.accepts(target, eta[:, target],
-                                                         formed.members, sequences):
-                reason = "its coalition breaks the model's rules or window"
-            elif (not problem.serve_all and formed.utility < 0
-                  and (ruled is None or target not in ruled.required_at)):
-                reason = f"best coalition has negative utility {formed.utility:.6g}"
-            else:
-                break
-            dropped[tid[target]] = f"{reason} (round {len(rounds) + 1})"
+                formed = self.lazy.form(self.formation, target, self.visible, applicants)
+            reason = self.refusal(target, eta, formed)
+            if reason is None and formed is not None:
+                return _Pick(target, manager, pre, reward, formed)
+            self.dropped[tid[target]] = f"{reason} (round {len(self.rounds) + 1})"
             excluded.append(tid[target])
-            open_targets.remove(target)
-            formed = None
-        if formed is None:
-            break
+            self.open_targets.remove(target)
+        return None
 
+    def choices(self, eta: np.ndarray) -> dict[int, list[int]]:
+        """Each UAV's candidate targets: every open one while it holds resources, else those
+        requiring nothing (and, beyond the paper's model, only those its rules allow)."""
+        problem, open_targets = self.problem, self.open_targets
+        # A UAV with nothing left can still serve targets that require nothing.
+        free = [j for j in open_targets if not problem.requirement[j].any()]
+        if self.ruled is None:
+            return {i: open_targets if self.remaining[i].any() else free
+                    for i in range(problem.n_uavs)}
+        return _ruled_choices(problem, self.ruled, open_targets, free, self.remaining, eta,
+                              self.sequences)
+
+    def applicants(self, target: int, active: Sequence[int],
+                   choices: Mapping[int, Sequence[int]]) -> list[int]:
+        """The UAVs that may join the target's coalition: those holding a resource it needs
+        (every active one when it needs none), and beyond the paper's model only those whose
+        choices hold it, or whom a rule requires."""
+        need = self.problem.requirement[target] > 0
+        remaining = self.remaining
+        if self.ruled is None:
+            return ([i for i in active if (remaining[i][need] > 0).any()]
+                    if need.any() else list(active))
+        forced = self.ruled.required_at.get(target, set())
+        return [i for i in active if target in choices[i] and (
+            not need.any() or (remaining[i][need] > 0).any() or i in forced)]
+
+    def refusal(self, target: int, eta: np.ndarray, formed: FormedCoalition | None
+                ) -> str | None:
+        """Why the target is dropped with the coalition formed for it; None: it is served."""
+        ruled = self.ruled
+        if formed is None:
+            return self.no_coalition_reason
+        if ruled is not None and not ruled.accepts(target, eta[:, target], formed.members,
+                                                   self.sequences):
+            return "its coalition breaks the model's rules or window"
+        if (not self.problem.serve_all and formed.utility < 0
+                and (ruled is None or target not in ruled.required_at)):
+            return f"best coalition has negative utility {formed.utility:.6g}"
+        return None
+
+    def commit(self, pick: _Pick, excluded: list[str]) -> dict[str, Any]:
+        """Allocate the pick: the members spend their consumption and add the target to their
+        sequences. Returns the round's record."""
+        problem, target, formed = self.problem, pick.target, pick.formed
+        uid, tid = problem.uav_ids, problem.target_ids
         members = formed.members
-        spent = _checked_consumption(problem, target, formed, remaining, solver)
-        previous = {i: position[i] for i in members}
+        spent = _checked_consumption(problem, target, formed, self.remaining, self.solver)
         for i in members:
-            remaining[i] -= np.asarray(spent[i], dtype=np.int64)
-            sequences[i].append(target)
-        coalitions[target] = members
-        consumption[target] = spent
-        open_targets.remove(target)
+            self.remaining[i] -= np.asarray(spent[i], dtype=np.int64)
+            self.sequences[i].append(target)
+        self.coalitions[target] = members
+        self.consumption[target] = spent
+        self.open_targets.remove(target)
         record: dict[str, Any] = {
-            "round": len(rounds) + 1,
+            "round": len(self.rounds) + 1,
             "target": tid[target],
-            "manager": uid[manager],
-            "pre_allocations": {uid[i]: [tid[j], float(reward[i, j])] for i, j in pre.items()},
+            "manager": uid[pick.manager],
+            "pre_allocations": {uid[i]: [tid[j], float(pick.reward[i, j])]
+                                for i, j in pick.pre.items()},
             "candidates": formed.candidates,
             "coalition": [uid[i] for i in members],
             "utility": formed.utility,
@@ -329,89 +409,112 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
         }
         if excluded:
             record["dropped"] = excluded
+        return record
+
+    def advance(self, pick: _Pick, previous: Mapping[int, int | None], eta: np.ndarray,
+                record: dict[str, Any]) -> None:
+        """The members fly into the target: by the planner hook's lengths (Algorithm 1 line
+        12) when there is one, else to the synchronised arrival; they then stand at it."""
+        problem, target, members = self.problem, pick.target, pick.formed.members
+        speed, flown, available = self.speed, self.flown, self.available
         for i in members:
-            leg_from.pop(i, None)
-        if feedback is not None:
-            planned = feedback(target, members, previous)
-            if isinstance(planned, RoundPlan):
-                for i, row in planned.next_legs.items():
-                    leg_from[i] = np.asarray(row, dtype=float)
-                if planned.next_legs or planned.reposed:
-                    record["reestimated"] = sorted(uid[i] for i in {*planned.next_legs,
-                                                                    *planned.reposed})
-                planned = planned.leg_lengths
+            self.leg_from.pop(i, None)
+        if self.feedback is not None:
+            planned = self.planned_lengths(self.feedback, target, members, previous, record)
             for i in members:
-                length = planned.get(i) if isinstance(planned, Mapping) else None
-                if length is None or not math.isfinite(length) or length < 0:
-                    raise ValueError(f"feedback for {tid[target]} gave no valid leg length for "
-                                     f"{uid[i]} (got {length!r})")
-                flown[i] += float(length)
+                flown[i] += planned[i]
                 available[i] = flown[i] / speed[i]
-            record["planned_lengths"] = {uid[i]: float(planned[i]) for i in members}
-            if ruled is not None:  # members fly on while serving
+            record["planned_lengths"] = {problem.uav_ids[i]: planned[i] for i in members}
+            if self.ruled is not None:  # members fly on while serving
                 for i in members:
                     flown[i] += speed[i] * float(problem.service[target])
-        elif ruled is not None:
+        elif self.ruled is not None:
             arrival = max(float(eta[i, target]) for i in members)
             for i in members:
                 available[i] = arrival
                 flown[i] = speed[i] * (arrival + float(problem.service[target]))
         else:
             for i in members:
-                available[i] = formed.arrival_time
-                flown[i] = speed[i] * formed.arrival_time
-        if ruled is not None:
-            ruled.times[target] = max(float(eta[i, target]) for i in members)
+                available[i] = pick.formed.arrival_time
+                flown[i] = speed[i] * pick.formed.arrival_time
+        if self.ruled is not None:
+            self.ruled.times[target] = max(float(eta[i, target]) for i in members)
         for i in members:
-            position[i] = target
-        rounds.append(record)
+            self.position[i] = target
 
-    served = set(coalitions)
-    unserved = tuple(j for j in range(m) if j not in served)
-    allocation = Allocation(
-        coalitions=dict(sorted(coalitions.items())),
-        sequences=tuple(tuple(seq) for seq in sequences),
-        consumption=dict(sorted(consumption.items())),
-        unserved=unserved,
-    )
-    # A partial plan stopped by the time limit holds no solution when every target must be
-    # served.
-    solution = (SolutionStatus.NONE if unserved and problem.serve_all
-                else SolutionStatus.FEASIBLE)
-    if stopped:
-        status, message = "time_limit", f"stopped after {len(rounds)} rounds by the time limit"
-        termination = Termination.TIME_LIMIT
-    elif unserved and problem.serve_all:
-        status = "infeasible"
-        message = "; ".join(f"{t}: {why}" for t, why in dropped.items())
-        termination = Termination.OPTIMAL  # the rounds ran to the end, proving nothing
-    else:
-        status, message, termination = "feasible", "", Termination.OPTIMAL
-    if ruled is not None and solution == SolutionStatus.FEASIBLE:
-        from .evaluate import evaluate
+    def planned_lengths(self, feedback: RoundFeedback, target: int, members: tuple[int, ...],
+                        previous: Mapping[int, int | None],
+                        record: dict[str, Any]) -> dict[int, float]:
+        """The planner hook's leg lengths into the target per member (checked), taking the
+        members' next legs it re-estimated from their real arrival poses."""
+        uid, tid = self.problem.uav_ids, self.problem.target_ids
+        planned = feedback(target, members, previous)
+        if isinstance(planned, RoundPlan):
+            for i, row in planned.next_legs.items():
+                self.leg_from[i] = np.asarray(row, dtype=float)
+            if planned.next_legs or planned.reposed:
+                record["reestimated"] = sorted(uid[i] for i in {*planned.next_legs,
+                                                                *planned.reposed})
+            planned = planned.leg_lengths
+        lengths = {}
+        for i in members:
+            length = planned.get(i) if isinstance(planned, Mapping) else None
+            if length is None or not math.isfinite(length) or length < 0:
+                raise ValueError(f"feedback for {tid[target]} gave no valid leg length for "
+                                 f"{uid[i]} (got {length!r})")
+            lengths[i] = float(length)
+        return lengths
 
-        checked = problem if legs is None else problem.with_legs(legs.table().start_leg,
-                                                                 legs.table().leg)
-        verdict = evaluate(checked, allocation)
-        if not verdict.feasible:
-            solution = SolutionStatus.NONE
-            if not stopped:
-                status, message = "infeasible", "; ".join(verdict.violations)
-    return AllocatorResult(
-        allocation=allocation,
-        status=status,
-        solver=solver,
-        seed=seed,
-        timings={"allocate": time.perf_counter() - started},
-        rounds=rounds,
-        info={"dropped": dropped, "flown": {uid[i]: float(flown[i]) for i in range(n)},
-              "available": {uid[i]: float(available[i]) for i in range(n)},
-              "remaining": {uid[i]: remaining[i].tolist() for i in range(n)},
-              "feedback": feedback is not None, **(info or {})},
-        message=message,
-        termination=termination,
-        solution_status=solution,
-    )
+    def result(self, stopped: bool, seed: int | None,
+               info: Mapping[str, Any] | None) -> AllocatorResult:
+        """The plan, its status and the rounds' record; beyond the paper's model the plan is
+        checked by the evaluator (one it rejects holds no solution)."""
+        problem, n, uid = self.problem, self.problem.n_uavs, self.problem.uav_ids
+        unserved = tuple(j for j in range(problem.n_targets) if j not in self.coalitions)
+        allocation = Allocation(
+            coalitions=dict(sorted(self.coalitions.items())),
+            sequences=tuple(tuple(seq) for seq in self.sequences),
+            consumption=dict(sorted(self.consumption.items())),
+            unserved=unserved,
+        )
+        # A partial plan stopped by the time limit holds no solution when every target must
+        # be served.
+        solution = (SolutionStatus.NONE if unserved and problem.serve_all
+                    else SolutionStatus.FEASIBLE)
+        if stopped:
+            status = "time_limit"
+            message = f"stopped after {len(self.rounds)} rounds by the time limit"
+            termination = Termination.TIME_LIMIT
+        elif unserved and problem.serve_all:
+            status = "infeasible"
+            message = "; ".join(f"{t}: {why}" for t, why in self.dropped.items())
+            termination = Termination.OPTIMAL  # the rounds ran to the end, proving nothing
+        else:
+            status, message, termination = "feasible", "", Termination.OPTIMAL
+        if self.ruled is not None and solution == SolutionStatus.FEASIBLE:
+            legs = self.legs
+            checked = problem if legs is None else problem.with_legs(legs.table().start_leg,
+                                                                     legs.table().leg)
+            verdict = evaluate(checked, allocation)
+            if not verdict.feasible:
+                solution = SolutionStatus.NONE
+                if not stopped:
+                    status, message = "infeasible", "; ".join(verdict.violations)
+        return AllocatorResult(
+            allocation=allocation,
+            status=status,
+            solver=self.solver,
+            seed=seed,
+            rounds=self.rounds,
+            info={"dropped": self.dropped,
+                  "flown": {uid[i]: float(self.flown[i]) for i in range(n)},
+                  "available": {uid[i]: float(self.available[i]) for i in range(n)},
+                  "remaining": {uid[i]: self.remaining[i].tolist() for i in range(n)},
+                  "feedback": self.feedback is not None, **(info or {})},
+            message=message,
+            termination=termination,
+            solution_status=solution,
+        )
 
 
 def _ruled_eta(problem: AllocationProblem, legs: LegsOnDemand | None,
