@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from missionopt.paths.freespace import TABLE_FILE, build_table
+from missionopt.paths.freespace import TABLE_FILE
+from missionopt.paths.freespace_build import build_table
 
 LOG2_D = np.linspace(0.0, 7.0, 43)
 PHI = np.linspace(0.0, math.pi, 37)

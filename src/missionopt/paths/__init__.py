@@ -1,6 +1,7 @@
 """Path layer: leg-length estimators and simultaneous-arrival coalition planners.
 
-Estimators: ``estimators`` (straight, visgraph, ph-pso) and ``nlp`` (ph-ipopt); planners:
+Estimators: ``estimators`` (straight, visgraph, ph-pso, answering clear legs from the
+``freespace`` table that ``freespace_build`` makes) and ``nlp`` (ph-ipopt); planners:
 ``cpso`` and ``ipopt``; what they share: ``shape`` (PH leg parametrisation), ``pso``,
 ``casadi_ph``, ``loiter`` (holding loops, G2 repair), ``verify`` (the one path check) and
 ``tables`` (leg tables).

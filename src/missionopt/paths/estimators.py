@@ -35,6 +35,7 @@ from ..legs import straight_legs
 from ..limits import PH_PSO_LEGS, SizeLimit, distinct_legs, visgraph_legs
 from ..registry import OptionValueError, options_from
 from .base import LegEstimate, LegQuery, register_estimator, spawn_seeds
+from .freespace import spec_answers, table_answers
 from .pso import PSOOptions, minimize
 from .shape import LegGroup, LegSpec, leg_spec
 from .verify import verify_path
@@ -115,8 +116,6 @@ class PHPSOEstimator:
                 except NoPathError as error:
                     results[k] = _no_path(error)
         if self.freespace:
-            from .freespace import table_answers
-
             for k, answer in enumerate(table_answers(queries, world, specs)):
                 # A table curve the 1 m check rejects goes to the full estimator.
                 if answer is not None and (not self.verify or self._verified(answer, queries[k],
@@ -172,8 +171,6 @@ def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
     instead of a path (module notes). With ``freespace`` the free-space table answers the
     specs it covers (:mod:`.freespace`)."""
     if freespace:
-        from .freespace import spec_answers
-
         table = spec_answers(specs, world)
         rest = [k for k, a in enumerate(table) if a is None]
         solved = iter(solve_specs([specs[k] for k in rest], world, [seeds[k] for k in rest],
