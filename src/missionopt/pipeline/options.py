@@ -11,7 +11,14 @@ from typing import Any
 import numpy as np
 
 from ..limits import SizeLimitError, check_obstacles, check_size
-from ..registry import ALLOCATORS, ESTIMATORS, NO_PLANNER, Registration, planner_registration
+from ..registry import (
+    ALLOCATORS,
+    ESTIMATORS,
+    NO_PLANNER,
+    PLANNERS,
+    Registration,
+    planner_registration,
+)
 from ..scenario import Scenario
 
 
@@ -102,8 +109,8 @@ def check_option_values(options: SolveOptions) -> None:
     if not isinstance(options.follow, bool):
         raise TypeError(f"SolveOptions.follow must be a bool, got {type(options.follow).__name__}")
     if options.follow and options.planner == NO_PLANNER:
-        raise SolveInputError("follow needs planned paths to fly: choose a --planner (cpso, "
-                              "ipopt), not none")
+        raise SolveInputError("follow needs planned paths to fly: choose a --planner "
+                              f"({', '.join(PLANNERS.builtin)}), not none")
     if not isinstance(options.allocator_options, Mapping):
         raise TypeError("SolveOptions.allocator_options must be a mapping, got "
                         f"{type(options.allocator_options).__name__}")
