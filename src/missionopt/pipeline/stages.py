@@ -298,9 +298,9 @@ def _allocate(scenario: Scenario, options: SolveOptions, stages: Stages,
               lazy: LegsOnDemand | None, seeds: list[int | None], clock: Clock,
               timings: dict[str, float]) -> tuple[AllocatorResult, AllocationProblem]:
     """Run the allocator, with the planning hook when it takes one (Algorithm 1 line 12).
-    Returns its result and the problem to score it on: for a round-planning allocator the
-    legs its rounds used (fetched on demand, or re-estimated from the real arrival
-    headings)."""
+    Returns its result and the problem to score it on: for an allocator whose round hook runs
+    every round (``RoundHook.every_round``) the legs its rounds used (fetched on demand, or
+    re-estimated from the real arrival headings)."""
     from ..geometry import NoPathError
 
     feedback, hook = None, stages.allocator.hook
@@ -310,7 +310,7 @@ def _allocate(scenario: Scenario, options: SolveOptions, stages: Stages,
             rounds.reestimator = _reestimator(scenario, options, seeds[0], rounds.world)
     round_planned = feedback is not None and hook is not None and hook.every_round
     tic = time.perf_counter()
-    # A round-planning allocator is fast; its budget is enforced through the planning hook.
+    # An allocator planning every round is fast; its budget is enforced through the hook.
     # Otherwise the allocator gets 60% of what is left when paths are planned after it, and
     # all of it when they are not (docs/user-guide.md, "Time limits").
     extra = {} if lazy is None else {"legs": lazy}
