@@ -120,6 +120,8 @@ def test_option_docs_are_declared_not_parsed(registrations: None) -> None:
     assert allocator_info("t-documented").option("order").doc == "serve in this order"
     with pytest.raises(ValueError, match="documented options ordre are not among its options"):
         register_allocator("t-typo", documented, options={"ordre": "x"})
+    with pytest.raises(ValueError, match="takes \\*\\*options: its documented options need"):
+        register_allocator("t-open", lambda problem, **options: None, options={"order": "x"})
 
 
 def test_options_are_typed_and_validated_once() -> None:

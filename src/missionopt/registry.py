@@ -19,7 +19,7 @@ import inspect
 import math
 import types
 import typing
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from importlib.metadata import entry_points
 from typing import Any
@@ -309,15 +309,14 @@ def _literal(text: str) -> Any:
     return text
 
 
-def options_from(target: Callable[..., Any], kind: str, docs: Mapping[str, str] | None = None,
-                 exclude: Iterable[str] = (), closed: bool = False
+def options_from(target: Callable[..., Any], kind: str, docs: Mapping[str, str] | None = None
                  ) -> tuple[Option, ...] | None:
     """The options schema read off a function's keyword parameters or a dataclass's fields
     (their annotations and defaults), each documented by ``docs`` (option name -> text; a
     name there that is no option is a ValueError); None when it takes ``**options``
-    (undeclared) unless ``closed`` (it takes them only to refuse unknown ones)."""
+    (undeclared)."""
     docs = dict(docs or {})
-    skip = _COMMON[kind] | set(exclude)
+    skip = _COMMON[kind]
     try:
         hints = typing.get_type_hints(target.__init__ if inspect.isclass(target)
                                       and not is_dataclass(target) else target)
@@ -330,8 +329,9 @@ def options_from(target: Callable[..., Any], kind: str, docs: Mapping[str, str] 
     else:
         for p in inspect.signature(target).parameters.values():
             if p.kind is p.VAR_KEYWORD:
-                if closed:
-                    continue
+                if docs:
+                    raise ValueError(f"{getattr(target, '__name__', target)} takes **options: "
+                                     "its documented options need a schema of Option(...)s")
                 return None
             if p.name in skip or p.kind in (p.VAR_POSITIONAL, p.POSITIONAL_ONLY):
                 continue
