@@ -243,6 +243,17 @@ def test_the_options_the_cli_prints_are_the_schema(capsys: pytest.CaptureFixture
         assert line.endswith(f"): {option.doc}") and option.doc
 
 
+def test_the_solver_listing_names_every_built_in_with_its_doc(
+        capsys: pytest.CaptureFixture) -> None:
+    assert main(["solvers"]) == EXIT_OK
+    out = capsys.readouterr().out.splitlines()
+    for registry in REGISTRIES.values():
+        for name in registry.builtin:
+            assert f"  {name:<17} {registry.get(name).doc}" in out
+    assert main(["solvers", "no-such-solver"]) == EXIT_INPUT
+    assert "unknown solver 'no-such-solver'" in _one_line(capsys.readouterr().err)
+
+
 def test_replace_true_replaces_a_built_in(registrations: None) -> None:
     from missionopt.allocation import register_allocator
 

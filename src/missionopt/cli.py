@@ -276,7 +276,11 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
         for kind, registry in REGISTRIES.items():
             print(f"{kind}s:")
             for name in registry.names():
-                print(f"  {name:<17} {_registration(kind, name).doc}")
+                try:
+                    doc = registry.get(name).doc
+                except ValueError as exc:  # a broken plugin: listed, not in the way
+                    doc = f"(cannot be loaded: {exc})"
+                print(f"  {name:<17} {doc}")
         print(f"  {NO_PLANNER:<17} score on the estimated legs, plan no paths")
         return EXIT_OK
     for name in args.names:
