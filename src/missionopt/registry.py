@@ -399,10 +399,10 @@ class Registry:
         if own_module and name in self._replaced and not replace:
             return self.entries[name]  # the built-in imported after its replacement
         options = capabilities.pop("options", {})
-        if options is None or not isinstance(options, Mapping):
-            options = None if options is None else tuple(options)
-        else:
+        if isinstance(options, Mapping):  # the docs of the options read off the factory
             options = options_from(factory, self.kind, options)
+        elif options is not None:
+            options = tuple(options)
         capabilities["limits"] = tuple(capabilities.get("limits", ()))
         doc = capabilities.pop("doc", None)
         if doc is None:
