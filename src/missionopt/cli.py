@@ -692,12 +692,13 @@ _positive_int = _bounded(int, 1, strict=False)
 _nonnegative_int = _bounded(int, 0, strict=False)
 
 
-def _names_help(kind: str) -> str:
+def _names_help(kind: str, no_planner: bool = False) -> str:
     """A solver flag's help: the built-in names (read off the registry without importing a
-    solver module, so the parser stays fast) and where their options are described."""
+    solver module, so the parser stays fast), ``none`` where no planner is allowed, and where
+    their options are described."""
     from .registry import NO_PLANNER, REGISTRIES
 
-    names = [*REGISTRIES[kind].builtin, *([NO_PLANNER] if kind == "planner" else [])]
+    names = [*REGISTRIES[kind].builtin, *([NO_PLANNER] if no_planner else [])]
     return (f"{', '.join(names)}, or a plugin's (missionopt solvers NAME describes one and "
             "its options)")
 
@@ -741,7 +742,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allocator", default="negotiation",
                    help=f"allocator: {_names_help('allocator')}")
     p.add_argument("--planner", default="cpso",
-                   help=f"coalition path planner: {_names_help('planner')}")
+                   help=f"coalition path planner: {_names_help('planner', no_planner=True)}")
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator, allocator and planner")
     p.add_argument("--time-limit", type=_positive_float, default=None,
