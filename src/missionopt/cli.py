@@ -21,6 +21,7 @@ from . import __version__
 from .compile_notice import announce_compiling
 from .faults import SolverFault
 from .interrupts import Terminated, handled
+from .results import status_word
 from .scenario import ScenarioError, load_scenario
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
@@ -194,7 +195,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
     with _solve_errors(args.scenario), _writing(args.out):
         result = export_milp(scenario, args.out, args.format, options)
     utility, bound = result.info.get("utility"), result.bound
-    print(f"wrote {args.out} ({args.format}, maximise): {result.status} after "
+    status = status_word(result.termination, result.solution_status)
+    print(f"wrote {args.out} ({args.format}, maximise): {status} after "
           f"{result.info['iterations']} refinement solves, "
           f"plan J = {'none' if utility is None else f'{utility:.6f}'}, "
           f"bound = {'none' if bound is None else f'{bound:.6f}'}")

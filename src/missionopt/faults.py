@@ -1,7 +1,8 @@
 """Solver faults: what a solver returns is checked where it returns into missionopt.
 
-A result of the wrong type, an index out of range, a UAV listed where it does not fly, an
-unknown status or a bound that is not a finite number is the solver's fault, not the
+A result of the wrong type, an index out of range, a UAV listed where it does not fly, a
+termination or solution status that is not the enum of :mod:`missionopt.results` (a plain
+string is refused), or a bound that is not a finite number is the solver's fault, not the
 mission's and not missionopt's: :class:`SolverFault` names the solver, the module that
 defines it and what was wrong, in one line. An exception (or ``SystemExit``) escaping a
 solver that is not built in is reported the same way.
@@ -17,10 +18,6 @@ from typing import Any
 import numpy as np
 
 from .results import SolutionStatus, Termination
-
-# The one-word statuses a solver may report (docs/extending.md).
-STATUSES = frozenset({"optimal", "time_limit", "feasible", "infeasible", "error",
-                      "interrupted", "iteration_limit"})
 
 
 class SolverFault(Exception):
@@ -87,12 +84,11 @@ def check_allocator_result(name: str, solver: Any, result: Any, n_uavs: int,
     if not isinstance(plan, Allocation):
         raise fault(f"returned an allocation of type {type(plan).__name__}, not an Allocation")
     _check_plan(plan, n_uavs, n_targets, fault)
-    if result.status not in STATUSES:
-        raise fault(f"returned status {result.status!r} (known: {', '.join(sorted(STATUSES))})")
-    if result.termination not in set(Termination):
-        raise fault(f"returned termination {result.termination!r}")
-    if result.solution_status not in set(SolutionStatus):
-        raise fault(f"returned solution status {result.solution_status!r}")
+    for what, value, kind in (("termination", result.termination, Termination),
+                              ("solution status", result.solution_status, SolutionStatus)):
+        if not isinstance(value, kind):
+            raise fault(f"returned {what} {value!r}: must be a missionopt.results.{kind.__name__}"
+                        f" ({', '.join(f'{kind.__name__}.{m.name}' for m in kind)})")
     bound = result.bound
     if bound is not None and not (_real(bound) and math.isfinite(bound)):
         raise fault(f"returned bound {bound!r}: must be a finite number or None")

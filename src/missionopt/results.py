@@ -17,6 +17,10 @@ constraints), ``feasible`` or ``optimal`` (feasible and proven optimal). A solve
 overruled by the evaluator: a plan :func:`~missionopt.allocation.evaluate` finds infeasible has
 solution status ``none`` whatever the solver said.
 
+Solvers return these enums only; the one-word ``status`` of result files and bench rows
+(``optimal``, ``time_limit``, ``feasible``, ``infeasible``, ``error``) is derived from them
+by :func:`status_word`, where the JSON is written.
+
 The one gap definition, used by the solvers, the pipeline and the bench:
 ``gap = (bound - objective) / max(|bound|, 1e-9)`` for a maximised objective and a certified
 upper ``bound``.
@@ -54,40 +58,28 @@ def relative_gap(bound: float | None, objective: float | None) -> float | None:
     return float((bound - objective) / max(abs(bound), GAP_EPS))
 
 
-def legacy_status(termination: str, solution_status: str) -> str:
-    """The one-word ``status`` of result files and bench rows: ``optimal`` (proven),
-    ``time_limit``, ``feasible``, ``infeasible`` or ``error``."""
-    if solution_status == SolutionStatus.OPTIMAL:
+def status_word(termination: Termination, solution_status: SolutionStatus,
+                has_plan: bool = True) -> str:
+    """The one-word ``status`` of result files and bench rows, derived from a solve's typed
+    outcome at the JSON edge (the table in docs/reliability.md). ``solution_status`` is the
+    solver's claim; ``has_plan`` False when the evaluator rules its plan out (the claim of a
+    feasible or optimal plan then counts for nothing)."""
+    if termination is Termination.TIME_LIMIT:
+        return "time_limit"
+    if termination is Termination.ERROR and solution_status is SolutionStatus.NONE:
+        return "error"
+    if has_plan and solution_status is SolutionStatus.OPTIMAL:
         return "optimal"
-    if termination in (Termination.TIME_LIMIT, Termination.ERROR):
-        return str(termination)
-    if solution_status == SolutionStatus.FEASIBLE:
+    if has_plan and solution_status is SolutionStatus.FEASIBLE:
         return "feasible"
     return "infeasible"
 
 
-def termination_of(status: str) -> Termination:
-    """The termination a solver reporting only a legacy ``status`` implies (a heuristic that
-    says ``feasible`` finished by its own rule)."""
-    return {"optimal": Termination.OPTIMAL, "time_limit": Termination.TIME_LIMIT,
-            "infeasible": Termination.INFEASIBLE, "feasible": Termination.OPTIMAL,
-            "interrupted": Termination.INTERRUPTED}.get(status, Termination.ERROR)
-
-
-def solution_status_of(status: str, has_plan: bool) -> SolutionStatus:
-    """The solution status a legacy ``status`` claims (``has_plan``: anything allocated)."""
-    if status == "optimal":
-        return SolutionStatus.OPTIMAL
-    if status == "feasible" or (status == "time_limit" and has_plan):
-        return SolutionStatus.FEASIBLE
-    return SolutionStatus.NONE
-
-
-def confirmed(claim: str, feasible: bool) -> SolutionStatus:
+def confirmed(claim: SolutionStatus, feasible: bool) -> SolutionStatus:
     """The solver's claimed solution status as the evaluator confirms it."""
     if not feasible:
         return SolutionStatus.NONE
-    return SolutionStatus.OPTIMAL if claim == SolutionStatus.OPTIMAL else SolutionStatus.FEASIBLE
+    return SolutionStatus.OPTIMAL if claim is SolutionStatus.OPTIMAL else SolutionStatus.FEASIBLE
 
 
 @dataclass(frozen=True)
@@ -107,7 +99,3 @@ class Results:
     @property
     def gap(self) -> float | None:
         return relative_gap(self.objective_bound, self.incumbent_objective)
-
-    @property
-    def status(self) -> str:
-        return legacy_status(self.termination, self.solution_status)

@@ -39,6 +39,7 @@ import numpy as np
 
 from ..limits import SizeLimit, SizeLimitError, targets, uavs
 from ..registry import ALL_FEATURES, OptionValueError
+from ..results import SolutionStatus, Termination
 from ._exact import (
     candidate_members,
     check_objective_signs,
@@ -119,12 +120,14 @@ def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
     info: dict[str, Any] = {"joint_plans": n_plans, **search.counts}
     timings = {"solve": time.perf_counter() - started}
     if best_sequences is None:
-        status = "time_limit" if stopped else "infeasible"
         message = ("time limit reached before any feasible plan" if stopped
                    else "no plan meets coverage, capacity, range and serve_all"
                    + ("" if problem.plain else ", the time windows and the rules"))
-        return AllocatorResult(Allocation.empty(problem), status, "brute", None, seed,
-                               timings, None, info, message)
+        return AllocatorResult(
+            Allocation.empty(problem), "brute",
+            termination=Termination.TIME_LIMIT if stopped else Termination.INFEASIBLE,
+            solution_status=SolutionStatus.NONE, seed=seed, timings=timings, info=info,
+            message=message)
     allocation = Allocation.from_sequences(problem, best_sequences)
     evaluation = evaluate(problem, allocation)
     if not evaluation.feasible or evaluation.utility is None:
@@ -132,10 +135,13 @@ def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
                            + "; ".join(evaluation.violations))
     info["search_utility"] = search.best
     if stopped:
-        return AllocatorResult(allocation, "time_limit", "brute", None, seed, timings, None,
-                               info, "time limit reached: best plan so far, not proven")
-    return AllocatorResult(allocation, "optimal", "brute", evaluation.utility, seed, timings,
-                           None, info)
+        return AllocatorResult(allocation, "brute", termination=Termination.TIME_LIMIT,
+                               solution_status=SolutionStatus.FEASIBLE, seed=seed,
+                               timings=timings, info=info,
+                               message="time limit reached: best plan so far, not proven")
+    return AllocatorResult(allocation, "brute", termination=Termination.OPTIMAL,
+                           solution_status=SolutionStatus.OPTIMAL, bound=evaluation.utility,
+                           seed=seed, timings=timings, info=info)
 
 
 class _Search:

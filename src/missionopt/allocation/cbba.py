@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from ..limits import SizeLimit, cells
+from ..results import Termination
 from .comms import (
     HEADER_BYTES,
     ID_BYTES,
@@ -375,14 +376,16 @@ def cbba(problem: AllocationProblem, *, seed: int | None = None,
         "needs_coalition": [tid[j] for j in range(p.n_targets)
                             if not any(a.holds[j] for a in run.agents)],
     }
-    status, message = outcome(finished, unallocated, p.serve_all)
+    termination, message = outcome(finished, unallocated, p.serve_all)
     if report["needs_coalition"]:
         message = (f"cbba assigns single UAVs, and {', '.join(report['needs_coalition'])} "
                    "need a coalition of several (no single UAV holds the requirement); a "
                    "coalition allocator such as negotiation serves them"
-                   + (f"; {message}" if status != "infeasible" and message else ""))
-    status, message, solution = model_verdict(p, allocation, status, message)
-    return AllocatorResult(allocation=allocation, status=status, solver="cbba", seed=seed,
+                   + (f"; {message}" if termination is not Termination.INFEASIBLE and message
+                      else ""))
+    termination, solution, message = model_verdict(p, allocation, termination, message)
+    return AllocatorResult(allocation=allocation, solver="cbba", termination=termination,
+                           solution_status=solution, seed=seed,
                            timings={"allocate": time.perf_counter() - started},
                            info={"comms": report, "dropped": dict(unallocated)},
-                           message=message, solution_status=solution)
+                           message=message)

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..registry import OptionValueError
-from ..results import SolutionStatus
+from ..results import SolutionStatus, Termination
 from ..scenario import Comms, CommsError, read_comms
 from .evaluate import evaluate
 from .problem import Allocation, AllocationProblem
@@ -96,30 +96,37 @@ def traffic(network: Network, component: Sequence[frozenset[int]]) -> dict[str, 
 
 
 def outcome(finished: bool, unallocated: Mapping[str, str], serve_all: bool
-            ) -> tuple[str, str]:
-    """Status and message of a decentralised run: stopped by the wall-time limit, infeasible
-    when ``serve_all`` and targets are left (the message says why), else feasible."""
+            ) -> tuple[Termination, str]:
+    """Termination and message of a decentralised run: stopped by the wall-time limit,
+    infeasible when ``serve_all`` and targets are left (the message says why), else finished
+    by its own rule."""
     if not finished:
-        return "time_limit", "stopped by the time limit; what was committed is assembled"
+        return (Termination.TIME_LIMIT,
+                "stopped by the time limit; what was committed is assembled")
     if unallocated and serve_all:
-        return "infeasible", "; ".join(f"{t}: {why}" for t, why in unallocated.items())
-    return "feasible", ""
+        return (Termination.INFEASIBLE,
+                "; ".join(f"{t}: {why}" for t, why in unallocated.items()))
+    return Termination.OPTIMAL, ""
 
 
-def model_verdict(problem: AllocationProblem, allocation: Allocation, status: str,
-                  message: str) -> tuple[str, str, str]:
-    """Status, message and solution status of an assembled decentralised plan, checked
+def model_verdict(problem: AllocationProblem, allocation: Allocation,
+                  termination: Termination, message: str
+                  ) -> tuple[Termination, SolutionStatus, str]:
+    """Termination, solution status and message of an assembled decentralised plan, checked
     against the model beyond the paper (an agent's local view cannot see every rule: dropping
     a conflicting target from a path can delay the rest past a window). A rejected plan is
-    no solution; a run that reported feasible becomes infeasible, with the violations."""
+    no solution; a run that finished with a plan becomes infeasible, with the violations."""
+    planless = termination is Termination.INFEASIBLE or (
+        termination is Termination.TIME_LIMIT and not allocation.coalitions)
+    claim = SolutionStatus.NONE if planless else SolutionStatus.FEASIBLE
     if problem.plain:
-        return status, message, ""
+        return termination, claim, message
     verdict = evaluate(problem, allocation)
     if verdict.feasible:
-        return status, message, ""
-    if status == "feasible":
-        status, message = "infeasible", "; ".join(verdict.violations)
-    return status, message, SolutionStatus.NONE
+        return termination, claim, message
+    if termination is Termination.OPTIMAL:
+        termination, message = Termination.INFEASIBLE, "; ".join(verdict.violations)
+    return termination, SolutionStatus.NONE, message
 
 
 def neighbours_of(comms: Comms, uav_ids: Sequence[str],

@@ -725,7 +725,8 @@ class _MilpRepair:
         finally:
             for var in fixed:
                 var.unfix()
-        if result.status not in ("optimal", "feasible", "time_limit"):
+        if (result.solution_status is SolutionStatus.NONE
+                and result.termination is not Termination.TIME_LIMIT):
             return None
         return tuple(tuple(s) for s in result.allocation.sequences)
 
@@ -860,7 +861,9 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     n, m = problem.n_uavs, problem.n_targets
 
     verdict = evaluate(problem, start.allocation)
-    info: dict[str, Any] = {"start_utility": verdict.utility, "start_status": start.status,
+    info: dict[str, Any] = {"start_utility": verdict.utility,
+                            "start_termination": start.termination,
+                            "start_solution_status": start.solution_status,
                             "negotiation_seconds": negotiation_time,
                             "planning_seconds": planning_time, "budget": budget,
                             "milp_repair": use_milp, "iterations": 0, "improvements": 0,
@@ -907,16 +910,15 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     timings["allocate"] = time.perf_counter() - started
     info["trajectory"] = trajectory
     if current is None:
-        return AllocatorResult(start.allocation, "infeasible", "lns", None, seed, timings,
-                               start.rounds, info,
-                               start.message or "no feasible plan found")
+        return AllocatorResult(start.allocation, "lns", termination=Termination.INFEASIBLE,
+                               solution_status=SolutionStatus.NONE, seed=seed,
+                               timings=timings, rounds=start.rounds, info=info,
+                               message=start.message or "no feasible plan found")
     info["utility"] = current.utility
-    termination = _TERMINATIONS[info.get("stopped", "stall")]
-    # Stopped by its budget, lns says so (it used to say "feasible" whatever stopped it).
-    status = "time_limit" if termination == Termination.TIME_LIMIT else "feasible"
-    return AllocatorResult(current.allocation, status, "lns", None, seed, timings,
-                           start.rounds, info, termination=termination,
-                           solution_status=SolutionStatus.FEASIBLE)
+    return AllocatorResult(current.allocation, "lns",
+                           termination=_TERMINATIONS[info.get("stopped", "stall")],
+                           solution_status=SolutionStatus.FEASIBLE, seed=seed,
+                           timings=timings, rounds=start.rounds, info=info)
 
 
 # What ended the search (info["stopped"]) as a termination; without a search (nothing to

@@ -32,7 +32,8 @@ import numpy as np
 import pyomo.environ as pyo
 from pyomo.common.tee import capture_output
 from pyomo.contrib.solver.common.factory import SolverFactory
-from pyomo.contrib.solver.common.results import SolutionStatus, TerminationCondition
+from pyomo.contrib.solver.common.results import SolutionStatus as PyomoSolutionStatus
+from pyomo.contrib.solver.common.results import TerminationCondition
 from pyomo.core.expr.numeric_expr import LinearExpression
 
 from ..deadline import left as deadline_left
@@ -40,7 +41,7 @@ from ..interrupts import check as check_interrupt
 from ..limits import SizeLimit, cells
 from ..outputs import atomic_path
 from ..registry import ALL_FEATURES, OptionValueError
-from ..results import Termination, relative_gap, termination_of
+from ..results import SolutionStatus, Termination, relative_gap
 from ._exact import (
     RANGE_TOLERANCE,
     arrival_time_bounds,
@@ -542,7 +543,7 @@ class AllocationMILP:
         if not self.load(None if deadline is None else deadline - time.perf_counter()):
             result = self._result(best, upper, True, False, "not run", 0, history, rejected,
                                   gap_tolerance, random_seed, time.perf_counter() - started)
-            if result.status == "time_limit":
+            if result.termination is Termination.TIME_LIMIT:
                 result.message = ("time limit reached while handing the model to HiGHS; "
                                   "HiGHS not run")
             return result
@@ -583,7 +584,8 @@ class AllocationMILP:
             if bound is not None and math.isfinite(bound):
                 upper = min(upper, float(bound))
             added = warm_start = False
-            if results.solution_status in (SolutionStatus.feasible, SolutionStatus.optimal):
+            if results.solution_status in (PyomoSolutionStatus.feasible,
+                                           PyomoSolutionStatus.optimal):
                 results.solution_loader.load_vars()
                 plan, times, problem_note = self._read_plan()
                 evaluation = evaluate(p, plan)
@@ -632,7 +634,7 @@ class AllocationMILP:
             best = (0.0, Allocation.empty(p), 0.0)
         result = self._result(best, self._trivial_bound(), True, False, "not run", 0, [], [],
                               gap_tolerance, seed, time.perf_counter() - started)
-        if result.status == "time_limit":
+        if result.termination is Termination.TIME_LIMIT:
             result.message = (f"time limit reached while building the model ({self.interrupted}"
                               " and the rest not built); HiGHS not run")
         return result
@@ -733,19 +735,24 @@ class AllocationMILP:
             upper = max(upper, best[0])  # float noise must not put the bound below a plan
         bound = upper if math.isfinite(upper) else None
         if infeasible:
-            return AllocatorResult(Allocation.empty(p), "infeasible", "milp", None, seed,
-                                   timings, None, info, _infeasible_reason(p))
+            return AllocatorResult(Allocation.empty(p), "milp",
+                                   termination=Termination.INFEASIBLE,
+                                   solution_status=SolutionStatus.NONE, seed=seed,
+                                   timings=timings, info=info, message=_infeasible_reason(p))
         allocation = Allocation.empty(p) if best is None else best[1]
+        solution = SolutionStatus.NONE if best is None else SolutionStatus.FEASIBLE
         if gap <= gap_tolerance:
-            status, message = "optimal", ""
+            stop, solution, message = Termination.OPTIMAL, SolutionStatus.OPTIMAL, ""
         elif stopped:
-            status, message = "time_limit", "time limit reached before the gap closed"
+            stop, message = Termination.TIME_LIMIT, "time limit reached before the gap closed"
         elif best is None:
-            status, message = "error", f"HiGHS stopped ({termination}) without a plan"
+            stop, message = Termination.ERROR, f"HiGHS stopped ({termination}) without a plan"
         else:
-            status, message = "feasible", f"stopped ({termination}) with gap {gap:.3g}"
-        return AllocatorResult(allocation, status, "milp", bound, seed, timings, None, info,
-                               message, termination=_termination(status, termination, capped))
+            stop, message = _termination(termination, capped), (f"stopped ({termination}) "
+                                                                 f"with gap {gap:.3g}")
+        return AllocatorResult(allocation, "milp", termination=stop, solution_status=solution,
+                               bound=bound, seed=seed, timings=timings, info=info,
+                               message=message)
 
     def _trivial_bound(self) -> float:
         """Every served target's term is at most its reward at the earliest possible time."""
@@ -1028,7 +1035,8 @@ def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
     remaining = None if time_limit is None else max(0.0, time_limit - milp.build_time)
     result = milp.solve(remaining, seed=seed, gap_tolerance=gap_tolerance,
                         max_iterations=max_iterations, start=start)
-    return _witnessed(milp, result, start) if result.status == "infeasible" else result
+    return (_witnessed(milp, result, start) if result.termination is Termination.INFEASIBLE
+            else result)
 
 
 def _witnessed(milp: AllocationMILP, result: AllocatorResult,
@@ -1051,13 +1059,14 @@ def _witnessed(milp: AllocationMILP, result: AllocatorResult,
         if verdict.feasible and verdict.utility is not None:
             bound = max(milp._trivial_bound(), verdict.utility)
             return AllocatorResult(
-                plan, "feasible", "milp", bound, result.seed, result.timings, None,
-                {**result.info, "utility": verdict.utility, "witness": name,
-                 "gap": relative_gap(bound, verdict.utility)},
-                f"HiGHS called the model infeasible, but the {name} plan is feasible "
+                plan, "milp", termination=Termination.ERROR,
+                solution_status=SolutionStatus.FEASIBLE, bound=bound, seed=result.seed,
+                timings=result.timings,
+                info={**result.info, "utility": verdict.utility, "witness": name,
+                      "gap": relative_gap(bound, verdict.utility)},
+                message=f"HiGHS called the model infeasible, but the {name} plan is feasible "
                 f"(numerical trouble: arrival times up to {float(np.max(milp.hi)):.3g} s); "
-                "that plan is returned, with every reward at its earliest time as the bound",
-                termination=Termination.ERROR)
+                "that plan is returned, with every reward at its earliest time as the bound")
     return result
 
 
@@ -1069,11 +1078,9 @@ def _gap(upper: float, best: tuple[float, Allocation, float] | None) -> float:
     return math.inf if gap is None else max(0.0, gap)
 
 
-def _termination(status: str, highs: str, capped: bool) -> Termination:
-    """Why the solve stopped: a ``feasible`` plan with a gap left stopped at the refinement
-    cap, at a limit of HiGHS, or because refining the chords added no point (its own rule)."""
-    if status != "feasible":
-        return termination_of(status)
+def _termination(highs: str, capped: bool) -> Termination:
+    """Why a solve holding a plan with a gap left stopped: at the refinement cap, at a limit
+    of HiGHS, or because refining the chords added no point (its own rule)."""
     if capped or highs != TerminationCondition.convergenceCriteriaSatisfied.name:
         return (Termination.INTERRUPTED if highs == TerminationCondition.interrupted.name
                 else Termination.ITERATION_LIMIT)

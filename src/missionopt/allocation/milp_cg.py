@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..registry import ALL_FEATURES, OptionValueError
-from ..results import relative_gap
+from ..results import SolutionStatus, Termination, relative_gap
 from ._exact import check_objective_signs, required_members
 from .constraints import UnsupportedModel
 from .evaluate import evaluate
@@ -166,13 +166,16 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
         info["milp"] = {k: milp_result.info.get(k) for k in ("gap", "termination", "nodes",
                                                               "iterations")}
         info["milp"]["bound"] = milp_result.bound
-        info["milp"]["status"] = milp_result.status
-        if milp_result.status == "infeasible" and floor > -math.inf:
+        info["milp"]["solution_status"] = milp_result.solution_status
+        proved_infeasible = milp_result.termination is Termination.INFEASIBLE
+        if proved_infeasible and floor > -math.inf:
             # No plan beats the incumbent outside the fixed elements: it is optimal.
             upper = min(upper, floor)
-        elif milp_result.status == "infeasible":
-            return AllocatorResult(Allocation.empty(problem), "infeasible", "milp-cg", None,
-                                   seed, timings, None, info, milp_result.message)
+        elif proved_infeasible:
+            return AllocatorResult(Allocation.empty(problem), "milp-cg",
+                                   termination=Termination.INFEASIBLE,
+                                   solution_status=SolutionStatus.NONE, seed=seed,
+                                   timings=timings, info=info, message=milp_result.message)
         if milp_result.bound is not None:
             upper = min(upper, max(milp_result.bound, floor))
         found = milp_result.info.get("utility")
@@ -180,23 +183,28 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             best = (float(found), milp_result.allocation)
     timings["allocate"] = time.perf_counter() - started
     if best is None:
-        status = "time_limit" if deadline is not None and time.perf_counter() >= deadline \
-            else "infeasible"
-        return AllocatorResult(Allocation.empty(problem), status, "milp-cg",
-                               None if math.isinf(upper) else upper, seed, timings, None, info,
-                               (heuristic.message if heuristic is not None else "")
+        late = deadline is not None and time.perf_counter() >= deadline
+        return AllocatorResult(Allocation.empty(problem), "milp-cg",
+                               termination=Termination.TIME_LIMIT if late
+                               else Termination.INFEASIBLE,
+                               solution_status=SolutionStatus.NONE,
+                               bound=None if math.isinf(upper) else upper, seed=seed,
+                               timings=timings, info=info,
+                               message=(heuristic.message if heuristic is not None else "")
                                or "no feasible plan found")
     upper = max(upper, best[0])  # float noise must not put the bound below the plan
     gap = relative_gap(upper if math.isfinite(upper) else None, best[0])
     info["gap"], info["utility"] = gap, best[0]
+    stop, solution = Termination.OPTIMAL, SolutionStatus.FEASIBLE
     if gap is not None and gap <= gap_tolerance:
-        status, message = "optimal", ""
+        solution, message = SolutionStatus.OPTIMAL, ""
     elif deadline is not None and (searched or time.perf_counter() >= deadline - 1e-3):
-        status, message = "time_limit", "time limit reached before the gap closed"
+        stop, message = Termination.TIME_LIMIT, "time limit reached before the gap closed"
     else:
-        status, message = "feasible", f"gap {gap:.3g} left" if gap is not None else "no bound"
-    return AllocatorResult(best[1], status, "milp-cg", upper if math.isfinite(upper) else None,
-                           seed, timings, None, info, message)
+        message = f"gap {gap:.3g} left" if gap is not None else "no bound"
+    return AllocatorResult(best[1], "milp-cg", termination=stop, solution_status=solution,
+                           bound=upper if math.isfinite(upper) else None, seed=seed,
+                           timings=timings, info=info, message=message)
 
 
 def _lns(problem: AllocationProblem, *, seed: int | None, time_limit: float | None

@@ -824,14 +824,15 @@ def negotiation_dist(problem: AllocationProblem, *, seed: int | None = None,
         "conflicts": sim.conflicts,
         "unallocated": unallocated,
     }
-    status, message = outcome(finished, unallocated, problem.serve_all)
-    status, message, solution = model_verdict(problem, allocation, status, message)
+    termination, message = outcome(finished, unallocated, problem.serve_all)
+    termination, solution, message = model_verdict(problem, allocation, termination, message)
     uid = problem.uav_ids
     return AllocatorResult(
-        allocation=allocation, status=status, solver="negotiation-dist", seed=seed,
+        allocation=allocation, solver="negotiation-dist", termination=termination,
+        solution_status=solution, seed=seed,
         timings={"allocate": time.perf_counter() - started}, rounds=sim.records,
         info={"comms": report, "dropped": dict(unallocated),
               "remaining": {uid[a.i]: a.remaining.tolist() for a in sim.agents},
               "feedback": feedback is not None, "max_coalition_size": max_coalition_size},
-        message=message, solution_status=solution)
+        message=message)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Collection, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import KW_ONLY, dataclass, field, replace
 from functools import cached_property
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import registry
 from ..legs import LegTable, straight_legs
-from ..results import solution_status_of, termination_of
+from ..results import SolutionStatus, Termination
 from .constraints import Constraint, from_rules
 
 if TYPE_CHECKING:
@@ -351,30 +351,23 @@ class RoundFeedback(Protocol):
 class AllocatorResult:
     """What every allocator returns. Its utility comes from :func:`evaluate`, never from here.
 
-    ``termination`` (why it stopped) and ``solution_status`` (what the plan is) are defined in
-    :mod:`missionopt.results`; a solver that gives only the one-word ``status`` (``optimal``,
-    ``time_limit``, ``feasible``, ``infeasible``, ``error``) has them derived from it.
-    ``bound`` is a certified upper bound on the utility where the solver has one.
+    ``allocation`` is the incumbent (the plan returned); ``termination`` (why the solver
+    stopped) and ``solution_status`` (what the plan is, as the solver claims it) are the enums
+    of :mod:`missionopt.results`, given by keyword. ``bound`` is a certified upper bound on
+    the utility where the solver has one; ``info`` holds what is specific to the solver.
     """
 
     allocation: Allocation
-    status: str
     solver: str
+    _: KW_ONLY
+    termination: Termination
+    solution_status: SolutionStatus
     bound: float | None = None
     seed: int | None = None
     timings: dict[str, float] = field(default_factory=dict)
     rounds: list[dict[str, Any]] | None = None
     info: dict[str, Any] = field(default_factory=dict)
     message: str = ""
-    termination: str = ""
-    solution_status: str = ""
-
-    def __post_init__(self) -> None:
-        if not self.termination:
-            self.termination = termination_of(self.status)
-        if not self.solution_status:
-            self.solution_status = solution_status_of(
-                self.status, bool(self.allocation.coalitions))
 
 
 AllocatorFunction = Callable[..., AllocatorResult]
@@ -393,7 +386,9 @@ class Allocator(Protocol):
 def register_allocator(name: str, allocator: AllocatorFunction | None = None,
                        **capabilities: Any) -> Any:
     """Register ``fn(problem, *, seed=None, time_limit=None, **options)`` under ``name`` so
-    that ``allocate(problem, name)``, ``plan`` and the CLI find it.
+    that ``allocate(problem, name)``, ``plan`` and the CLI find it. It returns
+    ``AllocatorResult(plan, name, termination=Termination.X, solution_status=SolutionStatus.Y)``
+    (enums of :mod:`missionopt.results`; a plain string is refused as the solver's fault).
 
     As a decorator (``@register_allocator("name", hook=RoundHook())``) or a call
     (``register_allocator("name", fn, ...)``). Capabilities (all optional, see

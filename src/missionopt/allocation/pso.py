@@ -27,7 +27,7 @@ from scipy.sparse.csgraph import maximum_flow
 
 from ..limits import SizeLimit, cells
 from ..registry import ALL_FEATURES, OptionValueError
-from ..results import SolutionStatus, Termination, legacy_status
+from ..results import SolutionStatus, Termination
 from .evaluate import evaluate
 from .problem import (
     RANGE_TOLERANCE,
@@ -254,11 +254,15 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
     short = problem.shortfall() if problem.serve_all else {}
     if m == 0 or short.get("short_types") or short.get("unservable_targets"):
         allocation = Allocation.empty(problem)
-        status = "feasible" if evaluate(problem, allocation).feasible else "infeasible"
-        return AllocatorResult(allocation, status, "pso", seed=seed,
+        served = evaluate(problem, allocation).feasible
+        return AllocatorResult(allocation, "pso",
+                               termination=Termination.OPTIMAL if served
+                               else Termination.INFEASIBLE,
+                               solution_status=SolutionStatus.FEASIBLE if served
+                               else SolutionStatus.NONE, seed=seed,
                                timings={"allocate": time.perf_counter() - started},
                                info={"best_fitness": [], "iterations": 0},
-                               message="" if status == "feasible" else f"resources short: {short}")
+                               message="" if served else f"resources short: {short}")
 
     rng = np.random.default_rng(seed)
     speed_cap = max(1.0, 0.2 * m) if v_max is None else float(v_max)
@@ -308,14 +312,13 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
 
     allocation = Allocation.from_sequences(problem, decode_sequences(best_entries))
     verdict = evaluate(problem, allocation)
-    termination = (Termination.TIME_LIMIT if stopped == "time_limit"
-                   else Termination.ITERATION_LIMIT)
-    solution = SolutionStatus.FEASIBLE if verdict.feasible else SolutionStatus.NONE
     return AllocatorResult(
-        allocation, legacy_status(termination, solution), "pso", seed=seed,
-        timings={"allocate": time.perf_counter() - started},
+        allocation, "pso",
+        termination=(Termination.TIME_LIMIT if stopped == "time_limit"
+                     else Termination.ITERATION_LIMIT),
+        solution_status=SolutionStatus.FEASIBLE if verdict.feasible else SolutionStatus.NONE,
+        seed=seed, timings={"allocate": time.perf_counter() - started},
         info={"best_fitness": trajectory, "iterations": done, "stopped": stopped,
               "population": population},
         message="" if verdict.feasible else "no feasible particle found",
-        termination=termination, solution_status=solution,
     )

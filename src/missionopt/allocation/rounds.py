@@ -481,17 +481,15 @@ class _RoundLoop:
         # be served.
         solution = (SolutionStatus.NONE if unserved and problem.serve_all
                     else SolutionStatus.FEASIBLE)
+        # Unless stopped, the rounds ran to the end by their own rule, proving nothing.
+        termination = Termination.TIME_LIMIT if stopped else Termination.OPTIMAL
         if stopped:
-            status = "time_limit"
             message = f"stopped after {len(self.rounds)} rounds by the time limit"
-            termination = Termination.TIME_LIMIT
         elif unserved and problem.serve_all:
-            status = "infeasible"
             message = "; ".join(f"{t}: {why}" for t, why in self.dropped.items())
-            termination = Termination.OPTIMAL  # the rounds ran to the end, proving nothing
         else:
-            status, message, termination = "feasible", "", Termination.OPTIMAL
-        if self.ruled is not None and solution == SolutionStatus.FEASIBLE:
+            message = ""
+        if self.ruled is not None and solution is SolutionStatus.FEASIBLE:
             legs = self.legs
             checked = problem if legs is None else problem.with_legs(legs.table().start_leg,
                                                                      legs.table().leg)
@@ -499,10 +497,9 @@ class _RoundLoop:
             if not verdict.feasible:
                 solution = SolutionStatus.NONE
                 if not stopped:
-                    status, message = "infeasible", "; ".join(verdict.violations)
+                    message = "; ".join(verdict.violations)
         return AllocatorResult(
             allocation=allocation,
-            status=status,
             solver=self.solver,
             seed=seed,
             rounds=self.rounds,

@@ -9,7 +9,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..registry import NO_PLANNER
-from .rows import scored_row
+from .rows import mission_row
 
 DYNAMIC_COLUMNS = ("achieved_utility", "clairvoyant_utility", "regret", "replans",
                    "replan_time", "max_replan_time", "max_spread", "unserved_targets")
@@ -30,13 +30,7 @@ def execute_dynamic(spec: Any, scenario: Any) -> dict[str, Any]:
     tic = time.perf_counter()
     result = simulate_mission(scenario, options)
     runtime = time.perf_counter() - tic
-    data = result.initial.to_json()
-    planned = data.get("planned") or {}
-    row = scored_row(spec, str(data["status"]), bool(data["feasible"]), data["utility"],
-                      planned.get("utility"), planned.get("mission_time", data["mission_time"]),
-                      runtime, (data.get("timings") or {}).get("estimate"), data.get("bound"),
-                      "; ".join(data.get("violations", [])[:3]), str(data.get("termination")),
-                      str(data.get("solution_status", "none")), data)
+    row = mission_row(spec, result.initial, runtime)
     a = result.achieved
     row.update({"flown_planner": planner, "achieved_utility": a["utility"],
                 "clairvoyant_utility": a["clairvoyant_utility"], "regret": a["regret"],

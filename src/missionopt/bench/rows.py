@@ -5,28 +5,52 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-from ..results import confirmed
+from ..results import SolutionStatus, Termination, confirmed, status_word
 
 if TYPE_CHECKING:
+    from ..allocation import AllocatorResult, Evaluation
+    from ..pipeline import MissionPlan
     from .runner import RunSpec
 
 
-def scored_row(spec: RunSpec, solver_status: str, feasible: bool, utility: float | None,
+def scored_row(spec: RunSpec, status: str, solver_status: str, termination: Termination,
+               solution_status: SolutionStatus, feasible: bool, utility: float | None,
                planned_utility: float | None, mission_time: float | None, runtime: float,
                estimate_time: float | None, bound: float | None, message: str,
-               termination: str, solution_claim: str, plan: Mapping[str, Any]
-               ) -> dict[str, Any]:
+               plan: Mapping[str, Any]) -> dict[str, Any]:
     """The row of a finished run; ``plan`` holds its ``coalitions`` and ``sequences`` (by
     id), kept so that a bad gap can be inspected without solving again."""
-    # The evaluator overrules a solver that calls an infeasible plan optimal or feasible.
-    status = solver_status
-    if not feasible and solver_status in ("optimal", "feasible"):
-        status = "infeasible"
     return {**spec.base_row(), "status": status, "termination": termination,
-            "solution_status": str(confirmed(solution_claim, feasible)),
-            "solver_status": solver_status,
+            "solution_status": solution_status, "solver_status": solver_status,
             "feasible": feasible, "utility": utility if feasible else None,
             "planned_utility": planned_utility,
             "mission_time": mission_time if feasible else None, "runtime": runtime,
             "estimate_time": estimate_time, "solver_bound": bound, "message": message,
             "coalitions": dict(plan["coalitions"]), "sequences": dict(plan["sequences"])}
+
+
+def allocation_row(spec: RunSpec, result: AllocatorResult, evaluation: Evaluation,
+                   plan: Mapping[str, Any], runtime: float, estimate_time: float
+                   ) -> dict[str, Any]:
+    """The row of an allocator run scored on the estimated legs alone: the evaluator
+    overrules a solver that calls an infeasible plan optimal or feasible (``status``), while
+    ``solver_status`` is the solver's own word."""
+    claim = result.solution_status
+    return scored_row(spec, status_word(result.termination, claim, evaluation.feasible),
+                      status_word(result.termination, claim), result.termination,
+                      confirmed(claim, evaluation.feasible), evaluation.feasible,
+                      evaluation.utility, None, evaluation.mission_time, runtime,
+                      estimate_time, result.bound,
+                      result.message or "; ".join(evaluation.violations[:3]), plan)
+
+
+def mission_row(spec: RunSpec, mission: MissionPlan, runtime: float) -> dict[str, Any]:
+    """The row of a solved mission (paths planned, or a dynamic scenario's initial plan):
+    its status is the result JSON's."""
+    data = mission.to_json()
+    planned = data.get("planned") or {}
+    return scored_row(spec, mission.status, mission.status, mission.termination,
+                      mission.solution_status, mission.feasible, data["utility"],
+                      planned.get("utility"), planned.get("mission_time", data["mission_time"]),
+                      runtime, (data.get("timings") or {}).get("estimate"), data.get("bound"),
+                      "; ".join(data.get("violations", [])[:3]), data)

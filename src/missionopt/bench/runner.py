@@ -31,10 +31,11 @@ from ..limits import SizeLimitError, check_size
 from ..outputs import OutputPathError, check_folder
 from ..parallel import signals_deferred
 from ..registry import ALLOCATORS, ESTIMATORS, NO_PLANNER, load_plugin, planner_registration
+from ..results import SolutionStatus, Termination
 from ..scenario import write_atomic
 from ..watchdog import SolverOverrun, cap
 from .report import FIGURES_FOLDER, REPORT_FILES, finalize
-from .rows import scored_row
+from .rows import allocation_row, mission_row
 from .suites import Suite, discover
 from .watched import run_watched
 
@@ -197,8 +198,8 @@ def _one_line(exc: BaseException) -> str:
 
 
 def error_row(spec: RunSpec, message: str) -> dict[str, Any]:
-    return {**spec.base_row(), "status": "error", "termination": "error",
-            "solution_status": "none", "solver_status": "error", "feasible": False,
+    return {**spec.base_row(), "status": "error", "termination": Termination.ERROR,
+            "solution_status": SolutionStatus.NONE, "solver_status": "error", "feasible": False,
             "utility": None, "planned_utility": None, "mission_time": None, "runtime": None,
             "estimate_time": None, "solver_bound": None, "message": message,
             "coalitions": None, "sequences": None}
@@ -226,8 +227,9 @@ def overrun_row(spec: RunSpec, elapsed: float, message: str | None = None) -> di
     message = message or (f"{spec.solver} ran past its time limit: killed after "
                           f"{elapsed:.1f} s, budget {spec.time_limit:g} s + grace "
                           f"{cap(spec.time_limit) - spec.time_limit:.1f} s")
-    return {**error_row(spec, message), "status": "time_limit", "termination": "time_limit",
-            "solver_status": "time_limit", "runtime": elapsed}
+    return {**error_row(spec, message), "status": "time_limit",
+            "termination": Termination.TIME_LIMIT, "solver_status": "time_limit",
+            "runtime": elapsed}
 
 
 def execute(spec: RunSpec) -> dict[str, Any]:
@@ -269,12 +271,8 @@ def _execute(spec: RunSpec) -> dict[str, Any]:
     result = allocate(problem, spec.solver, seed=spec.run_seed, time_limit=spec.time_limit,
                       **dict(spec.options))
     runtime = time.perf_counter() - tic
-    evaluation = evaluate(problem, result.allocation)
-    return scored_row(spec, result.status, evaluation.feasible, evaluation.utility, None,
-                       evaluation.mission_time, runtime, estimate_time, result.bound,
-                       result.message or "; ".join(evaluation.violations[:3]),
-                       str(result.termination), result.solution_status,
-                       result.allocation.to_ids(problem))
+    return allocation_row(spec, result, evaluate(problem, result.allocation),
+                          result.allocation.to_ids(problem), runtime, estimate_time)
 
 
 def _execute_planned(spec: RunSpec, scenario: Any) -> dict[str, Any]:
@@ -286,15 +284,8 @@ def _execute_planned(spec: RunSpec, scenario: Any) -> dict[str, Any]:
                            planner=spec.planner, seed=spec.estimator_seed,
                            time_limit=spec.time_limit, allocator_options=dict(spec.options))
     tic = time.perf_counter()
-    data = plan(scenario, options).to_json()
-    runtime = time.perf_counter() - tic
-    planned = data.get("planned") or {}
-    timings = data.get("timings") or {}
-    return scored_row(spec, str(data["status"]), bool(data["feasible"]), data["utility"],
-                       planned.get("utility"), planned.get("mission_time", data["mission_time"]),
-                       runtime, timings.get("estimate"), data.get("bound"),
-                       "; ".join(data.get("violations", [])[:3]), str(data["termination"]),
-                       str(data["solution_status"]), data)
+    mission = plan(scenario, options)
+    return mission_row(spec, mission, time.perf_counter() - tic)
 
 
 # ---------------------------------------------------------------------------- results log
@@ -342,6 +333,22 @@ def check_row(row: Any) -> None:
                     isinstance(v, list) and all(isinstance(x, str) for x in v)
                     for v in plan.values())):
             raise ValueError(f"{name}: must map ids to lists of ids, got {plan!r:.60}")
+
+
+def typed_row(row: dict[str, Any]) -> dict[str, Any]:
+    """``row`` read from the log with its ``termination`` and ``solution_status`` as the
+    enums of :mod:`missionopt.results` (``ValueError("FIELD: PROBLEM")`` for another value).
+    A skipped row has no termination; a row from before these fields has neither."""
+    for name, kind in (("termination", Termination), ("solution_status", SolutionStatus)):
+        value = row.get(name)
+        if value is None:
+            continue
+        try:
+            row[name] = kind(value)
+        except ValueError:
+            raise ValueError(f"{name}: must be one of {', '.join(kind)}, got "
+                             f"{value!r:.60}") from None
+    return row
 
 
 class ResultLog:
@@ -397,9 +404,10 @@ def _read_log(path: Path, resuming: bool = True) -> Iterator[dict[str, Any]]:
             raise ValueError(f"{path}: line {number}: not a JSON row; {hint}") from None
         try:
             check_row(row)
+            typed = typed_row(row)
         except ValueError as exc:
             raise ValueError(f"{path}: line {number}: {exc}; {hint}") from None
-        yield row
+        yield typed
 
 
 def _json_line(row: Mapping[str, Any]) -> str:

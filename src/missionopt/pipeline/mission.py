@@ -15,7 +15,14 @@ from ..allocation import (
 )
 from ..jsonsafe import finite
 from ..legs import LegsOnDemand
-from ..results import Results, SolutionStatus, Termination, confirmed, relative_gap
+from ..results import (
+    Results,
+    SolutionStatus,
+    Termination,
+    confirmed,
+    relative_gap,
+    status_word,
+)
 from ..scenario import Scenario, scenario_to_dict, write_atomic
 from .options import SolveOptions
 
@@ -62,18 +69,24 @@ class MissionPlan:
         return self.estimated.feasible and not self.failed
 
     @property
-    def status(self) -> str:
-        """The allocator's status; ``infeasible`` when the plan is not, except that a solver
-        stopped by its time limit before it held a feasible plan reports ``time_limit``
-        (the mission itself may well be feasible)."""
+    def stopped(self) -> Termination:
+        """Why the solve stopped: the allocator's termination, ``time_limit`` when the
+        deadline cut a stage short; for an infeasible mission ``infeasible``, except that an
+        allocator stopped by its time limit before it held a feasible plan gives
+        ``time_limit`` (the mission itself may well be feasible)."""
         if self.feasible:
-            return "time_limit" if self.out_of_time else self.result.status
-        return "time_limit" if self.timed_out_without_plan else "infeasible"
+            return Termination.TIME_LIMIT if self.out_of_time else self.result.termination
+        return Termination.TIME_LIMIT if self.timed_out_without_plan else Termination.INFEASIBLE
+
+    @property
+    def status(self) -> str:
+        """The one-word status of the result JSON (:func:`missionopt.results.status_word`)."""
+        return status_word(self.stopped, self.result.solution_status, self.feasible)
 
     @property
     def timed_out_without_plan(self) -> bool:
         short = self.problem.shortfall()
-        return (self.result.status == "time_limit" and not self.failed
+        return (self.result.termination is Termination.TIME_LIMIT and not self.failed
                 and not short["short_types"] and not short["unservable_targets"]
                 and not short["out_of_range_targets"])
 
@@ -92,9 +105,9 @@ class MissionPlan:
         return relative_gap(self.result.bound, self.utility)
 
     @property
-    def termination(self) -> str:
-        """Why the allocator stopped (:class:`missionopt.results.Termination`)."""
-        return str(self.result.termination)
+    def termination(self) -> Termination:
+        """Why the allocator stopped."""
+        return self.result.termination
 
     @property
     def solution_status(self) -> SolutionStatus:
@@ -106,7 +119,7 @@ class MissionPlan:
     def results(self) -> Results:
         """The solve as a :class:`missionopt.results.Results`: termination, solution status,
         utility, certified bound and gap, wall and CPU seconds, the allocator's ``info``."""
-        return Results(Termination(self.result.termination), self.solution_status,
+        return Results(self.result.termination, self.solution_status,
                        self.utility, self.result.bound, self.timings.get("total", 0.0),
                        self.cpu_time, self.result.solver, dict(self.result.info))
 
@@ -138,7 +151,7 @@ class MissionPlan:
             "feasible": self.feasible,
             "violations": self.violations,
             "status": self.status,
-            "termination": self.termination,
+            "termination": str(self.termination),
             "solution_status": str(self.solution_status),
             "bound": self.result.bound,
             "gap": self.gap,
@@ -181,7 +194,7 @@ class MissionPlan:
         if self.feasible:
             return ""
         why = _infeasibility_reason(self.problem, self.estimated, list(self.failed.values()))
-        if self.result.termination == Termination.INFEASIBLE and self.result.message:
+        if self.result.termination is Termination.INFEASIBLE and self.result.message:
             why = f"{self.result.message}; {why}"  # the allocator says why first
         if self.timed_out_without_plan:
             return (f"allocator {self.result.solver} stopped at its time limit without a "

@@ -23,7 +23,7 @@ from ..allocation import (
 from ..faults import table_legs
 from ..legs import LegsOnDemand
 from ..registry import ESTIMATORS
-from ..results import Termination
+from ..results import SolutionStatus, Termination
 from ..scenario import Scenario, check_scenario
 from .clock import Clock
 from .coalitions import CoalitionPlanning
@@ -108,7 +108,8 @@ def _heuristic_fallback(problem: AllocationProblem, stopped: AllocatorResult, fa
         return stopped
     message = (f"{stopped.message or 'time limit reached'}; no feasible plan of its own, so "
                f"the plan is the {fallback} heuristic's")
-    return replace(stopped, allocation=backup.allocation, message=message,
+    return replace(stopped, allocation=backup.allocation,
+                   solution_status=SolutionStatus.FEASIBLE, message=message,
                    info={**stopped.info, "fallback": fallback})
 
 
@@ -247,7 +248,7 @@ def _plan_within(scenario: Scenario, options: SolveOptions, clock: Clock,
         _plan_paths(mission, rounds, seeds[2], clock, own)
     if not mission.feasible:
         mission.warnings.append(f"{mission.status}: {mission.reason}")
-    if result.termination == Termination.TIME_LIMIT:
+    if result.termination is Termination.TIME_LIMIT:
         mission.warnings.append("allocator stopped at its time limit: plan not proven optimal")
     if options.follow and mission.coalition_plans:
         _follow(mission)
@@ -322,7 +323,7 @@ def _allocate(scenario: Scenario, options: SolveOptions, stages: Stages,
     except NoPathError as exc:  # a leg fetched on demand that no path reaches
         raise ScenarioGeometryError("", f"estimator {options.estimator}: {exc}") from None
     fallback = stages.allocator.fallback
-    if (fallback is not None and result.status == "time_limit"
+    if (fallback is not None and result.termination is Termination.TIME_LIMIT
             and not evaluate(problem, result.allocation).feasible):
         result = _heuristic_fallback(problem, result, fallback, seeds[1])
     timings["allocate"] = time.perf_counter() - tic - (rounds.elapsed if rounds else 0.0)

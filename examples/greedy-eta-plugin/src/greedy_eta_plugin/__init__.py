@@ -21,6 +21,8 @@ from missionopt import (
     LegQuery,
     Option,
     OptionValueError,
+    SolutionStatus,
+    Termination,
     register_allocator,
     register_estimator,
 )
@@ -61,7 +63,10 @@ def greedy_eta(problem: AllocationProblem, *, seed: int | None = None,
             sequences[i].append(j)
         consumption[j] = row
     allocation = Allocation.from_sequences(problem, sequences, consumption)
-    return AllocatorResult(allocation, "feasible", "greedy-eta", seed=seed,
+    # It completes its construction (its own stopping rule) with a plan it does not check:
+    # missionopt's evaluator confirms or overrules the claim.
+    return AllocatorResult(allocation, "greedy-eta", termination=Termination.OPTIMAL,
+                           solution_status=SolutionStatus.FEASIBLE, seed=seed,
                            info={"order": order})
 
 
