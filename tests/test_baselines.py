@@ -12,6 +12,7 @@ import pytest
 from missionopt.allocation import Allocation, AllocationProblem, allocate, evaluate
 from missionopt.allocation.pso import decode_sequences, particle_fitness
 from missionopt.allocation.welfare import balanced_splits, resource_welfare
+from missionopt.results import SolutionStatus
 from missionopt.scenario import load_scenario
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "paper_5_1.toml"
@@ -70,7 +71,7 @@ def test_paper_scenario_plans_are_feasible(paper: AllocationProblem, name: str,
                                            options: dict) -> None:
     result = allocate(paper, name, seed=3, **options)
     verdict = evaluate(paper, result.allocation)
-    assert result.status == "feasible"
+    assert result.solution_status is SolutionStatus.FEASIBLE
     assert verdict.feasible, verdict.violations
     assert not result.allocation.unserved
 
@@ -81,7 +82,8 @@ def test_coalition_forcing_plans_are_feasible(index: int, name: str, options: di
     problem = FORCING[index]
     result = allocate(problem, name, seed=index, **options)
     verdict = evaluate(problem, result.allocation)
-    assert result.status == "feasible" and verdict.feasible, verdict.violations
+    assert result.solution_status is SolutionStatus.FEASIBLE
+    assert verdict.feasible, verdict.violations
     assert any(len(c) > 1 for c in result.allocation.coalitions.values())
 
 
@@ -173,6 +175,6 @@ def test_short_resources_give_status_infeasible(name: str) -> None:
     assert not covered(problem)
     result = allocate(problem, name, seed=0, population=10, iterations=5) if name == "pso" \
         else allocate(problem, name)
-    assert result.status == "infeasible"
+    assert result.solution_status is SolutionStatus.NONE
     assert not evaluate(problem, result.allocation).feasible
     assert result.message

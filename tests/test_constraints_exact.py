@@ -26,6 +26,7 @@ from missionopt.allocation.constraints import (
 )
 from missionopt.allocation.milp import AllocationMILP
 from missionopt.allocation.routes import route_bound
+from missionopt.results import SolutionStatus, Termination
 
 KINDS = ("earliest", "latest", "service", "precedence", "forbid", "require", "max_coalition",
          "max_targets")
@@ -102,17 +103,20 @@ def check_exact(problem: AllocationProblem) -> float | None:
     results = {"milp": allocate(problem, "milp", seed=0),
                "milp-cg": allocate(problem, "milp-cg", seed=0, time_limit=20, lns_share=0.02,
                                    bound_share=0.05, plan_share=0.02)}
-    if plain.status == "infeasible":
-        assert brute.status == "infeasible"
+    if plain.termination is Termination.INFEASIBLE:
+        assert brute.termination is Termination.INFEASIBLE
         for name, result in results.items():
-            assert result.status == "infeasible", (name, result.status, result.message)
+            assert result.termination is Termination.INFEASIBLE, (name, result.termination,
+                                                                  result.message)
         return None
     best = evaluate(problem, plain.allocation)
-    assert plain.status == brute.status == "optimal" and best.feasible
+    assert plain.solution_status is brute.solution_status is SolutionStatus.OPTIMAL
+    assert best.feasible
     assert close(evaluate(problem, brute.allocation).utility, best.utility)
     for name, result in results.items():
         verdict = evaluate(problem, result.allocation)
-        assert result.status == "optimal", (name, result.status, result.message)
+        assert result.solution_status is SolutionStatus.OPTIMAL, (name, result.termination,
+                                                                  result.message)
         assert verdict.feasible, (name, verdict.violations)
         assert close(verdict.utility, best.utility), (name, verdict.utility, best.utility)
         assert result.bound >= best.utility - RTOL * max(1.0, abs(best.utility)), name
@@ -225,7 +229,7 @@ def test_a_users_rule_is_honoured_by_milp_and_brute_and_refused_without_exact_fo
         with pytest.raises(UnsupportedModel, match="no exact form"):
             allocate(inexact, name)
     honoured = allocate(inexact, "brute")
-    assert honoured.status == "optimal"
+    assert honoured.solution_status is SolutionStatus.OPTIMAL
     assert close(evaluate(inexact, honoured.allocation).utility, optimum)
 
 
@@ -250,5 +254,6 @@ def test_a_zero_gap_precedence_against_a_zero_length_leg_is_no_cycle_for_the_mil
         start_leg=np.array([[400.0, 400.0]]), leg=np.zeros((1, 2, 2)), serve_all=True,
         constraints=(Precedence(1, 0, 0.0),))
     result = allocate(problem, "milp")
-    assert result.status == "optimal" and result.allocation.sequences == ((1, 0),)
+    assert result.solution_status is SolutionStatus.OPTIMAL
+    assert result.allocation.sequences == ((1, 0),)
     assert evaluate(problem, result.allocation).feasible

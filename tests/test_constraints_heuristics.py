@@ -32,7 +32,7 @@ from missionopt.allocation.scoring import term_utility
 from missionopt.legs import LegsOnDemand
 from missionopt.limits import SizeLimitError
 from missionopt.pipeline.stages import _heuristic_fallback
-from missionopt.results import SolutionStatus
+from missionopt.results import SolutionStatus, Termination
 from missionopt.scenario import load_scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -126,10 +126,10 @@ def test_no_allocator_returns_a_plan_the_evaluator_rejects(problems, name: str) 
         answered += 1
         verdict = evaluate(problem, result.allocation)
         if result.solution_status != SolutionStatus.NONE:
-            assert verdict.feasible, (seed, result.status, verdict.violations)
+            assert verdict.feasible, (seed, result.termination, verdict.violations)
             feasible += 1
         else:
-            assert result.status in ("infeasible", "time_limit"), (seed, result.status)
+            assert result.termination is not Termination.ERROR, (seed, result.message)
     if name in ("negotiation", "welfare", "lns", "pso"):
         assert answered == len(problems)  # they honour every feature
     if name in ("cbba", "negotiation-dist"):
@@ -153,7 +153,7 @@ def test_negotiation_honours_a_forbid_it_would_otherwise_choose(paper) -> None:
     assert "U2" in coalition(paper, plain, "T1")
     ruled = replace(paper, constraints=(Forbid(1, 0),))
     result = allocate(ruled, "negotiation")
-    assert result.status == "feasible"
+    assert result.solution_status is SolutionStatus.FEASIBLE
     assert "U2" not in coalition(ruled, result, "T1")
     assert coalition(ruled, result, "T1") != coalition(paper, plain, "T1")
     assert evaluate(ruled, result.allocation).feasible
@@ -185,7 +185,7 @@ def test_negotiation_waits_for_an_earliest_window(paper) -> None:
 def test_negotiation_latest_nobody_meets_is_infeasible(paper) -> None:
     ruled = replace(paper, latest=np.array([5.0, np.inf]))
     result = allocate(ruled, "negotiation")
-    assert result.status == "infeasible"
+    assert result.solution_status is SolutionStatus.NONE
     assert result.solution_status == SolutionStatus.NONE
     assert "T1" in result.message
     assert not evaluate(ruled, result.allocation).feasible
@@ -210,7 +210,7 @@ def test_plain_problem_is_unchanged_by_empty_rules(paper) -> None:
 
 def test_cbba_explains_its_single_uav_scope_and_refuses_coalition_rules(paper) -> None:
     result = allocate(paper, "cbba", seed=0)
-    assert result.status == "infeasible"
+    assert result.solution_status is SolutionStatus.NONE
     assert "cbba assigns single UAVs" in result.message and "\n" not in result.message
     with pytest.raises(UnsupportedModel, match=r"cbba.*require"):
         allocate(replace(paper, constraints=(Require(0, 0),)), "cbba")
@@ -243,7 +243,7 @@ def test_single_uav_allocators_honour_windows_services_and_forbid(name: str) -> 
     # A latest T2 window nobody meets: infeasible, never a rejected plan.
     late = single_uav_problem(latest=np.array([np.inf, 10.0]))
     result = allocate(late, name, seed=0)
-    assert result.status == "infeasible"
+    assert result.solution_status is SolutionStatus.NONE
     assert result.solution_status == SolutionStatus.NONE
 
 
@@ -259,13 +259,16 @@ def test_rounds_on_demand_legs_match_the_table_in_the_model(problems, name: str)
             legs.leg_bound, problem.leg.shape))
         eager, lazy = allocate(problem, name), allocate(bounds, name, legs=legs)
         assert lazy.allocation == eager.allocation
-        assert lazy.status == eager.status
+        assert (lazy.termination, lazy.solution_status) == (eager.termination,
+                                                            eager.solution_status)
 
 
 def test_pipeline_fallback_never_takes_a_plan_the_model_rejects(paper) -> None:
     from missionopt.allocation import Allocation, AllocatorResult
 
-    stopped = AllocatorResult(Allocation.empty(paper), "time_limit", "milp")
+    stopped = AllocatorResult(Allocation.empty(paper), "milp",
+                              termination=Termination.TIME_LIMIT,
+                              solution_status=SolutionStatus.NONE)
     # The negotiation's plan breaks a window nobody meets: the stopped result stays.
     late = replace(paper, latest=np.array([5.0, np.inf]))
     assert _heuristic_fallback(late, stopped, "negotiation", 0) is stopped
@@ -317,7 +320,8 @@ def test_a_users_own_rule_is_honoured(paper, name: str) -> None:
     result = allocate(ruled, name, seed=0, **options)
     verdict = evaluate(ruled, result.allocation)
     if name != "pso":  # pso's few iterations may find nothing feasible
-        assert result.status in ("feasible", "time_limit") and verdict.feasible
+        assert verdict.feasible and (result.termination is Termination.TIME_LIMIT
+                                     or result.solution_status is SolutionStatus.FEASIBLE)
     if result.solution_status != SolutionStatus.NONE:
         assert verdict.feasible
         assert all(not {3, 4} <= set(m) for m in result.allocation.coalitions.values())

@@ -11,6 +11,7 @@ import pytest
 from missionopt.allocation import AllocationProblem, allocate, straight_legs
 from missionopt.cli import EXIT_INPUT, EXIT_OK, main
 from missionopt.pipeline import SolveOptions, export_milp
+from missionopt.results import SolutionStatus
 from missionopt.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,7 +37,7 @@ def brute_optimum() -> float:
     scenario = load_scenario(TINY)
     oracle = allocate(AllocationProblem.from_scenario(scenario, straight_legs(scenario)),
                       "brute")
-    assert oracle.status == "optimal"
+    assert oracle.solution_status is SolutionStatus.OPTIMAL
     return oracle.bound
 
 
@@ -45,7 +46,7 @@ def test_exported_model_read_back_by_highs_has_our_optimum(
         fmt: str, tmp_path: Path, brute_optimum: float) -> None:
     out = tmp_path / f"model.{fmt}"
     result = export_milp(load_scenario(TINY), out, fmt, STRAIGHT)
-    assert result.status == "optimal"
+    assert result.solution_status is SolutionStatus.OPTIMAL
     text = out.read_text()
     assert "routing" in text and "flow_in" in text  # symbolic names, the blocks' constraints
     optimum = _highs_optimum(out)

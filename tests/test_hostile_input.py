@@ -16,6 +16,7 @@ import pytest
 from missionopt.allocation import AllocationProblem, allocate
 from missionopt.cli import EXIT_INPUT, main
 from missionopt.pipeline import SolveInputError, SolveOptions, plan
+from missionopt.results import SolutionStatus, Termination
 from missionopt.scenario import ScenarioError, load_scenario, save_scenario
 
 MODEL = Path(__file__).parents[1] / "models" / "paper_5_1.toml"
@@ -221,8 +222,10 @@ def test_allocator_out_of_time_without_a_plan_falls_back_to_negotiation(scenario
     from missionopt.allocation import Allocation, AllocatorResult, register_allocator
 
     def stopped(problem, *, seed=None, time_limit=None, feedback=None, **options):
-        return AllocatorResult(Allocation.empty(problem), "time_limit", "stopped", bound=99.0,
-                               seed=seed, message="time limit reached before the gap closed")
+        return AllocatorResult(Allocation.empty(problem), "stopped",
+                               termination=Termination.TIME_LIMIT,
+                               solution_status=SolutionStatus.NONE, bound=99.0, seed=seed,
+                               message="time limit reached before the gap closed")
 
     # The fallback is a capability of the registration, as the built-in exact solvers have it.
     register_allocator("stopped", stopped, fallback="negotiation", replace=True)

@@ -10,6 +10,7 @@ import pytest
 from instances import random_problem
 
 from missionopt.allocation import AllocationProblem, allocate, evaluate
+from missionopt.results import SolutionStatus, Termination
 from missionopt.scenario import load_scenario
 
 
@@ -24,7 +25,7 @@ def _utility(problem, result) -> float:
 def test_never_worse_than_negotiation(seed: int) -> None:
     problem = random_problem(300 + seed, 5, 6, 3, force_coalitions=True, detours=seed % 2 == 1)
     start = allocate(problem, "negotiation")
-    assert start.status == "feasible"
+    assert start.solution_status is SolutionStatus.FEASIBLE
     result = allocate(problem, "lns", seed=seed, iterations=15, milp_repair=seed % 2 == 0,
                       time_limit=3, milp_share=0.2)
     assert result.solution_status == "feasible"  # its iteration cap or, if slow, its budget
@@ -40,7 +41,7 @@ def test_reaches_brute_force_optimum_on_tiny_instances(seed: int) -> None:
     problem = random_problem(500 + seed, n_uavs, n_targets, force_coalitions=True,
                              detours=seed % 2 == 1)
     brute = allocate(problem, "brute")
-    assert brute.status == "optimal"
+    assert brute.solution_status is SolutionStatus.OPTIMAL
     result = allocate(problem, "lns", seed=seed, iterations=25)
     assert _utility(problem, result) == pytest.approx(brute.bound, rel=1e-6)
 
@@ -58,7 +59,8 @@ def test_deterministic_for_a_seed_and_iteration_budget() -> None:
             for _ in range(2)]
     assert runs[0].allocation == runs[1].allocation
     assert runs[0].info["iterations"] == runs[1].info["iterations"] == 8
-    assert runs[0].termination == "iteration_limit" and runs[0].status == "feasible"
+    assert (runs[0].termination, runs[0].solution_status) == (Termination.ITERATION_LIMIT,
+                                                              SolutionStatus.FEASIBLE)
     assert [u for _, u in runs[0].info["trajectory"]] == [u for _, u in runs[1].info["trajectory"]]
 
 
@@ -66,8 +68,8 @@ def test_tiny_time_limit_returns_a_feasible_plan() -> None:
     problem = random_problem(902, 8, 8, 3, force_coalitions=True)
     # No iteration or stall limit: the deadline is the search's only way out.
     result = allocate(problem, "lns", seed=1, time_limit=0.05, max_stall=None)
-    assert (result.status, result.termination, result.solution_status) == (
-        "time_limit", "time_limit", "feasible")
+    assert (result.termination, result.solution_status) == (Termination.TIME_LIMIT,
+                                                            SolutionStatus.FEASIBLE)
     assert result.info["budget"] == 0.05
     _utility(problem, result)
 
@@ -87,7 +89,7 @@ def test_a_passed_solve_deadline_leaves_the_repair_model_unbuilt(allocator: str)
     if allocator == "lns":
         # The solve's deadline caps lns's own budget: no search iteration after it (lns used
         # to search on for its whole 5 s, or until it stalled, and then say "feasible").
-        assert result.status == "time_limit"
+        assert result.termination is Termination.TIME_LIMIT
         assert result.info["iterations"] == 0
         assert "deadline passed" in result.info["milp_error"]
 
@@ -116,7 +118,7 @@ def test_greedy_repair_alone_is_never_worse() -> None:
 def test_infeasible_instance_is_reported() -> None:
     problem = random_problem(905, 3, 3, scarce=True)
     result = allocate(problem, "lns", seed=0, iterations=5)
-    assert result.status == "infeasible"
+    assert result.termination is Termination.INFEASIBLE
     assert not evaluate(problem, result.allocation).feasible
 
 
@@ -162,7 +164,7 @@ def _optima_with_moved_coalitions(seeds):
     for seed in seeds:
         problem = random_problem(700 + seed, 4, 3, force_coalitions=True)
         brute = allocate(problem, "brute")
-        assert brute.status == "optimal"
+        assert brute.solution_status is SolutionStatus.OPTIMAL
         search = _search(problem)
         optimum = search.confirm(tuple(tuple(s) for s in brute.allocation.sequences), None)
         assert optimum is not None
@@ -263,7 +265,8 @@ def test_lns_stops_early_where_the_negotiation_plan_is_already_optimal() -> None
     # No new best ever: the quiet share is 1, so max_stall (20) quiet iterations end it (the
     # criterion used to be 500 iterations: the whole budget).
     assert result.info["stopped"] == "stall" and result.info["iterations"] == 20
-    assert result.termination == "optimal" and result.status == "feasible"
+    assert (result.termination, result.solution_status) == (Termination.OPTIMAL,
+                                                            SolutionStatus.FEASIBLE)
     assert _utility(problem, result) == pytest.approx(optimum)
 
 
@@ -298,5 +301,5 @@ def test_no_reward_at_stake_is_searched_without_annealing() -> None:
     # Restarting after every iteration reaches the annealing restart at once.
     result = allocate(unvalued, "lns", seed=2, iterations=6, time_limit=60, max_stall=None,
                       restart_after=1)
-    assert result.status == "feasible"
+    assert result.solution_status is SolutionStatus.FEASIBLE
     assert _utility(unvalued, result) <= 0.0  # only the cost term of Eq. 6 is left

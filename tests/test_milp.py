@@ -12,6 +12,7 @@ from instances import identical_uavs_problem, random_problem
 
 from missionopt.allocation import allocate, evaluate
 from missionopt.allocation.milp import AllocationMILP
+from missionopt.results import SolutionStatus, Termination
 
 KINDS = {
     "plain": {},
@@ -41,8 +42,9 @@ def test_milp_optimum_equals_brute_force(kind: str) -> None:
         oracle = allocate(problem, "brute")
         result = allocate(problem, "milp", seed=0)
         name = f"{kind}/{problem.name}"
-        assert result.status == oracle.status, name
-        if oracle.status != "optimal":
+        assert (result.termination, result.solution_status) == (
+            oracle.termination, oracle.solution_status), name
+        if oracle.solution_status is not SolutionStatus.OPTIMAL:
             continue
         evaluation = evaluate(problem, result.allocation)
         assert evaluation.feasible, (name, evaluation.violations)
@@ -81,12 +83,13 @@ def test_the_optimal_plan_satisfies_every_cut(kind: str) -> None:
         n, m = [(3, 2), (3, 3), (4, 2), (4, 3)][seed % 4]
         problem = random_problem(500 + seed, n, m, **KINDS[kind])
         oracle = allocate(problem, "brute")
-        if oracle.status != "optimal":
+        if oracle.solution_status is not SolutionStatus.OPTIMAL:
             continue
         milp = AllocationMILP(problem, symmetry_breaking=False)
         _fix_plan(milp, tuple(tuple(s) for s in oracle.allocation.sequences))
         result = milp.solve(seed=0)
-        assert result.status == "optimal", (kind, seed, result.status, result.message)
+        assert result.solution_status is SolutionStatus.OPTIMAL, (
+            kind, seed, result.termination, result.message)
         assert _close(result.info["utility"], oracle.bound), (kind, seed)
         assert result.bound >= oracle.bound - 1e-6 * max(1.0, abs(oracle.bound))
         checked += 1
@@ -96,7 +99,7 @@ def test_the_optimal_plan_satisfies_every_cut(kind: str) -> None:
 def test_result_reports_gap_status_nodes_and_timings() -> None:
     problem = random_problem(7, 3, 2, force_coalitions=True)
     result = allocate(problem, "milp", seed=3)
-    assert result.status == "optimal" and result.solver == "milp"
+    assert result.solution_status is SolutionStatus.OPTIMAL and result.solver == "milp"
     assert set(result.timings) == {"build", "solve"}
     assert result.info["termination"] == "convergenceCriteriaSatisfied"
     assert result.info["nodes"] >= 0 and result.info["iterations"] >= 1
@@ -109,7 +112,7 @@ def test_no_time_for_highs_still_returns_the_empty_plan_and_the_trivial_bound() 
     # every target's reward at its earliest time a bound, even before HiGHS runs once.
     problem = random_problem(4, 8, 6, 3, force_coalitions=True, serve_all=False)
     result = allocate(problem, "milp", time_limit=0.0, seed=0)
-    assert result.status == "time_limit" and result.info["utility"] == 0.0
+    assert result.termination is Termination.TIME_LIMIT and result.info["utility"] == 0.0
     assert result.bound is not None and math.isfinite(result.bound) and result.bound > 0
     assert evaluate(problem, result.allocation).feasible
 
@@ -117,18 +120,19 @@ def test_no_time_for_highs_still_returns_the_empty_plan_and_the_trivial_bound() 
 def test_infeasible_when_resources_run_out_and_all_must_be_served() -> None:
     problem = random_problem(11, 3, 3, scarce=True, serve_all=True)
     result = allocate(problem, "milp")
-    assert result.status == "infeasible"
+    assert result.termination is Termination.INFEASIBLE
     assert result.bound is None and "short" in result.message
 
 
 def test_time_limited_solve_is_honest() -> None:
     problem = random_problem(4, 8, 6, 3, force_coalitions=True, serve_all=False)
     result = allocate(problem, "milp", time_limit=1.0, seed=0)
-    assert result.status in {"time_limit", "optimal"}
+    assert (result.termination is Termination.TIME_LIMIT
+            or result.solution_status is SolutionStatus.OPTIMAL)
     evaluation = evaluate(problem, result.allocation)
     assert evaluation.feasible  # serve_all is off, so even the empty plan is a valid incumbent
     assert result.bound is not None and result.bound >= evaluation.utility
-    if result.status == "time_limit":
+    if result.termination is Termination.TIME_LIMIT:
         assert result.info["gap"] is None or result.info["gap"] > 1e-6
     else:
         assert result.info["gap"] <= 1e-6
@@ -144,7 +148,7 @@ def test_extension_constraint_is_respected() -> None:
     milp = AllocationMILP(problem)
     milp.model.forbid = pyo.Constraint(expr=milp.model.x[i, j] == 0)
     restricted = milp.solve(time_limit=30)
-    assert restricted.status == "optimal"
+    assert restricted.solution_status is SolutionStatus.OPTIMAL
     assert i not in restricted.allocation.coalitions.get(j, ())
     assert restricted.info["utility"] <= base.info["utility"] + 1e-9
     assert restricted.bound >= restricted.info["utility"]
@@ -155,7 +159,7 @@ def test_extension_objective_term_changes_the_plan() -> None:
     milp = AllocationMILP(problem)
     milp.add_objective_term(-1000.0 * sum(milp.model.y[j] for j in milp.model.J))
     result = milp.solve()
-    assert result.status == "optimal"
+    assert result.solution_status is SolutionStatus.OPTIMAL
     assert result.allocation.coalitions == {}
     assert result.bound == pytest.approx(0.0, abs=1e-6)
 
@@ -166,8 +170,9 @@ def test_interchangeable_uavs_with_symmetry_breaking_keep_the_optimum() -> None:
         oracle = allocate(problem, "brute")
         for symmetry in (True, False):
             result = allocate(problem, "milp", symmetry_breaking=symmetry)
-            assert result.status == oracle.status
-            if oracle.status == "optimal":
+            assert (result.termination, result.solution_status) == (oracle.termination,
+                                                                    oracle.solution_status)
+            if oracle.solution_status is SolutionStatus.OPTIMAL:
                 assert _close(result.info["utility"], oracle.bound)
 
 
@@ -175,7 +180,7 @@ def test_integer_consumption_reads_the_plan_from_the_model() -> None:
     problem = random_problem(8, 3, 2, force_coalitions=True)
     oracle = allocate(problem, "brute")
     result = AllocationMILP(problem, integer_consumption=True).solve()
-    assert result.status == "optimal"
+    assert result.solution_status is SolutionStatus.OPTIMAL
     assert evaluate(problem, result.allocation).feasible
     assert _close(result.info["utility"], oracle.bound)
 
@@ -193,13 +198,14 @@ def test_start_plan_is_the_first_incumbent() -> None:
     for seed in range(4):
         problem = random_problem(700 + seed, 4, 3, 3, force_coalitions=True)
         oracle = allocate(problem, "brute")
-        assert oracle.status == "optimal"
+        assert oracle.solution_status is SolutionStatus.OPTIMAL
         milp = AllocationMILP(problem, symmetry_breaking=False)
         result = milp.solve(seed=0, start=oracle.allocation, max_iterations=1)
         assert result.info["utility"] == pytest.approx(oracle.bound, rel=1e-6)
         assert result.bound >= oracle.bound - 1e-6 * max(1.0, oracle.bound)
         full = allocate(problem, "milp", seed=0, start=oracle.allocation)
-        assert full.status == "optimal" and _close(full.info["utility"], oracle.bound)
+        assert full.solution_status is SolutionStatus.OPTIMAL
+        assert _close(full.info["utility"], oracle.bound)
 
 
 def test_named_blocks_can_be_left_out_switched_off_or_replaced() -> None:
@@ -213,7 +219,7 @@ def test_named_blocks_can_be_left_out_switched_off_or_replaced() -> None:
     assert bare.model.find_component("cuts") is None
     bare.model.lateness.deactivate()
     result = bare.solve(seed=0)
-    assert reference.status == result.status == "optimal"
+    assert reference.solution_status is result.solution_status is SolutionStatus.OPTIMAL
     assert math.isclose(result.info["utility"], reference.info["utility"], rel_tol=1e-6)
     built = []
 
@@ -256,7 +262,7 @@ def test_a_build_out_of_time_stops_between_blocks_and_returns_the_start_plan(mon
     assert milp.model.find_component("timing") is not None
     assert milp.model.find_component("lateness") is None
     result = milp.solve(start=plan)
-    assert result.status == "time_limit" and result.info["termination"] == "not run"
+    assert result.termination is Termination.TIME_LIMIT and result.info["termination"] == "not run"
     assert result.allocation == plan and "while building the model" in result.message
     assert result.bound >= evaluate(problem, plan).utility
 
@@ -289,10 +295,10 @@ def test_loading_the_model_into_highs_stops_between_chunks(monkeypatch):
     monkeypatch.setattr(milp_module, "SolverFactory", counting_solver)
     result = milp.solve(time_limit=3.5, seed=0)
     assert len(added) == 4 and milp._solver is None  # 4 chunks started before 3.5 s passed
-    assert result.status == "time_limit" and result.info["termination"] == "not run"
+    assert result.termination is Termination.TIME_LIMIT and result.info["termination"] == "not run"
     assert "handing the model to HiGHS" in result.message
     monkeypatch.setattr(milp_module, "time", time)
-    assert milp.solve(seed=0).status == "optimal"
+    assert milp.solve(seed=0).solution_status is SolutionStatus.OPTIMAL
 
 
 def test_no_false_infeasible_at_extreme_valid_time_scales(tmp_path) -> None:
@@ -336,7 +342,7 @@ value = 50.0
     problem = estimated_problem(load_scenario(path), SolveOptions(
         estimator="straight", allocator="milp", planner="none"), 0, None)
     result = allocate(problem, "milp", seed=0)
-    assert result.status != "infeasible"
+    assert result.termination is not Termination.INFEASIBLE
     verdict = evaluate(problem, result.allocation)
     assert verdict.feasible
     assert result.bound is not None and result.bound >= verdict.utility

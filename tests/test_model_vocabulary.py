@@ -28,6 +28,7 @@ from missionopt.allocation import (
     allocate,
     evaluate,
 )
+from missionopt.results import SolutionStatus
 from missionopt.scenario import ScenarioError, load_scenario, save_scenario, scenario_from_dict
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -210,7 +211,7 @@ def test_a_users_constraint_is_honoured_through_the_protocol() -> None:
     assert 0 in unconstrained.allocation.coalitions[0]  # U1 reaches T1 at 10 s
     result = allocate(problem, "brute")
     ev = evaluate(problem, result.allocation)
-    assert ev.feasible and result.status == "optimal"
+    assert ev.feasible and result.solution_status is SolutionStatus.OPTIMAL
     assert all(ev.arrival_times[j] >= 15.0 for j in result.allocation.sequences[0])
     assert ev.utility < evaluate(base, unconstrained.allocation).utility
 

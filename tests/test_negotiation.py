@@ -17,6 +17,7 @@ from missionopt.allocation.negotiation import (
     negotiation,
 )
 from missionopt.allocation.rounds import FormedCoalition, run_rounds
+from missionopt.results import SolutionStatus
 from missionopt.scenario import load_scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -62,7 +63,8 @@ def test_paper_first_round(paper: AllocationProblem) -> None:
     assert first["consumption"] == {"U5": [1, 1], "U4": [2, 1], "U2": [1, 0]}
     assert second["target"] == "T2"
     verdict = evaluate(paper, result.allocation)
-    assert result.status == "feasible" and verdict.feasible, verdict.violations
+    assert result.solution_status is SolutionStatus.FEASIBLE
+    assert verdict.feasible, verdict.violations
     assert first["utility"] == pytest.approx(verdict.terms[0])
     assert first["arrival_time"] == pytest.approx(verdict.arrival_times[0])
     table = format_rounds(paper, result.rounds)
@@ -173,7 +175,7 @@ def test_short_resources_give_infeasible_status() -> None:
     problem = planar_problem([[0, 0], [1000, 0]], [[500, 500], [0, 800]],
                              [[1, 0], [1, 1]], [[1, 1], [2, 0]], [100, 80])
     result = negotiation(problem)
-    assert result.status == "infeasible"
+    assert result.solution_status is SolutionStatus.NONE
     assert len(result.allocation.unserved) == 1
     dropped = problem.target_ids[result.allocation.unserved[0]]
     assert dropped in result.info["dropped"] and dropped in result.message
@@ -184,7 +186,8 @@ def test_short_resources_give_infeasible_status() -> None:
     optional = planar_problem([[0, 0], [1000, 0]], [[500, 500], [0, 800]],
                               [[1, 0], [1, 1]], [[1, 1], [2, 0]], [100, 80], serve_all=False)
     relaxed = negotiation(optional)
-    assert relaxed.status == "feasible" and evaluate(optional, relaxed.allocation).feasible
+    assert relaxed.solution_status is SolutionStatus.FEASIBLE
+    assert evaluate(optional, relaxed.allocation).feasible
 
 
 def test_negative_utility_target_skipped_only_when_optional() -> None:
@@ -194,7 +197,8 @@ def test_negative_utility_target_skipped_only_when_optional() -> None:
     result = negotiation(optional)
     assert result.allocation.unserved == (1,)
     assert "negative utility" in result.info["dropped"]["T2"]
-    assert result.status == "feasible" and evaluate(optional, result.allocation).feasible
+    assert result.solution_status is SolutionStatus.FEASIBLE
+    assert evaluate(optional, result.allocation).feasible
     required = planar_problem(*args, serve_all=True)
     forced = negotiation(required)
     assert forced.allocation.unserved == ()
@@ -211,7 +215,7 @@ def test_range_size_and_empty_requirement() -> None:
     assert len(result.allocation.coalitions[1]) == 1
     assert evaluate(problem, result.allocation).feasible
     capped = negotiation(problem, max_coalition_size=1)
-    assert capped.status == "infeasible" and 0 in capped.allocation.unserved
+    assert capped.solution_status is SolutionStatus.NONE and 0 in capped.allocation.unserved
 
 
 
@@ -229,14 +233,15 @@ def test_a_target_needing_nothing_is_served_after_resources_run_out(solver: str)
                            [[0], [1], [1]], [10, 10, 10])
     dropped = allocate(short, solver, seed=0)
     assert len(dropped.allocation.unserved) == 1 and dropped.allocation.unserved[0] in (1, 2)
-    assert 0 in dropped.allocation.coalitions and dropped.status == "infeasible"
+    assert 0 in dropped.allocation.coalitions and dropped.solution_status is SolutionStatus.NONE
 
 
 def test_large_instance_completes() -> None:
     problem = random_problem(np.random.default_rng(7), 30, 100, 3, scale=12)
     result = allocate(problem, "negotiation")
     verdict = evaluate(problem, result.allocation)
-    assert result.status == "feasible" and verdict.feasible, verdict.violations[:3]
+    assert result.solution_status is SolutionStatus.FEASIBLE
+    assert verdict.feasible, verdict.violations[:3]
     assert len(result.rounds) == 100
     assert math.isfinite(verdict.utility)
 
@@ -269,7 +274,7 @@ def test_shared_round_loop_with_a_custom_strategy() -> None:
 
     nobody = run_rounds(problem, _Fixed(None), solver="none", no_coalition_reason="why not",
                         info={"extra": 1})
-    assert nobody.status == "infeasible" and nobody.allocation.unserved == (0, 1)
+    assert nobody.solution_status is SolutionStatus.NONE and nobody.allocation.unserved == (0, 1)
     assert all(why.startswith("why not") for why in nobody.info["dropped"].values())
     assert nobody.info["extra"] == 1
 
@@ -315,7 +320,7 @@ def test_large_amounts_and_many_types_match_milp(resources, requirement) -> None
                              resources, requirement, [100.0, 80.0])
     result = allocate(problem, "negotiation")
     exact = allocate(problem, "milp")
-    assert result.status == "feasible"
+    assert result.solution_status is SolutionStatus.FEASIBLE
     verdict = evaluate(problem, result.allocation)
     assert verdict.feasible, verdict.violations
     assert verdict.utility == pytest.approx(evaluate(problem, exact.allocation).utility,

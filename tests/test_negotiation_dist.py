@@ -10,6 +10,7 @@ import pytest
 from instances import random_problem
 
 from missionopt.allocation import AllocationProblem, allocate, evaluate
+from missionopt.results import SolutionStatus
 from missionopt.scenario import (
     Comms,
     ScenarioError,
@@ -31,7 +32,10 @@ def with_positions(problem: AllocationProblem, seed: int, side: float = 2000.0
 def assert_same(reference, dist) -> None:
     assert dist.allocation == reference.allocation
     assert dist.rounds == reference.rounds
-    assert (dist.status, dist.message) == (reference.status, reference.message)
+    # The terminations differ for a mission left short: the rounds ran to their end, the
+    # agents found targets nobody could serve.
+    assert (dist.solution_status, dist.message) == (reference.solution_status,
+                                                    reference.message)
 
 
 @pytest.mark.parametrize("model", sorted(p.name for p in MODELS.glob("*.toml")))
@@ -100,7 +104,7 @@ def test_lossy_links_keep_the_plan_feasible_and_say_what_is_left(comms) -> None:
         assert report["messages_sent"] == report["messages_delivered"] + report["messages_lost"]
         assert report["messages_lost"] > 0
         if unserved:
-            assert result.status == "infeasible"
+            assert result.solution_status is SolutionStatus.NONE
             assert all(t in result.message for t in unserved)
         kinds |= {c["kind"] for c in report["conflicts"]}
         for conflict in report["conflicts"]:

@@ -11,6 +11,7 @@ import pytest
 from missionopt.allocation import evaluate
 from missionopt.cli import main
 from missionopt.pipeline import SolveOptions, flight_order, plan
+from missionopt.results import SolutionStatus, Termination
 from missionopt.scenario import load_scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -215,8 +216,10 @@ def test_a_solver_stopped_before_any_plan_reports_time_limit_not_infeasible(
     from missionopt.allocation import Allocation, AllocatorResult, register_allocator
 
     def no_incumbent(problem, **_options):  # type: ignore[no-untyped-def]
-        return AllocatorResult(Allocation.empty(problem), "time_limit", "test-no-incumbent",
-                               bound=100.0, message="time limit reached without an incumbent")
+        return AllocatorResult(Allocation.empty(problem), "test-no-incumbent",
+                               termination=Termination.TIME_LIMIT,
+                               solution_status=SolutionStatus.NONE, bound=100.0,
+                               message="time limit reached without an incumbent")
 
     register_allocator("test-no-incumbent-alone", no_incumbent)
     register_allocator("test-no-incumbent", no_incumbent, fallback="negotiation")
@@ -250,7 +253,8 @@ def test_round_plans_are_reused_and_match_planning_afresh(registrations: None) -
     from missionopt.allocation import AllocatorResult, register_allocator
 
     def replay(problem, *, seed=None, time_limit=None, allocation=None):
-        return AllocatorResult(allocation, "feasible", "test-replay", seed=seed)
+        return AllocatorResult(allocation, "test-replay", termination=Termination.OPTIMAL,
+                               solution_status=SolutionStatus.FEASIBLE, seed=seed)
 
     register_allocator("test-replay", replay, options={"allocation": "the plan to return"})
 
@@ -330,7 +334,8 @@ def test_lns_replans_only_the_coalitions_its_search_changed(registrations: None)
     from missionopt.allocation import AllocatorResult, register_allocator
 
     def replay(problem, *, seed=None, time_limit=None, allocation=None):
-        return AllocatorResult(allocation, "feasible", "test-replay", seed=seed)
+        return AllocatorResult(allocation, "test-replay", termination=Termination.OPTIMAL,
+                               solution_status=SolutionStatus.FEASIBLE, seed=seed)
 
     register_allocator("test-replay", replay, options={"allocation": "the plan to return"})
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "benchmarks" / "small"

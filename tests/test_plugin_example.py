@@ -86,12 +86,15 @@ def test_entry_point_allocator_runs_in_bench_workers(site: Path, suite: Path,
 
 
 USER_MODULE = '''
-from missionopt import AllocatorResult, Allocation, register_allocator
+from missionopt import (AllocatorResult, Allocation, SolutionStatus, Termination,
+                        register_allocator)
 
 
 @register_allocator("serve-nothing", options=[])
 def serve_nothing(problem, *, seed=None, time_limit=None, feedback=None):
-    return AllocatorResult(Allocation.empty(problem), "feasible", "serve-nothing", seed=seed)
+    return AllocatorResult(Allocation.empty(problem), "serve-nothing",
+                           termination=Termination.OPTIMAL,
+                           solution_status=SolutionStatus.FEASIBLE, seed=seed)
 '''
 
 UNGUARDED_SCRIPT = '''

@@ -25,6 +25,7 @@ from missionopt.allocation import (
     evaluate,
     term_utility,
 )
+from missionopt.results import SolutionStatus, Termination
 from missionopt.scenario import (
     UAV,
     Obstacle,
@@ -161,12 +162,12 @@ def test_milp_beats_every_heuristic_and_bounds_itself(seed: int, n: int, m: int,
     problem = random_problem(seed, n, m, force_coalitions=coalitions, serve_all=serve_all)
     exact = allocate(problem, "milp", seed=0)
     exact_score = evaluate(problem, exact.allocation)
-    if exact.status == "infeasible":
+    if exact.termination is Termination.INFEASIBLE:
         for name, options in HEURISTICS.items():
             assert not evaluate(problem, allocate(problem, name, seed=1, **options)
                                 .allocation).feasible, name
         return
-    assert exact.status == "optimal" and exact_score.feasible
+    assert exact.solution_status is SolutionStatus.OPTIMAL and exact_score.feasible
     assert exact.bound is not None and exact.bound >= exact_score.utility - 1e-9
     for name, options in HEURISTICS.items():
         score = evaluate(problem, allocate(problem, name, seed=1, **options).allocation)

@@ -21,7 +21,7 @@ from missionopt.bench import add_gaps
 from missionopt.paths import planner_info, register_planner
 from missionopt.pipeline import SolveInputError, SolveOptions, plan
 from missionopt.registry import ALLOCATORS, REGISTRIES, Option, RoundHook
-from missionopt.results import legacy_status, relative_gap
+from missionopt.results import SolutionStatus, Termination, relative_gap
 from missionopt.scenario import load_scenario
 
 PAPER = Path(__file__).resolve().parents[1] / "models" / "paper_5_1.toml"
@@ -46,13 +46,15 @@ def test_builtins_declare_what_the_pipeline_asks() -> None:
 
 def test_every_registration_form_works(registrations: None) -> None:
     def empty(problem, *, seed=None, time_limit=None, **options):
-        return AllocatorResult(Allocation.empty(problem), "feasible", "empty", seed=seed)
+        return AllocatorResult(Allocation.empty(problem), "empty",
+                               termination=Termination.OPTIMAL,
+                               solution_status=SolutionStatus.FEASIBLE, seed=seed)
 
     problem = random_problem(1, 2, 2, serve_all=False)
     register_allocator("t-decorated")(empty)
     register_allocator("t-call", empty, fallback="negotiation")
     for name in ("t-decorated", "t-call"):
-        assert allocate(problem, name).status == "feasible"
+        assert allocate(problem, name).solution_status is SolutionStatus.FEASIBLE
         assert allocator_info(name).options is None  # **options: undeclared, passed through
     assert allocator_info("t-call").fallback == "negotiation"
     assert ALLOCATORS.get("t-call").factory is empty
@@ -170,17 +172,10 @@ def test_the_pipeline_passes_feedback_by_hook(registrations: None, hook: RoundHo
         assert all("planned_lengths" in r for r in mission.result.rounds)
 
 
-def test_one_gap_and_consistent_statuses() -> None:
+def test_one_gap() -> None:
     assert relative_gap(10.0, 9.0) == pytest.approx(0.1)
     assert relative_gap(None, 9.0) is None and relative_gap(10.0, None) is None
     assert relative_gap(0.0, 0.0) == 0.0
-    assert legacy_status("iteration_limit", "feasible") == "feasible"
-    assert legacy_status("time_limit", "feasible") == "time_limit"
-    assert legacy_status("time_limit", "none") == "time_limit"
-    assert legacy_status("optimal", "optimal") == "optimal"
-    assert legacy_status("optimal", "none") == "infeasible"
-    result = AllocatorResult(Allocation({}, ((),), {}, (0,)), "time_limit", "x")
-    assert (result.termination, result.solution_status) == ("time_limit", "none")
 
 
 def test_an_iteration_capped_milp_keeps_its_bound_in_the_bench() -> None:
@@ -200,8 +195,9 @@ def test_an_iteration_capped_milp_keeps_its_bound_in_the_bench() -> None:
 def test_negotiation_stopped_by_time_limit_holds_no_solution() -> None:
     problem = random_problem(3, 4, 4)
     result = allocate(problem, "negotiation", time_limit=0.0)
-    assert result.status == "time_limit" and result.allocation.unserved
-    assert (result.termination, result.solution_status) == ("time_limit", "none")
+    assert result.allocation.unserved
+    assert (result.termination, result.solution_status) == (Termination.TIME_LIMIT,
+                                                            SolutionStatus.NONE)
 
 
 def test_public_face_lists_what_users_import() -> None:

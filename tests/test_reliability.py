@@ -18,6 +18,7 @@ from missionopt.allocation import AllocationProblem, allocate, evaluate
 from missionopt.cli import EXIT_INTERNAL, main
 from missionopt.pipeline import SolveOptions, plan
 from missionopt.registry import REGISTRIES
+from missionopt.results import SolutionStatus, Termination
 from missionopt.scenario import (
     UAV,
     Params,
@@ -55,15 +56,15 @@ def test_milp_time_limit_never_claims_optimality() -> None:
     problem = random_problem(11, 6, 9, force_coalitions=True)
     result = allocate(problem, "milp", time_limit=0.05)
     verdict = evaluate(problem, result.allocation)
-    assert result.status in {"time_limit", "optimal", "error", "feasible"}
-    if result.status == "optimal":  # only if it really closed the gap in that time
+    assert result.termination is not Termination.INFEASIBLE
+    if result.solution_status is SolutionStatus.OPTIMAL:  # only if it closed the gap in time
         assert verdict.utility is not None and result.bound is not None
         assert (result.bound - verdict.utility) <= 1e-6 * max(abs(result.bound), 1.0)
     if verdict.utility is not None:  # an incumbent always comes with a bound above it
         assert result.bound is not None and math.isfinite(result.bound)
         assert result.bound >= verdict.utility - 1e-9
     else:
-        assert result.status != "optimal"
+        assert result.solution_status is not SolutionStatus.OPTIMAL
 
 
 def test_solve_with_milp_time_limit_reports_status_and_bound(tmp_path: Path) -> None:
@@ -88,7 +89,8 @@ def test_heuristics_stop_at_a_tiny_time_limit(allocator: str) -> None:
     options: dict[str, Any] = {"iterations": 10**9} if allocator == "pso" else {}
     result = allocate(problem, allocator, seed=1, time_limit=1e-6, **options)
     # A heuristic stopped by its budget says so, or finished within it; it never hangs.
-    assert result.status in {"time_limit", "feasible", "infeasible"}
+    assert result.solution_status is not SolutionStatus.OPTIMAL
+    assert result.termination is not Termination.ERROR
     if allocator == "pso":
         assert result.info["stopped"] == "time_limit"
 
@@ -100,7 +102,7 @@ def test_pso_without_a_feasible_particle_is_reported(paper: Scenario) -> None:
     mission = plan(paper, SolveOptions(estimator="straight", allocator="pso", planner="none",
                                        allocator_options={"population": 1, "iterations": 0,
                                                           "init_density": 0.0}))
-    assert mission.result.status == "infeasible"
+    assert mission.result.solution_status is SolutionStatus.NONE
     assert mission.result.message == "no feasible particle found"
     doc = mission.to_json()
     assert doc["feasible"] is False and doc["status"] == "infeasible"

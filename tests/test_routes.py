@@ -13,6 +13,7 @@ from instances import random_problem
 
 from missionopt.allocation import AllocationProblem, allocate, evaluate, straight_legs
 from missionopt.allocation.routes import excluded, route_bound
+from missionopt.results import SolutionStatus, Termination
 from missionopt.scenario import load_scenario
 
 SMALL = Path(__file__).resolve().parents[1] / "benchmarks" / "small"
@@ -46,7 +47,7 @@ def test_route_bound_is_above_the_optimum_and_keeps_its_elements(kind: str) -> N
     against a threshold just below the optimum never excludes a part of the optimal plan."""
     for problem in _tiny(kind):
         oracle = allocate(problem, "brute")
-        if oracle.status != "optimal":
+        if oracle.solution_status is not SolutionStatus.OPTIMAL:
             continue
         routes = route_bound(problem, plans=[oracle.allocation])
         assert routes.bound is not None, (problem.name, routes.reason)
@@ -133,8 +134,9 @@ def test_milp_cg_reaches_the_brute_force_optimum(kind: str) -> None:
     for problem in _tiny(kind, 6):
         oracle = allocate(problem, "brute")
         result = allocate(problem, "milp-cg", seed=0, time_limit=60, **FAST)
-        assert result.status == oracle.status, problem.name
-        if oracle.status != "optimal":
+        assert (result.termination, result.solution_status) == (
+            oracle.termination, oracle.solution_status), problem.name
+        if oracle.solution_status is not SolutionStatus.OPTIMAL:
             continue
         verdict = evaluate(problem, result.allocation)
         assert verdict.feasible, problem.name
@@ -164,8 +166,8 @@ def test_milp_cg_matches_the_milp_on_the_small_suite() -> None:
             assert ours.bound >= value - 1e-9 * max(1.0, abs(value)), path.name
             if routes is not None:
                 assert routes >= value - 1e-9 * max(1.0, abs(value)), path.name
-        if milp.status == "optimal":
-            assert ours.status == "optimal", path.name
+        if milp.solution_status is SolutionStatus.OPTIMAL:
+            assert ours.solution_status is SolutionStatus.OPTIMAL, path.name
             assert ours.info["utility"] == pytest.approx(milp.info["utility"], rel=1e-6)
 
 
@@ -175,8 +177,9 @@ def test_route_bound_declines_zero_length_legs() -> None:
     assert routes.bound is None and "leg" in routes.reason
     result = allocate(problem, "milp-cg", seed=0, time_limit=60, **FAST)
     oracle = allocate(problem, "brute")
-    assert result.status == oracle.status
-    if oracle.status == "optimal":
+    assert (result.termination, result.solution_status) == (oracle.termination,
+                                                            oracle.solution_status)
+    if oracle.solution_status is SolutionStatus.OPTIMAL:
         assert result.info["utility"] == pytest.approx(oracle.bound, rel=1e-6, abs=1e-6)
 
 
@@ -217,8 +220,8 @@ def test_milp_cg_searches_with_lns_when_the_bound_is_far_from_the_plan() -> None
         result = allocate(problem, "milp-cg", seed=0, time_limit=4, milp_max_arcs=0, **FAST)
         verdict = evaluate(problem, result.allocation)
         assert verdict.feasible and "milp" not in result.info, problem.name
-        if result.status != "optimal":
+        if result.solution_status is not SolutionStatus.OPTIMAL:
             assert result.info["restarts"], problem.name
-            assert result.status == "time_limit", problem.name
+            assert result.termination is Termination.TIME_LIMIT, problem.name
         assert result.bound >= oracle.bound - 1e-9 * max(1.0, abs(oracle.bound))
         assert verdict.utility <= oracle.bound + 1e-9 * max(1.0, abs(oracle.bound))

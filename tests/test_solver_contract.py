@@ -24,6 +24,7 @@ from missionopt.limits import SizeLimitError
 from missionopt.paths import get_estimator, get_planner
 from missionopt.pipeline import SolveOptions, plan
 from missionopt.registry import ALLOCATORS, REGISTRIES, OptionValueError, load_plugin
+from missionopt.results import Termination
 from missionopt.scenario import Comms, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,6 +35,9 @@ FAULTY = '''
 import math
 from missionopt.allocation import Allocation, AllocatorResult, allocate, register_allocator
 from missionopt.paths import LegEstimate, register_estimator, register_planner
+from missionopt.results import SolutionStatus, Termination
+
+FOUND = {"termination": Termination.OPTIMAL, "solution_status": SolutionStatus.FEASIBLE}
 
 
 def empty_sequences(problem):
@@ -43,7 +47,7 @@ def empty_sequences(problem):
 @register_allocator("fault-index")
 def wrong_index(problem, **_):
     sequences = ((7,), *empty_sequences(problem)[1:])
-    return AllocatorResult(Allocation({7: (0,)}, sequences, {}), "feasible", "fault-index")
+    return AllocatorResult(Allocation({7: (0,)}, sequences, {}), "fault-index", **FOUND)
 
 
 @register_allocator("fault-none")
@@ -52,16 +56,23 @@ def returns_none(problem, **_):
 
 
 @register_allocator("fault-status")
-def splendid(problem, **_):
-    result = allocate(problem, "negotiation")
-    result.status = "splendid"
-    return result
+def plain_strings(problem, **_):
+    plan = allocate(problem, "negotiation").allocation
+    return AllocatorResult(plan, "fault-status", termination="optimal",
+                           solution_status="feasible")
+
+
+@register_allocator("fault-claim")
+def plain_claim(problem, **_):
+    plan = allocate(problem, "negotiation").allocation
+    return AllocatorResult(plan, "fault-claim", termination=Termination.OPTIMAL,
+                           solution_status="feasible")
 
 
 @register_allocator("fault-bound")
 def nan_bound(problem, **_):
     result = allocate(problem, "negotiation")
-    result.status, result.bound = "optimal", math.nan
+    result.bound = math.nan
     return result
 
 
@@ -71,7 +82,7 @@ def two_places(problem, **_):
     plan = result.allocation
     j = next(iter(plan.coalitions))
     return AllocatorResult(Allocation(plan.coalitions, ((j, j), *plan.sequences[1:]),
-                                      plan.consumption), "feasible", "fault-twice")
+                                      plan.consumption), "fault-twice", **FOUND)
 
 
 @register_allocator("fault-exit")
@@ -147,7 +158,10 @@ def _one_line(text: str) -> str:
 
 @pytest.mark.parametrize(("allocator", "problem"), [
     ("fault-index", "target index 7"), ("fault-none", "returned NoneType"),
-    ("fault-status", "status 'splendid'"), ("fault-bound", "bound nan"),
+    ("fault-status", "returned termination 'optimal': must be a missionopt.results.Termination"),
+    ("fault-claim", "returned solution status 'feasible': must be a "
+                    "missionopt.results.SolutionStatus"),
+    ("fault-bound", "bound nan"),
     ("fault-twice", "visiting a target twice"), ("fault-exit", "sys.exit(0)"),
     ("fault-raises", "raised IndexError")])
 def test_a_faulty_allocator_is_named_in_one_line(plugins: Path, capsys: pytest.CaptureFixture,
@@ -193,7 +207,8 @@ def test_a_fault_is_an_error_row_and_the_log_resumes(plugins: Path, tmp_path: Pa
             (tmp_path / "out" / "results.jsonl").read_text().splitlines()]
     faulty = [r for r in rows if r["solver"] == "fault-status"]
     assert [r["status"] for r in faulty] == ["error"]
-    assert "splendid" in faulty[0]["message"] and faulty[0]["solver_status"] == "error"
+    assert "termination 'optimal'" in faulty[0]["message"]
+    assert faulty[0]["solver_status"] == "error"
     capsys.readouterr()
     assert main([*args, "--resume"]) == EXIT_INTERNAL  # the log is its own to read back
     assert "error" not in capsys.readouterr().err
@@ -501,5 +516,5 @@ def test_negotiation_dist_stopped_by_its_limit_reports_the_time_reached(
     problem = dataclasses.replace(small_problem, comms=Comms(delay=2.0))
     result = negotiation_dist(problem, seed=0, time_limit=40.0)
     report = result.info["comms"]
-    assert result.status == "time_limit"
+    assert result.termination is Termination.TIME_LIMIT
     assert report["decision_time"] > 0 and report["consensus_time"] > 0
