@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from missionopt.bench import BenchOptions, add_gaps, generate_suite, run_bench
 from missionopt.bench import runner as bench_runner
 from missionopt.bench.report import finalize, targets_figure
 from missionopt.cli import build_parser, main
+from missionopt.results import SolutionStatus, Termination
 
 REPORT_FILES = ("report.html", "gaps.csv", "summary.txt", "results.csv", "results.json")
 
@@ -107,7 +109,46 @@ def test_report_only_rebuilds_every_report_file_from_the_log(tmp_path, capsys):
     assert printed == (out / "summary.txt").read_text() and "nothing run now" in printed
 
 
-@pytest.mark.parametrize("damage", ["missing", "not json", "bad field"])
+def _logged_row(**changes) -> dict:
+    """A results.jsonl row as an earlier bench wrote it: statuses as strings."""
+    row = {"suite": "t", "instance": "a", "solver": "milp", "seed": 0, "estimator": "straight",
+           "planner": "none", "n_uavs": 2, "n_targets": 2, "run_seed": 1, "time_limit": 5.0,
+           "status": "time_limit", "termination": "time_limit", "solution_status": "feasible",
+           "solver_status": "time_limit", "feasible": True, "utility": 1.5,
+           "planned_utility": None, "mission_time": 20.0, "runtime": 5.0, "estimate_time": 0.1,
+           "solver_bound": 2.0, "message": "", "coalitions": {"T1": ["U1"]},
+           "sequences": {"U1": ["T1"], "U2": []}}
+    return {**row, **changes}
+
+
+def test_an_earlier_log_is_read_back_with_typed_statuses(tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    rows = [_logged_row(),
+            _logged_row(instance="b", status="skipped", termination=None,
+                        solution_status="none", solver_status="skipped", feasible=False,
+                        utility=None, mission_time=None, runtime=None, coalitions=None,
+                        sequences=None, message="suite does not list milp")]
+    older = _logged_row(instance="c", status="optimal", solver_status="optimal")
+    del older["termination"], older["solution_status"]  # from before these fields
+    text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in [*rows, older])
+    (out / "results.jsonl").write_text(text)
+    report = bench_runner.report_only(out)
+    by = {r["instance"]: r for r in report.rows}
+    assert by["a"]["termination"] is Termination.TIME_LIMIT
+    assert by["a"]["solution_status"] is SolutionStatus.FEASIBLE
+    assert by["b"]["termination"] is None and by["b"]["solution_status"] is SolutionStatus.NONE
+    assert "termination" not in by["c"] and by["c"]["status"] == "optimal"
+    with open(out / "results.csv", newline="") as handle:
+        written = {r["instance"]: r for r in csv.DictReader(handle)}
+    assert (written["a"]["termination"], written["a"]["solution_status"]) == ("time_limit",
+                                                                              "feasible")
+    # Resuming rewrites the log from the typed rows: the same bytes.
+    bench_runner.ResultLog(out / "results.jsonl", resume=True).close()
+    assert (out / "results.jsonl").read_text() == text
+
+
+@pytest.mark.parametrize("damage", ["missing", "not json", "bad field", "bad termination"])
 def test_report_only_refuses_a_missing_or_malformed_log_in_one_line(tmp_path, capsys, damage):
     out = tmp_path / "o"
     out.mkdir()
@@ -115,10 +156,13 @@ def test_report_only_refuses_a_missing_or_malformed_log_in_one_line(tmp_path, ca
         (out / "results.jsonl").write_text("{not json\n{}\n")
     elif damage == "bad field":
         (out / "results.jsonl").write_text('{"suite": 3}\n')
+    elif damage == "bad termination":
+        (out / "results.jsonl").write_text(json.dumps(_logged_row(termination="splendid")) + "\n")
     assert main(["bench", "--report-only", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(out / "results.jsonl") in err and "Traceback" not in err
     assert damage == "missing" or "line 1" in err
+    assert damage != "bad termination" or "termination: must be one of optimal," in err
     assert not (out / "report.html").exists()
 
 
