@@ -34,6 +34,7 @@ import numpy as np
 from missionopt.allocation import AllocationProblem, allocate, evaluate
 from missionopt.allocation.lns import DEFAULT_BASE_SECONDS, DEFAULT_NEGOTIATION_FACTOR
 from missionopt.bench.generate import generate_scenario
+from missionopt.results import status_word
 
 COALITION_SIZES = [(5, 4), (6, 4), (6, 5), (7, 5), (8, 5), (8, 6)]
 PAPER_SIZES = [(6, 10), (6, 15), (6, 20), (6, 25), (6, 30)]
@@ -51,7 +52,8 @@ def run(problem: AllocationProblem, solver: str, **options: Any) -> dict[str, An
     result = allocate(problem, solver, seed=0, **options)
     seconds = time.perf_counter() - tick
     verdict = evaluate(problem, result.allocation)
-    return {"utility": verdict.utility, "status": result.status, "seconds": seconds,
+    return {"utility": verdict.utility,
+            "status": status_word(result.termination, result.solution_status), "seconds": seconds,
             "bound": result.bound, "iterations": result.info.get("iterations"),
             "allocation": result.allocation}
 

@@ -32,6 +32,7 @@ from compare import instance  # noqa: E402
 from instances import random_problem  # noqa: E402
 
 from missionopt.allocation import AllocationProblem, allocate, evaluate  # noqa: E402
+from missionopt.results import status_word  # noqa: E402
 
 
 def solve(problem: AllocationProblem, limit: float) -> dict[str, Any]:
@@ -41,7 +42,9 @@ def solve(problem: AllocationProblem, limit: float) -> dict[str, Any]:
     utility = evaluate(problem, result.allocation).utility
     bound = result.bound
     gap = None if utility is None or bound is None else (bound - utility) / max(1.0, abs(utility))
-    return {"name": problem.name, "status": result.status, "utility": utility, "bound": bound,
+    return {"name": problem.name,
+            "status": status_word(result.termination, result.solution_status),
+            "utility": utility, "bound": bound,
             "gap": gap, "wall": wall, "cpu": cpu, "nodes": result.info.get("nodes"),
             "iterations": result.info.get("iterations")}
 

@@ -27,6 +27,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from missionopt.allocation import AllocationProblem, allocate, evaluate, straight_legs
+from missionopt.results import status_word
 from missionopt.scenario import load_scenario
 
 
@@ -62,7 +63,8 @@ def run(paths: list[Path], time_limit: float, out: Path) -> None:
         result = allocate(problem, "milp-cg", seed=0, time_limit=time_limit)
         routes = result.info.get("route_bound", {})
         row = {"instance": path.stem, "targets": problem.n_targets, "time_limit": time_limit,
-               "status": result.status, "utility": result.info.get("utility"),
+               "status": status_word(result.termination, result.solution_status),
+               "utility": result.info.get("utility"),
                "bound": result.bound, "gap": result.info.get("gap"),
                "lns": result.info.get("lns_utility"), "route_bound": routes.get("bound"),
                "route_converged": routes.get("converged"),

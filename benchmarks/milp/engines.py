@@ -41,6 +41,7 @@ import pyscipopt
 
 from missionopt.allocation import AllocationProblem, allocate, straight_legs
 from missionopt.allocation.milp import AllocationMILP
+from missionopt.results import status_word
 from missionopt.scenario import load_scenario
 
 AGREE = 1e-6
@@ -68,13 +69,15 @@ def ours(problem: AllocationProblem, limit: float, model_file: Path) -> dict[str
 
     (milp, result), wall, cpu = _timed(run)
     milp.write(model_file, "mps")
-    return {"status": result.status, "plan": result.info["utility"], "bound": result.bound,
+    return {"status": status_word(result.termination, result.solution_status),
+            "plan": result.info["utility"], "bound": result.bound,
             "wall": wall, "cpu": cpu, "iterations": result.info["iterations"]}
 
 
 def milp_cg(problem: AllocationProblem, limit: float) -> dict[str, Any]:
     result, wall, cpu = _timed(lambda: allocate(problem, "milp-cg", seed=0, time_limit=limit))
-    return {"status": result.status, "plan": result.info.get("utility"), "bound": result.bound,
+    return {"status": status_word(result.termination, result.solution_status),
+            "plan": result.info.get("utility"), "bound": result.bound,
             "wall": wall, "cpu": cpu}
 
 
