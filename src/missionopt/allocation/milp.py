@@ -748,8 +748,8 @@ class AllocationMILP:
         elif best is None:
             stop, message = Termination.ERROR, f"HiGHS stopped ({termination}) without a plan"
         else:
-            stop, message = _termination(termination, capped), (f"stopped ({termination}) "
-                                                                 f"with gap {gap:.3g}")
+            stop = _termination(termination, capped)
+            message = f"stopped ({termination}) with gap {gap:.3g}"
         return AllocatorResult(allocation, "milp", termination=stop, solution_status=solution,
                                bound=bound, seed=seed, timings=timings, info=info,
                                message=message)
@@ -1064,9 +1064,10 @@ def _witnessed(milp: AllocationMILP, result: AllocatorResult,
                 timings=result.timings,
                 info={**result.info, "utility": verdict.utility, "witness": name,
                       "gap": relative_gap(bound, verdict.utility)},
-                message=f"HiGHS called the model infeasible, but the {name} plan is feasible "
-                f"(numerical trouble: arrival times up to {float(np.max(milp.hi)):.3g} s); "
-                "that plan is returned, with every reward at its earliest time as the bound")
+                message=(f"HiGHS called the model infeasible, but the {name} plan is feasible "
+                         f"(numerical trouble: arrival times up to {float(np.max(milp.hi)):.3g}"
+                         " s); that plan is returned, with every reward at its earliest time "
+                         "as the bound"))
     return result
 
 
