@@ -125,7 +125,7 @@ def test_no_allocator_returns_a_plan_the_evaluator_rejects(problems, name: str) 
             continue
         answered += 1
         verdict = evaluate(problem, result.allocation)
-        if result.solution_status != SolutionStatus.NONE:
+        if result.solution_status is not SolutionStatus.NONE:
             assert verdict.feasible, (seed, result.termination, verdict.violations)
             feasible += 1
         else:
@@ -186,7 +186,7 @@ def test_negotiation_latest_nobody_meets_is_infeasible(paper) -> None:
     ruled = replace(paper, latest=np.array([5.0, np.inf]))
     result = allocate(ruled, "negotiation")
     assert result.solution_status is SolutionStatus.NONE
-    assert result.solution_status == SolutionStatus.NONE
+    assert result.solution_status is SolutionStatus.NONE
     assert "T1" in result.message
     assert not evaluate(ruled, result.allocation).feasible
 
@@ -244,7 +244,7 @@ def test_single_uav_allocators_honour_windows_services_and_forbid(name: str) -> 
     late = single_uav_problem(latest=np.array([np.inf, 10.0]))
     result = allocate(late, name, seed=0)
     assert result.solution_status is SolutionStatus.NONE
-    assert result.solution_status == SolutionStatus.NONE
+    assert result.solution_status is SolutionStatus.NONE
 
 
 @pytest.mark.parametrize("name", ["negotiation", "welfare"])
@@ -291,7 +291,7 @@ def test_rounds_with_a_planner_hook_never_return_a_rejected_plan(problems, name:
                              else problem.leg[i, previous[i], target]) for i in coalition}
 
         result = run(problem, feedback=hook)
-        if result.solution_status != SolutionStatus.NONE:
+        if result.solution_status is not SolutionStatus.NONE:
             assert evaluate(problem, result.allocation).feasible
 
 
@@ -322,7 +322,7 @@ def test_a_users_own_rule_is_honoured(paper, name: str) -> None:
     if name != "pso":  # pso's few iterations may find nothing feasible
         assert verdict.feasible and (result.termination is Termination.TIME_LIMIT
                                      or result.solution_status is SolutionStatus.FEASIBLE)
-    if result.solution_status != SolutionStatus.NONE:
+    if result.solution_status is not SolutionStatus.NONE:
         assert verdict.feasible
         assert all(not {3, 4} <= set(m) for m in result.allocation.coalitions.values())
 
@@ -379,5 +379,5 @@ def test_lns_milp_repairs_are_rechecked(problems) -> None:
     for problem in problems[:4]:
         result = allocate(problem, "lns", seed=1, time_limit=2.0, iterations=4,
                           milp_repair=True, milp_share=1.0, kick_share=0.0)
-        if result.solution_status != SolutionStatus.NONE:
+        if result.solution_status is not SolutionStatus.NONE:
             assert evaluate(problem, result.allocation).feasible

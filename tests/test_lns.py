@@ -28,7 +28,7 @@ def test_never_worse_than_negotiation(seed: int) -> None:
     assert start.solution_status is SolutionStatus.FEASIBLE
     result = allocate(problem, "lns", seed=seed, iterations=15, milp_repair=seed % 2 == 0,
                       time_limit=3, milp_share=0.2)
-    assert result.solution_status == "feasible"  # its iteration cap or, if slow, its budget
+    assert result.solution_status is SolutionStatus.FEASIBLE  # its cap or, if slow, its budget
     start_utility = evaluate(problem, start.allocation).utility
     assert start_utility is not None
     assert _utility(problem, result) >= start_utility - 1e-9
