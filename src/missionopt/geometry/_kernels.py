@@ -423,7 +423,9 @@ def _max_curvature(w0, w1, w2, q, chain, crit, roots, cand):
     ref = max(abs(w0), abs(w1), abs(w2)) ** 4
     if not ref > 0.0:
         ref = 1.0
-    deg = 0
+    # Not the literal 0: a call typed while deg is still Literal[int](0) compiles _unit_roots
+    # once more for that literal.
+    deg = np.int64(0)
     for k in range(6):
         q[k] /= ref
         if abs(q[k]) > _DEGREE_TOL:
@@ -817,7 +819,7 @@ def _fitness_rows(x, leg, layout, start, theta0, goal, waypoints, outward, r_min
     _curves_rows(x, leg, layout, start, theta0, goal, waypoints, outward, r_min, sector, w, z0,
                  energy, lo, hi)
     _sample_rows(w.reshape(m * n_seg, 3), z0.reshape(m * n_seg), t, exact, boxes, kinds,
-                 circles, planes, plane_start, region, seg, 0, m * n_seg)
+                 circles, planes, plane_start, region, seg, np.int64(0), m * n_seg)
     for i in range(lo, hi):
         p = leg[i]
         r = i - lo
