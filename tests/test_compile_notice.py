@@ -44,3 +44,23 @@ def test_no_notice_when_stderr_is_not_a_terminal(monkeypatch, capsys):
     monkeypatch.setattr(compile_notice, "_registered", [])
     compile_notice.announce_compiling()  # pytest's capture is no terminal
     assert compile_notice._registered == []
+
+
+def test_importing_the_kernels_compiles_nothing():
+    """Kernels compile on first call, for the signatures a run uses: importing them (or the
+    package) compiles and loads nothing."""
+    import subprocess
+    import sys
+
+    script = (
+        "import missionopt.geometry, missionopt.paths, missionopt.allocation.routes as r\n"
+        "from missionopt.geometry import _kernels as k\n"
+        "from missionopt.paths import _swarm_kernels as s\n"
+        "from numba.core.registry import CPUDispatcher\n"
+        "found = {m.__name__ + '.' + n: len(d.signatures) for m in (k, s, r)\n"
+        "         for n, d in vars(m).items() if isinstance(d, CPUDispatcher)}\n"
+        "assert len(found) > 30, found\n"
+        "print(sum(found.values()))\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "0"

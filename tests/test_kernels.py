@@ -287,3 +287,35 @@ def test_paths_without_ph_legs_never_import_numba():
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True,
                          check=True, env={**os.environ, "MISSIONOPT_PH_BACKEND": "numba"})
     assert out.stdout.split() == ["False", "True"]
+
+
+def _kernel_dispatchers():
+    from numba.core.registry import CPUDispatcher
+
+    from missionopt.geometry import _kernels
+
+    return {name: value for name, value in vars(_kernels).items()
+            if isinstance(value, CPUDispatcher)}
+
+
+def test_each_kernel_is_compiled_for_one_signature(world):
+    """The fused fitness, the unfused segment sampler and the exact curvature share their
+    helpers: every kernel ends up with a single specialisation (a second one, e.g. for a
+    literal argument, is a second compile on a machine's first run)."""
+    rows, _ = LAYOUT_CASES["waypoints"]
+    group = LegGroup([leg_spec(LegQuery(a, h, b, r), world) for a, h, b, r, _ in rows], world)
+    lo, hi = group.bounds()
+    x = lo[:, None] + np.random.default_rng(17).random((2, 5, group.dim)) * (hi - lo)[:, None]
+    rng = np.random.default_rng(18)
+    p0, th0, h0, p1, th1, h1 = random_data(rng, 9, world.region)
+    z0, z1 = p0[:, 0] + 1j * p0[:, 1], p1[:, 0] + 1j * p1[:, 1]
+    with ph.use_backend("numba"):
+        for exact in (False, True):
+            group.evaluate(x, exact=exact)
+        w, _ = ph.least_energy_hermite(z0, z1, th0, h0, th1, h1)
+        ph.sample_segments(w, z0, 16, KeepOuts.from_world(world), world.region, True)
+        ph._max_abs_curvature(w)
+    many = {name: [str(s) for s in d.signatures] for name, d in _kernel_dispatchers().items()
+            if len(d.signatures) > 1}
+    assert many == {}
+    assert _kernel_dispatchers()["_unit_roots"].signatures

@@ -32,6 +32,9 @@ from numba import njit, prange, types
 from numba.extending import intrinsic
 
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+# Small helpers are inlined into their callers' numba IR: no separate compile, wrapper and
+# cache entry each (the first run's compile of the paper model's kernels: 2 s less CPU).
+_INLINE = {**_JIT, "inline": "always"}
 
 _GL8_X, _GL8_W = np.polynomial.legendre.leggauss(8)
 _GL16_X, _GL16_W = np.polynomial.legendre.leggauss(16)
@@ -105,7 +108,7 @@ def _csqrt(z):
     return complex(r, math.copysign(s, im))
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _wrap(a: float) -> float:
     """Wrap to (-pi, pi] exactly as numpy's pi - mod(pi - a, 2 pi)."""
     b = 2.0 * math.pi
@@ -159,18 +162,18 @@ def _branches(z0, z1, th0, th1, m0, m1, out):
         out[k, 2] = w2 if k < 2 else -w2
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _abs2(z) -> float:
     return z.real * z.real + z.imag * z.imag
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _power(w0, w1, w2):
     """Power-form coefficients a0 + a1 t + a2 t^2 of w."""
     return w0, 2.0 * (w1 - w0), w0 - 2.0 * w1 + w2
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _sigma_of(a0, a1, a2):
     """Ascending power coefficients of sigma = |w|^2 (5 scalars)."""
     m0, m1, m2 = _cabs(a0), _cabs(a1), _cabs(a2)
@@ -179,7 +182,7 @@ def _sigma_of(a0, a1, a2):
             2.0 * (a1.real * a2.real + a1.imag * a2.imag), m2 * m2)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _numer_of(a0, a1, a2):
     """Ascending power coefficients of N = 2 Im(conj(w) w') (3 scalars); kappa = N / sigma^2."""
     return (2.0 * (a0.real * a1.imag - a0.imag * a1.real),
@@ -187,19 +190,19 @@ def _numer_of(a0, a1, a2):
             2.0 * (a1.real * a2.imag - a1.imag * a2.real))
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _sigma_coeffs(a0, a1, a2, s):
     """_sigma_of into s (5,)."""
     s[0], s[1], s[2], s[3], s[4] = _sigma_of(a0, a1, a2)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _numer_coeffs(a0, a1, a2, n):
     """_numer_of into n (3,)."""
     n[0], n[1], n[2] = _numer_of(a0, a1, a2)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _horner(c, t: float) -> float:
     out = c[c.shape[0] - 1]
     for k in range(c.shape[0] - 2, -1, -1):
@@ -255,7 +258,7 @@ def _least_energy_branch(z0, z1, th0, th1, m0, m1):
     return w0, best_w1, best_w2, best_e, best
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _w_zero(num, den):
     """num / den, or far away (1e6) when not finite (a degree drop of w)."""
     if den == 0:
@@ -319,7 +322,7 @@ def _length(w0, w1, w2) -> float:
             + (w1 * np.conj(w2)).real + m2 * m2) / 5.0
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _kappa(a0, a1, a2, t: float) -> float:
     """|kappa| at t from the power form of w."""
     wt = a0 + t * (a1 + t * a2)
@@ -328,7 +331,7 @@ def _kappa(a0, a1, a2, t: float) -> float:
     return abs(2.0 * (wt.real * dw.imag - wt.imag * dw.real)) / (m * m)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _horner_deg(c, deg: int, t: float) -> float:
     out = c[deg]
     for k in range(deg - 1, -1, -1):
@@ -744,7 +747,7 @@ FITNESS_FIELDS = ("length", "energy", "cost", "curvature", "curvature_violation"
                   "violation", "feasible", "fitness", "arrival_heading")
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _unit_of(z):
     """shape._unit: z / |z|, or 1 for z = 0."""
     m = _cabs(z)
