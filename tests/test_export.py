@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import importlib.util
+import time
 from pathlib import Path
 
 import highspy
+import numpy as np
 import pytest
 
+from missionopt import deadline
 from missionopt.allocation import AllocationProblem, allocate, straight_legs
-from missionopt.cli import EXIT_INPUT, EXIT_OK, main
+from missionopt.allocation.milp import AllocationMILP, WriteTimeLimit
+from missionopt.cli import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, main
+from missionopt.paths.tables import leg_table
 from missionopt.pipeline import SolveOptions, export_milp
 from missionopt.results import SolutionStatus
 from missionopt.scenario import load_scenario
@@ -118,3 +123,44 @@ def test_cli_export_refuses_to_overwrite_the_scenario(tmp_path: Path,
     assert main(argv) == EXIT_INPUT
     assert "would overwrite the scenario file" in capsys.readouterr().err
     assert scenario.read_bytes() == TINY.read_bytes()
+
+
+def test_cli_export_out_of_time_writes_nothing_and_exits_1(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The budget covers the build and the writing: a model that cannot be built by then is
+    not written; a file already at --out is left as it was."""
+    out = tmp_path / "model.lp"
+    out.write_text("earlier export\n")
+    argv = ["export", str(TINY), "--format", "lp", "--out", str(out), "--estimator",
+            "straight", "--time-limit", "0.001"]
+    assert main(argv) == EXIT_INTERNAL
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1
+    assert err.startswith("missionopt: export: time limit: the model was not built within "
+                          "--time-limit 0.001 s")
+    assert out.read_text() == "earlier export\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.lp"]
+
+
+@pytest.mark.parametrize("fmt", ["lp", "mps"])
+def test_write_stopped_by_its_deadline_leaves_no_file(fmt: str, tmp_path: Path) -> None:
+    scenario = load_scenario(TINY)
+    milp = AllocationMILP(AllocationProblem.from_scenario(scenario, straight_legs(scenario)))
+    out = tmp_path / f"model.{fmt}"
+    with pytest.raises(WriteTimeLimit):
+        milp.write(out, fmt, stop_at=time.monotonic())
+    assert list(tmp_path.iterdir()) == []
+    milp.write(out, fmt, stop_at=time.monotonic() + 3600.0)
+    assert "routing" in out.read_text()
+    assert [p.name for p in tmp_path.iterdir()] == [f"model.{fmt}"]
+
+
+def test_legs_after_the_deadline_get_their_chord_length() -> None:
+    """The leg table under a passed deadline estimates nothing: every leg is its chord."""
+    scenario = load_scenario(TINY)
+    with deadline.deadline_at(time.monotonic()):
+        result = leg_table(scenario, "ph-pso", seed=0)
+    chords = straight_legs(scenario)
+    assert {e.status for e in result.estimates.values()} == {"time-limit"}
+    np.testing.assert_allclose(result.table.start_leg, chords.start_leg, rtol=1e-12)
+    np.testing.assert_allclose(result.table.leg, chords.leg, rtol=1e-12)

@@ -185,15 +185,19 @@ def _write_outputs(json_path: str | None, write_json: Callable[[str], Any],
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from .pipeline import SolveOptions, export_milp
+    from .pipeline import ExportTimeLimit, SolveOptions, export_milp
 
     _distinct_files({"scenario": args.scenario}, {"--out": args.out})
     scenario = load_scenario(args.scenario)
     announce_compiling()
     options = SolveOptions(estimator=args.estimator, seed=args.seed,
                            time_limit=args.time_limit, jobs=args.jobs)
-    with _solve_errors(args.scenario), _writing(args.out):
-        result = export_milp(scenario, args.out, args.format, options)
+    try:
+        with _solve_errors(args.scenario), _writing(args.out):
+            result = export_milp(scenario, args.out, args.format, options)
+    except ExportTimeLimit as exc:  # no file: not a success, and not bad input
+        print(f"missionopt: export: time limit: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
     utility, bound = result.info.get("utility"), result.bound
     status = status_word(result.termination, result.solution_status)
     print(f"wrote {args.out} ({args.format}, maximise): {status} after "
@@ -783,8 +787,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator and HiGHS, as for solve")
     p.add_argument("--time-limit", type=_positive_float, default=60.0,
-                   help="wall-time budget in seconds for the leg estimates and the MILP's "
-                        "breakpoint refinement; the model is then built and written whole")
+                   help="wall-time budget in seconds for the leg estimates, the MILP's "
+                        "breakpoint refinement and writing the model; a model that cannot be "
+                        "written by then is not written (exit 1)")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes for the leg table")
 

@@ -28,6 +28,7 @@ from collections.abc import Callable, Mapping
 from itertools import pairwise
 from typing import Any
 
+import highspy
 import numpy as np
 import pyomo.environ as pyo
 from pyomo.common.tee import capture_output
@@ -440,20 +441,50 @@ class AllocationMILP:
                 model.g[j].fix(0.0)
 
     # ------------------------------------------------------------------ export
-    def write(self, path: str | os.PathLike[str], fmt: str = "lp") -> None:
+    def write(self, path: str | os.PathLike[str], fmt: str = "lp",
+              stop_at: float | None = None) -> None:
         """Write the model as :meth:`solve` would solve it next, in ``fmt`` (``lp`` or
         ``mps``, :data:`EXPORT_FORMATS`) with symbolic names (``x[0,1]``, the blocks'
         constraint names): the chord block rebuilt on the current breakpoints, so after a
         solve the final ones. Fixed variables become constants (Pyomo's
         ``ONE_VAR_CONSTANT`` column carries any objective offset), so another solver's optimum
-        of the file is this model's. Written beside ``path`` and renamed into place."""
+        of the file is this model's. Written beside ``path`` and renamed into place.
+
+        ``stop_at`` (``time.monotonic``): the writing stops once it has passed, raising
+        :class:`WriteTimeLimit`, and nothing is written (an MPS file is not started when the
+        LP it is converted from took so long that its conversion would end past it)."""
+        from pyomo.repn.plugins.lp_writer import LPWriter
+
         if fmt not in EXPORT_FORMATS:
             raise ValueError(f"unknown model format {fmt!r} (use {' or '.join(EXPORT_FORMATS)})")
         if self._block_breakpoints != self.breakpoints:
             self._add_piecewise(self.model)
-        with atomic_path(path) as tmp:
-            self.model.write(str(tmp), format=fmt,
-                             io_options={"symbolic_solver_labels": True})
+
+        def write_lp(lp_path: os.PathLike[str]) -> None:
+            with open(lp_path, "w", newline="") as handle:
+                LPWriter().write(self.model, _StoppingStream(handle, stop_at),
+                                 symbolic_solver_labels=True)
+
+        with atomic_path(path, suffix=f".{fmt}") as tmp:
+            if fmt == "lp":
+                write_lp(tmp)
+                return
+            # Pyomo's MPS writer is several times slower than its LP writer (47 s for the
+            # LP of a 10 x 40 coalition model): HiGHS converts the LP, names kept.
+            lp_path = tmp.with_name(f"{tmp.name}.lp")
+            try:
+                started = time.monotonic()
+                write_lp(lp_path)
+                if stop_at is not None and (time.monotonic() + _MPS_PER_LP
+                                            * (time.monotonic() - started) > stop_at):
+                    raise WriteTimeLimit("the MPS conversion would end past the time limit")
+                highs = highspy.Highs()
+                highs.setOptionValue("output_flag", False)
+                if (highs.readModel(str(lp_path)) == highspy.HighsStatus.kError
+                        or highs.writeModel(str(tmp)) == highspy.HighsStatus.kError):
+                    raise RuntimeError(f"HiGHS could not convert the model to MPS ({tmp})")
+            finally:
+                lp_path.unlink(missing_ok=True)
 
     # ------------------------------------------------------------------ solve
     def load(self, time_limit: float | None = None) -> bool:
@@ -1117,6 +1148,31 @@ def _stop_at(now: float, time_limit: float | None) -> float | None:
         return None
     left = deadline_left()
     return now + max(0.0, time_limit if left is None else min(time_limit, left))
+
+
+class WriteTimeLimit(Exception):
+    """:meth:`AllocationMILP.write` stopped at its ``stop_at``: nothing was written."""
+
+
+# HiGHS's LP -> MPS conversion takes at most this fraction of the LP's writing (measured at
+# 10 x 40 coalitions, a 43 MB LP: 3.6 s after the LP's 8.6 s).
+_MPS_PER_LP = 0.5
+# Writes between two looks at the clock (the first write looks too).
+_WRITES_PER_CHECK = 2048
+
+
+class _StoppingStream:
+    """A text stream that raises :class:`WriteTimeLimit` once ``stop_at`` has passed."""
+
+    def __init__(self, stream: Any, stop_at: float | None) -> None:
+        self._stream, self._stop_at, self._writes = stream, stop_at, 0
+
+    def write(self, text: str) -> int:
+        self._writes += 1
+        if (self._stop_at is not None and self._writes % _WRITES_PER_CHECK == 1
+                and time.monotonic() >= self._stop_at):
+            raise WriteTimeLimit("the time limit passed while writing the model")
+        return self._stream.write(text)
 
 
 def _late(stop_at: float | None) -> bool:

@@ -11,6 +11,8 @@ bearing when the corridor is clear; inside m's entry sector when it has one, cli
 nearest sector edge): it is what a UAV heading on to j would choose if its arrival heading at m
 were free, and it keeps the table independent of the unknown previous leg. The estimate is
 therefore optimistic about the turn at m; the coalition planner plans the real one.
+Under a solve's deadline the legs are estimated in chunks, and once it has passed the rest get
+their chord length and straight bearing at once (status ``time-limit``), as legs on demand do.
 
 Seeds. Each leg's seed is derived from the table seed and the leg's query (positions, headings,
 radius, sector, weight), not from its position in a list, so the same leg gets the same answer
@@ -31,7 +33,7 @@ import math
 import struct
 import time
 from collections.abc import Mapping, MutableMapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -42,6 +44,7 @@ from ..geometry import NoPathError, World
 from ..legs import LegRequest, LegsOnDemand, LegTable, straight_legs
 from . import get_estimator
 from .base import Estimator, LegEstimate, LegQuery
+from .estimators import StraightEstimator
 
 if TYPE_CHECKING:
     from ..scenario import Scenario, Target
@@ -188,6 +191,19 @@ def bearing_heading(scenario: Scenario, a: int, b: int, radius: float, world: Wo
     return _sector_heading(math.atan2(d[1], d[0]), arrival_sector(ta, world, radius))
 
 
+def chord_heading(scenario: Scenario, a: int, b: int, radius: float, world: World) -> float:
+    """The straight bearing from target ``a`` towards ``b`` (in ``a``'s sector): the start
+    heading of a leg whose estimation the deadline cut short."""
+    (xa, ya), (xb, yb) = scenario.targets[a].position, scenario.targets[b].position
+    return _sector_heading(math.atan2(yb - ya, xb - xa),
+                           arrival_sector(scenario.targets[a], world, radius))
+
+
+# Legs per estimate_legs call of a table built under a deadline (the estimator's batch, when
+# larger): the deadline is checked between calls.
+_DEADLINE_CHUNK = 256
+
+
 def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None = None,
               world: World | None = None, cache: LegCache | None = None,
               jobs: int = 1) -> LegTableResult:
@@ -197,11 +213,12 @@ def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None =
     est = get_estimator(estimator) if isinstance(estimator, str) else estimator
     uavs, targets = scenario.uavs, scenario.targets
     n, m = len(uavs), len(targets)
-    queries: list[LegQuery] = []
+    # A start leg is (i, j); a target leg (radius, a, b), whose query needs its bearing.
+    legs: list[tuple[Any, ...]] = []
     keys: list[list[tuple[Any, ...]]] = []
     for i in range(n):
         for j in range(m):
-            queries.append(start_leg_query(scenario, i, j, world))
+            legs.append((i, j))
             keys.append([("start", i, j)])
     radii = sorted({u.min_turn_radius for u in uavs})
     for radius in radii:
@@ -210,10 +227,33 @@ def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None =
             for b in range(m):
                 if a == b:
                     continue
-                heading = bearing_heading(scenario, a, b, radius, world)
-                queries.append(target_leg_query(scenario, a, b, heading, radius, world))
+                legs.append((radius, a, b))
                 keys.append([("leg", i, a, b) for i in owners])
-    answers = estimate_legs(queries, est, world, seed, cache, jobs)
+
+    def query(leg: tuple[Any, ...], late: bool) -> LegQuery:
+        if len(leg) == 2:
+            return start_leg_query(scenario, *leg, world)
+        radius, a, b = leg
+        heading = (chord_heading(scenario, a, b, radius, world) if late
+                   else bearing_heading(scenario, a, b, radius, world))
+        return target_leg_query(scenario, a, b, heading, radius, world)
+
+    if deadline.current() is None:
+        answers = estimate_legs([query(leg, False) for leg in legs], est, world, seed, cache,
+                                jobs)
+    else:
+        # Under a deadline, in chunks: once it has passed, the rest get their chord length
+        # at once (no bearing search, no estimator), as legs on demand do.
+        answers = []
+        step = max(_DEADLINE_CHUNK, int(getattr(est, "batch_size", 0)))
+        for first in range(0, len(legs), step):
+            if deadline.passed():
+                late = [query(leg, True) for leg in legs[first:]]
+                answers += [replace(a, status="time-limit") for a in
+                            StraightEstimator().estimate_many(late, world)]
+                break
+            answers += estimate_legs([query(leg, False) for leg in legs[first:first + step]],
+                                     est, world, seed, cache, jobs)
     start_leg = np.zeros((n, m))
     leg = np.zeros((n, m, m))
     estimates: dict[tuple[Any, ...], LegEstimate] = {}

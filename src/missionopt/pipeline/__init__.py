@@ -6,7 +6,7 @@ rounds), ``mission`` (the result and its JSON), ``export`` (the MILP to a file),
 (a plan made elsewhere), ``report`` (the terminal summary), ``result`` (reading a result JSON).
 """
 
-from .export import export_milp
+from .export import ExportTimeLimit, export_milp
 from .mission import MissionPlan
 from .options import (
     ScenarioGeometryError,
@@ -18,6 +18,7 @@ from .options import (
 from .report import summary_text
 from .stages import estimate_legs, estimated_problem, flight_order, plan, planned_problem
 
-__all__ = ["MissionPlan", "ScenarioGeometryError", "SolveInputError", "SolveOptions",
-           "check_clearance", "check_options", "estimate_legs", "estimated_problem",
-           "export_milp", "flight_order", "plan", "planned_problem", "summary_text"]
+__all__ = ["ExportTimeLimit", "MissionPlan", "ScenarioGeometryError", "SolveInputError",
+           "SolveOptions", "check_clearance", "check_options", "estimate_legs",
+           "estimated_problem", "export_milp", "flight_order", "plan", "planned_problem",
+           "summary_text"]
