@@ -145,8 +145,11 @@ class AllocationMILP:
         model = pyo.ConcreteModel(name=f"allocation[{problem.name}]")
         # The blocks' builders (and the rules' milp_rows) may read it as ``milp.model``.
         self.model = model
-        self._variables(model)
         self._solver = None
+        if _late(self._stop_at):  # the variables take seconds at 6 x 25 under load
+            self.interrupted = "the variables"
+            return model
+        self._variables(model)
         for name in BLOCKS:
             builder = self._builders.get(name, _DEFAULT_BLOCKS[name])
             if builder is not None:

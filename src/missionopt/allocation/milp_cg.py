@@ -30,6 +30,9 @@ from .routes import excluded, route_bound
 # _MIN_RESTART_TIME seconds (lns would only return the negotiation plan).
 _RESTARTS = 10
 _MIN_RESTART_TIME = 1.0
+# With less than this share of the limit left the exact MILP is not started: at 6 x 25-30 its
+# build and HiGHS's load alone take 3-4 s under load (an overrun that proves nothing).
+_MIN_MILP_SHARE = 0.1
 
 
 def _check_shares(options: Mapping[str, Any]) -> None:
@@ -153,7 +156,8 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
         timings["restarts"] = time.perf_counter() - tick
         info["restarts"] = found_by_seed
     elif gap_open and n_cells <= milp_max_cells and (
-            deadline is None or deadline > time.perf_counter()):
+            deadline is None or time_limit is None
+            or deadline - time.perf_counter() >= _MIN_MILP_SHARE * time_limit):
         tick = time.perf_counter()
         exact = AllocationMILP(problem, time_limit=remaining())
         if fixing is not None and best is not None and exact.interrupted is None:

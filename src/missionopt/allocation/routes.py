@@ -453,6 +453,11 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                         cut_short = True
                         break
                     priced = relax.price(i, prices)
+                    if phase == 0 and result.iterations == 0 and i == 0:
+                        # The fixing pass (``excluded``) comes last, with little time left:
+                        # its kernel compiles now (seconds on a machine's first run, which no
+                        # deadline can cut short), on the bound's long share.
+                        relax.through(i, prices, priced)
                     start_value = priced[4]
                     total += max(0.0, float(np.max(start_value, initial=-np.inf)))
                     for first in np.argsort(-start_value)[:columns_per_uav]:
