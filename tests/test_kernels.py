@@ -7,6 +7,8 @@ and the swarm fitness of real legs must be the same on both backends.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -289,33 +291,44 @@ def test_paths_without_ph_legs_never_import_numba():
     assert out.stdout.split() == ["False", "True"]
 
 
-def _kernel_dispatchers():
-    from numba.core.registry import CPUDispatcher
 
-    from missionopt.geometry import _kernels
+_ONE_SIGNATURE = """
+import sys
+import numpy as np
+from numba.core.registry import CPUDispatcher
+from missionopt.geometry import World, _kernels, ph
+from missionopt.geometry.ph import KeepOuts
+from missionopt.paths.base import LegQuery
+from missionopt.paths.shape import LegGroup, leg_spec
+from missionopt.scenario import load_scenario
 
-    return {name: value for name, value in vars(_kernels).items()
-            if isinstance(value, CPUDispatcher)}
+world = World.from_scenario(load_scenario(sys.argv[1]))
+rows = [((300.0, 200.0), 0.3, (3000.0, 3000.0), 80.0),
+        ((350.0, 150.0), 2.5, (3050.0, 3050.0), 60.0)]
+group = LegGroup([leg_spec(LegQuery(a, h, b, r), world) for a, h, b, r in rows], world)
+lo, hi = group.bounds()
+x = lo[:, None] + np.random.default_rng(17).random((2, 5, group.dim)) * (hi - lo)[:, None]
+with ph.use_backend("numba"):
+    for exact in (False, True):
+        group.evaluate(x, exact=exact)
+    curves, starts, _ = group._curves(x, np.arange(2))
+    ph.sample_segments(curves.reshape(-1, 3), starts.reshape(-1), 16, KeepOuts.from_world(world),
+                       world.region, True)
+    ph._max_abs_curvature(curves.reshape(-1, 3))
+many = {n: [str(s) for s in d.signatures] for n, d in vars(_kernels).items()
+        if isinstance(d, CPUDispatcher) and len(d.signatures) > 1}
+assert _kernels._unit_roots.signatures, "a cache was loaded: nothing compiled"
+print(many)
+"""
 
 
-def test_each_kernel_is_compiled_for_one_signature(world):
-    """The fused fitness, the unfused segment sampler and the exact curvature share their
-    helpers: every kernel ends up with a single specialisation (a second one, e.g. for a
-    literal argument, is a second compile on a machine's first run)."""
-    rows, _ = LAYOUT_CASES["waypoints"]
-    group = LegGroup([leg_spec(LegQuery(a, h, b, r), world) for a, h, b, r, _ in rows], world)
-    lo, hi = group.bounds()
-    x = lo[:, None] + np.random.default_rng(17).random((2, 5, group.dim)) * (hi - lo)[:, None]
-    rng = np.random.default_rng(18)
-    p0, th0, h0, p1, th1, h1 = random_data(rng, 9, world.region)
-    z0, z1 = p0[:, 0] + 1j * p0[:, 1], p1[:, 0] + 1j * p1[:, 1]
-    with ph.use_backend("numba"):
-        for exact in (False, True):
-            group.evaluate(x, exact=exact)
-        w, _ = ph.least_energy_hermite(z0, z1, th0, h0, th1, h1)
-        ph.sample_segments(w, z0, 16, KeepOuts.from_world(world), world.region, True)
-        ph._max_abs_curvature(w)
-    many = {name: [str(s) for s in d.signatures] for name, d in _kernel_dispatchers().items()
-            if len(d.signatures) > 1}
-    assert many == {}
-    assert _kernel_dispatchers()["_unit_roots"].signatures
+def test_each_kernel_is_compiled_for_one_signature(tmp_path):
+    """A machine's first run (an empty kernel cache) compiles each kernel the fused fitness,
+    the unfused segment sampler and the exact curvature share once: a second specialisation,
+    e.g. for a literal argument, is a second compile. In a process of its own, so that the
+    kernels are compiled, not loaded."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", _ONE_SIGNATURE,
+                          str(Path(__file__).resolve().parents[1] / "models" / "paper_5_1.toml")],
+                         capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.strip() == "{}"
