@@ -120,7 +120,7 @@ def check_exact(problem: AllocationProblem) -> float | None:
         assert verdict.feasible, (name, verdict.violations)
         assert close(verdict.utility, best.utility), (name, verdict.utility, best.utility)
         assert result.bound >= best.utility - RTOL * max(1.0, abs(best.utility)), name
-    relaxed = route_bound(problem, time_limit=1.0).bound
+    relaxed = route_bound(problem, bound_time=1.0).bound
     assert relaxed is None or relaxed >= best.utility - RTOL * max(1.0, abs(best.utility))
     return best.utility
 

@@ -29,6 +29,7 @@ from missionopt.allocation import (
 from missionopt.allocation.negotiation import best_coalition
 from missionopt.allocation.rounds import target_rules
 from missionopt.allocation.scoring import term_utility
+from missionopt.budget import UNLIMITED
 from missionopt.legs import LegsOnDemand
 from missionopt.limits import SizeLimitError
 from missionopt.pipeline.stages import _heuristic_fallback
@@ -271,10 +272,10 @@ def test_pipeline_fallback_never_takes_a_plan_the_model_rejects(paper) -> None:
                               solution_status=SolutionStatus.NONE)
     # The negotiation's plan breaks a window nobody meets: the stopped result stays.
     late = replace(paper, latest=np.array([5.0, np.inf]))
-    assert _heuristic_fallback(late, stopped, "negotiation", 0) is stopped
+    assert _heuristic_fallback(late, stopped, "negotiation", 0, UNLIMITED) is stopped
     # Under a forbid the negotiation's plan honours it, so the fallback takes it.
     ruled = replace(paper, constraints=(Forbid(1, 0),))
-    fallback = _heuristic_fallback(ruled, stopped, "negotiation", 0)
+    fallback = _heuristic_fallback(ruled, stopped, "negotiation", 0, UNLIMITED)
     assert fallback.info["fallback"] == "negotiation"
     assert evaluate(ruled, fallback.allocation).feasible
 

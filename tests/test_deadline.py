@@ -1,4 +1,4 @@
-"""``--time-limit`` is a hard budget: the solve's deadline stops every stage (PSO iterations,
+"""``--time-limit`` is a hard budget: the solve's budget stops every stage (PSO iterations,
 legs on demand, coalition planning), and a solve cut short says so (status ``time_limit``, a
 warning line, exit 0 with a plan on estimated legs), never "infeasible"."""
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from missionopt import deadline
+from missionopt.budget import UNLIMITED, Budget
 from missionopt.paths import CoalitionPlan, get_planner, register_planner
 from missionopt.paths.pso import PSOOptions, minimize
 from missionopt.pipeline import SolveOptions, plan
@@ -110,14 +110,14 @@ def test_the_exact_allocators_end_at_their_time_limit(tmp_path, allocator, limit
 
 
 class _LateFailure:
-    """A planner that finds nothing, and only once the solve's deadline has passed."""
+    """A planner that finds nothing, and only once its budget has expired."""
 
     name = "late-failure"
 
     def plan(self, target, goal, members, world, *, goal_sector=None, smooth_weight=0.8,
-             seed=None, time_limit=None) -> CoalitionPlan:
-        give_up = time.monotonic() + 10.0  # without a deadline (before it existed) too
-        while not deadline.passed() and time.monotonic() < give_up:
+             seed=None, budget=UNLIMITED) -> CoalitionPlan:
+        give_up = time.monotonic() + 10.0  # without a budget (before it existed) too
+        while not budget.expired() and time.monotonic() < give_up:
             time.sleep(0.01)
         return CoalitionPlan(target, {}, {}, {}, {}, math.inf, False, False, "no-path",
                              "gave up")
@@ -137,20 +137,10 @@ def test_a_planner_cut_short_by_the_deadline_leaves_the_coalition_unplanned_not_
     assert not any("late-failure found no flyable path" in w for w in mission.warnings)
 
 
-def test_pso_stops_at_the_deadline_with_its_first_evaluation():
+def test_pso_stops_at_an_expired_budget_with_its_first_evaluation():
     lower, upper = np.zeros((2, 3)), np.ones((2, 3))
-    with deadline.deadline_at(time.monotonic()):
-        result = minimize(lambda x, idx: (x**2).sum(axis=-1), lower, upper,
-                          np.random.default_rng(0), PSOOptions(iterations=10_000))
+    result = minimize(lambda x, idx: (x**2).sum(axis=-1), lower, upper,
+                      np.random.default_rng(0),
+                      PSOOptions(iterations=10_000, budget=Budget(time.monotonic())))
     assert result.status == ["time-limit", "time-limit"]
     assert result.iterations.tolist() == [0, 0] and np.isfinite(result.best_f).all()
-
-
-def test_an_inner_deadline_never_extends_an_outer_one():
-    now = time.monotonic()
-    with deadline.deadline_at(now - 1.0):
-        with deadline.deadline_at(now + 100.0):
-            assert deadline.passed() and deadline.current() == now - 1.0
-        with deadline.deadline_at(None):
-            assert deadline.passed()
-    assert deadline.current() is None and not deadline.passed()

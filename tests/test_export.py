@@ -10,9 +10,9 @@ import highspy
 import numpy as np
 import pytest
 
-from missionopt import deadline
 from missionopt.allocation import AllocationProblem, allocate, straight_legs
 from missionopt.allocation.milp import AllocationMILP, WriteTimeLimit
+from missionopt.budget import Budget
 from missionopt.cli import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, main
 from missionopt.paths.tables import leg_table
 from missionopt.pipeline import SolveOptions, export_milp
@@ -143,23 +143,22 @@ def test_cli_export_out_of_time_writes_nothing_and_exits_1(
 
 
 @pytest.mark.parametrize("fmt", ["lp", "mps"])
-def test_write_stopped_by_its_deadline_leaves_no_file(fmt: str, tmp_path: Path) -> None:
+def test_write_stopped_by_its_budget_leaves_no_file(fmt: str, tmp_path: Path) -> None:
     scenario = load_scenario(TINY)
     milp = AllocationMILP(AllocationProblem.from_scenario(scenario, straight_legs(scenario)))
     out = tmp_path / f"model.{fmt}"
     with pytest.raises(WriteTimeLimit):
-        milp.write(out, fmt, stop_at=time.monotonic())
+        milp.write(out, fmt, Budget(time.monotonic()))
     assert list(tmp_path.iterdir()) == []
-    milp.write(out, fmt, stop_at=time.monotonic() + 3600.0)
+    milp.write(out, fmt, Budget.seconds(3600.0))
     assert "routing" in out.read_text()
     assert [p.name for p in tmp_path.iterdir()] == [f"model.{fmt}"]
 
 
-def test_legs_after_the_deadline_get_their_chord_length() -> None:
-    """The leg table under a passed deadline estimates nothing: every leg is its chord."""
+def test_legs_after_the_budget_get_their_chord_length() -> None:
+    """The leg table under an expired budget estimates nothing: every leg is its chord."""
     scenario = load_scenario(TINY)
-    with deadline.deadline_at(time.monotonic()):
-        result = leg_table(scenario, "ph-pso", seed=0)
+    result = leg_table(scenario, "ph-pso", seed=0, budget=Budget(time.monotonic()))
     chords = straight_legs(scenario)
     assert {e.status for e in result.estimates.values()} == {"time-limit"}
     np.testing.assert_allclose(result.table.start_leg, chords.start_leg, rtol=1e-12)

@@ -221,7 +221,7 @@ def test_allocator_out_of_time_without_a_plan_falls_back_to_negotiation(scenario
     must not turn a feasible mission into an infeasible one (exit 3)."""
     from missionopt.allocation import Allocation, AllocatorResult, register_allocator
 
-    def stopped(problem, *, seed=None, time_limit=None, feedback=None, **options):
+    def stopped(problem, *, seed=None, budget=None, feedback=None, **options):
         return AllocatorResult(Allocation.empty(problem), "stopped",
                                termination=Termination.TIME_LIMIT,
                                solution_status=SolutionStatus.NONE, bound=99.0, seed=seed,
@@ -242,9 +242,9 @@ def test_planner_none_gives_the_allocator_the_whole_budget(scenario, registratio
     seen = []
     real = get_allocator("negotiation")
 
-    def spy(problem, *, seed=None, time_limit=None, **options):
-        seen.append(time_limit)
-        return real(problem, seed=seed, time_limit=time_limit, **options)
+    def spy(problem, *, seed=None, budget=None, **options):
+        seen.append(budget.remaining())
+        return real(problem, seed=seed, budget=budget, **options)
 
     register_allocator("spy", spy)
     plan(scenario, allocator="spy", time_limit=10.0, **FAST)

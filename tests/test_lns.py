@@ -70,28 +70,27 @@ def test_tiny_time_limit_returns_a_feasible_plan() -> None:
     result = allocate(problem, "lns", seed=1, time_limit=0.05, max_stall=None)
     assert (result.termination, result.solution_status) == (Termination.TIME_LIMIT,
                                                             SolutionStatus.FEASIBLE)
-    assert result.info["budget"] == 0.05
+    assert 0.0 < result.info["budget"] <= 0.05
     _utility(problem, result)
 
 
 @pytest.mark.parametrize("allocator", ["lns", "milp-cg"])
-def test_a_passed_solve_deadline_leaves_the_repair_model_unbuilt(allocator: str) -> None:
-    # The MILP stops building once the solve's deadline has passed; the repair model used
-    # to be completed on the missing objective (AttributeError, exit 1 from solve).
+def test_an_expired_budget_leaves_the_repair_model_unbuilt(allocator: str) -> None:
+    # The MILP stops building once its budget has expired; the repair model used to be
+    # completed on the missing objective (AttributeError, exit 1 from solve).
     import time
 
-    from missionopt.deadline import deadline_at
+    from missionopt.budget import Budget
 
     problem = random_problem(902, 8, 8, 3, force_coalitions=True)
-    with deadline_at(time.monotonic() - 1.0):
-        result = allocate(problem, allocator, seed=1, time_limit=5.0)
+    result = allocate(problem, allocator, seed=1, budget=Budget(time.monotonic() - 1.0))
     _utility(problem, result)  # milp-cg runs lns first: the same crash
     if allocator == "lns":
-        # The solve's deadline caps lns's own budget: no search iteration after it (lns used
-        # to search on for its whole 5 s, or until it stalled, and then say "feasible").
+        # The budget given caps lns's own default: no search iteration after it (lns used
+        # to search on for its whole default, or until it stalled, and then say "feasible").
         assert result.termination is Termination.TIME_LIMIT
         assert result.info["iterations"] == 0
-        assert "deadline passed" in result.info["milp_error"]
+        assert "budget expired" in result.info["milp_error"]
 
 
 def test_trajectory_is_non_decreasing_and_ends_at_the_result() -> None:
@@ -140,9 +139,10 @@ def test_default_budget_caps_a_given_time_limit() -> None:
     assert capped.info["budget"] == pytest.approx(10.0 + 10.0 * negotiation_seconds)
     tighter = allocate(problem, "lns", seed=0, time_limit=0.25, default_budget=True,
                        iterations=3)
-    assert tighter.info["budget"] == 0.25
+    # What the given budget had left when lns started (allocate checked the options first).
+    assert 0.0 < tighter.info["budget"] <= 0.25
     plain = allocate(problem, "lns", seed=0, time_limit=1000.0, iterations=3)
-    assert plain.info["budget"] == 1000.0
+    assert 999.0 < plain.info["budget"] <= 1000.0
 
 
 def _search(problem, **settings):
@@ -287,7 +287,7 @@ def test_lns_builds_its_repair_model_within_its_own_budget() -> None:
     problem = random_problem(902, 8, 8, 3, force_coalitions=True)
     result = allocate(problem, "lns", seed=1, time_limit=1e-4)
     _utility(problem, result)
-    assert "passed while the repair MILP was" in result.info["milp_error"]
+    assert "expired while the repair MILP was" in result.info["milp_error"]
     assert "milp" not in result.info.get("operators", {})
 
 

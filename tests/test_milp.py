@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from itertools import pairwise
 
 import pyomo.environ as pyo
@@ -12,6 +11,7 @@ from instances import identical_uavs_problem, random_problem
 
 from missionopt.allocation import allocate, evaluate
 from missionopt.allocation.milp import AllocationMILP
+from missionopt.budget import Budget
 from missionopt.results import SolutionStatus, Termination
 
 KINDS = {
@@ -147,7 +147,7 @@ def test_extension_constraint_is_respected() -> None:
     i = members[0]
     milp = AllocationMILP(problem)
     milp.model.forbid = pyo.Constraint(expr=milp.model.x[i, j] == 0)
-    restricted = milp.solve(time_limit=30)
+    restricted = milp.solve(Budget.seconds(30))
     assert restricted.solution_status is SolutionStatus.OPTIMAL
     assert i not in restricted.allocation.coalitions.get(j, ())
     assert restricted.info["utility"] <= base.info["utility"] + 1e-9
@@ -234,22 +234,21 @@ def test_named_blocks_can_be_left_out_switched_off_or_replaced() -> None:
 
 
 class _Clock:
-    """``time.perf_counter`` for the MILP module, moved on by hand (no timed tests)."""
+    """A budget's clock, moved on by hand (no timed tests)."""
 
     def __init__(self) -> None:
         self.now = 0.0
 
-    def perf_counter(self) -> float:
+    def __call__(self) -> float:
         return self.now
 
 
-def test_a_build_out_of_time_stops_between_blocks_and_returns_the_start_plan(monkeypatch):
+def test_a_build_out_of_time_stops_between_blocks_and_returns_the_start_plan():
     """A build past its time limit leaves the later blocks out and the solve returns the start
     plan at once with status time_limit (HiGHS not run), never a half model to HiGHS."""
     from missionopt.allocation import milp as milp_module
 
     clock = _Clock()
-    monkeypatch.setattr(milp_module, "time", clock)
     problem = random_problem(700, 4, 3, 3, force_coalitions=True)
     plan = allocate(problem, "brute").allocation
 
@@ -257,7 +256,8 @@ def test_a_build_out_of_time_stops_between_blocks_and_returns_the_start_plan(mon
         milp_module.timing_block(milp, block)
         clock.now += 20.0
 
-    milp = AllocationMILP(problem, time_limit=10.0, blocks={"timing": slow_timing})
+    milp = AllocationMILP(problem, budget=Budget.seconds(10.0, clock=clock),
+                          blocks={"timing": slow_timing})
     assert milp.interrupted == "the lateness block"
     assert milp.model.find_component("timing") is not None
     assert milp.model.find_component("lateness") is None
@@ -273,7 +273,6 @@ def test_loading_the_model_into_highs_stops_between_chunks(monkeypatch):
     from missionopt.allocation import milp as milp_module
 
     clock = _Clock()
-    monkeypatch.setattr(milp_module, "time", clock)
     monkeypatch.setattr(milp_module, "_LOAD_CHUNK", 5)
     problem = random_problem(11, 4, 4, 3, force_coalitions=True, serve_all=False)
     milp = AllocationMILP(problem)
@@ -293,11 +292,10 @@ def test_loading_the_model_into_highs_stops_between_chunks(monkeypatch):
         return solver
 
     monkeypatch.setattr(milp_module, "SolverFactory", counting_solver)
-    result = milp.solve(time_limit=3.5, seed=0)
+    result = milp.solve(Budget.seconds(3.5, clock=clock), seed=0)
     assert len(added) == 4 and milp._solver is None  # 4 chunks started before 3.5 s passed
     assert result.termination is Termination.TIME_LIMIT and result.info["termination"] == "not run"
     assert "handing the model to HiGHS" in result.message
-    monkeypatch.setattr(milp_module, "time", time)
     assert milp.solve(seed=0).solution_status is SolutionStatus.OPTIMAL
 
 

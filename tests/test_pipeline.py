@@ -252,7 +252,7 @@ def test_round_plans_are_reused_and_match_planning_afresh(registrations: None) -
     planning again, and they equal what planning the same allocation afresh gives."""
     from missionopt.allocation import AllocatorResult, register_allocator
 
-    def replay(problem, *, seed=None, time_limit=None, allocation=None):
+    def replay(problem, *, seed=None, budget=None, allocation=None):
         return AllocatorResult(allocation, "test-replay", termination=Termination.OPTIMAL,
                                solution_status=SolutionStatus.FEASIBLE, seed=seed)
 
@@ -333,7 +333,7 @@ def test_lns_replans_only_the_coalitions_its_search_changed(registrations: None)
     result equals planning lns's allocation from scratch."""
     from missionopt.allocation import AllocatorResult, register_allocator
 
-    def replay(problem, *, seed=None, time_limit=None, allocation=None):
+    def replay(problem, *, seed=None, budget=None, allocation=None):
         return AllocatorResult(allocation, "test-replay", termination=Termination.OPTIMAL,
                                solution_status=SolutionStatus.FEASIBLE, seed=seed)
 

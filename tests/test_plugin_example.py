@@ -91,7 +91,7 @@ from missionopt import (AllocatorResult, Allocation, SolutionStatus, Termination
 
 
 @register_allocator("serve-nothing", options=[])
-def serve_nothing(problem, *, seed=None, time_limit=None, feedback=None):
+def serve_nothing(problem, *, seed=None, budget=None, feedback=None):
     return AllocatorResult(Allocation.empty(problem), "serve-nothing",
                            termination=Termination.OPTIMAL,
                            solution_status=SolutionStatus.FEASIBLE, seed=seed)

@@ -45,7 +45,7 @@ def test_builtins_declare_what_the_pipeline_asks() -> None:
 
 
 def test_every_registration_form_works(registrations: None) -> None:
-    def empty(problem, *, seed=None, time_limit=None, **options):
+    def empty(problem, *, seed=None, budget=None, **options):
         return AllocatorResult(Allocation.empty(problem), "empty",
                                termination=Termination.OPTIMAL,
                                solution_status=SolutionStatus.FEASIBLE, seed=seed)
@@ -74,7 +74,7 @@ def test_the_legacy_name_to_function_dicts_are_gone() -> None:
                for entry in registry.entries.values())
 
 
-def _takes_everything(problem, *, seed=None, time_limit=None, feedback=None, legs=None):
+def _takes_everything(problem, *, seed=None, budget=None, feedback=None, legs=None):
     return allocate(problem, "negotiation", feedback=feedback)
 
 
@@ -94,10 +94,10 @@ def test_an_impossible_round_hook_is_refused_at_registration(
 
 
 def test_a_hook_needs_a_function_that_takes_it(registrations: None) -> None:
-    def no_hook(problem, *, seed=None, time_limit=None):
+    def no_hook(problem, *, seed=None, budget=None):
         raise AssertionError("never run")
 
-    def no_legs(problem, *, seed=None, time_limit=None, feedback=None):
+    def no_legs(problem, *, seed=None, budget=None, feedback=None):
         raise AssertionError("never run")
 
     with pytest.raises(ValueError, match="its hook needs the function to take feedback="):
@@ -112,7 +112,7 @@ def test_a_hook_needs_a_function_that_takes_it(registrations: None) -> None:
 
 
 def test_option_docs_are_declared_not_parsed(registrations: None) -> None:
-    def documented(problem, *, seed=None, time_limit=None, order: str = "value"):
+    def documented(problem, *, seed=None, budget=None, order: str = "value"):
         """``order``: this docstring text is not an option's documentation."""
         raise AssertionError("never run")
 
@@ -155,8 +155,8 @@ def test_the_pipeline_passes_feedback_by_hook(registrations: None, hook: RoundHo
                                               gets_feedback: bool) -> None:
     seen: dict[str, Any] = {}
 
-    def recording(problem, *, seed=None, time_limit=None, feedback=None):
-        seen["feedback"], seen["time_limit"] = feedback, time_limit
+    def recording(problem, *, seed=None, budget=None, feedback=None):
+        seen["feedback"], seen["budget"] = feedback, budget
         return allocate(problem, "negotiation", feedback=feedback)
 
     register_allocator("t-recording", recording, hook=hook)
@@ -166,7 +166,7 @@ def test_the_pipeline_passes_feedback_by_hook(registrations: None, hook: RoundHo
         time_limit=600))
     assert (seen["feedback"] is not None) == gets_feedback
     # An allocator planning every round has its budget enforced through the hook instead.
-    assert (seen["time_limit"] is None) == (hook is not None and hook.every_round)
+    assert (not seen["budget"].limited) == (hook is not None and hook.every_round)
     assert mission.coalition_plans
     if gets_feedback:
         assert all("planned_lengths" in r for r in mission.result.rounds)

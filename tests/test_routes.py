@@ -207,8 +207,8 @@ def test_resource_multipliers_tighten_the_bound_and_stay_valid() -> None:
 
 def test_route_bound_may_run_past_its_limit_until_it_converges() -> None:
     problem = random_problem(11, 4, 6)
-    assert not route_bound(problem, time_limit=0.0).converged
-    routes = route_bound(problem, time_limit=0.0, converge_time=600.0)
+    assert not route_bound(problem, bound_time=0.0).converged
+    routes = route_bound(problem, bound_time=0.0, converge_time=600.0)
     assert routes.converged and routes.bound is not None
 
 

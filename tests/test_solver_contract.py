@@ -496,25 +496,24 @@ def test_simulate_mission_says_what_it_expects() -> None:
 
 
 def test_negotiation_dist_stopped_by_its_limit_reports_the_time_reached(
-        small_problem: AllocationProblem, monkeypatch: pytest.MonkeyPatch) -> None:
+        small_problem: AllocationProblem) -> None:
     import dataclasses
 
-    from missionopt.allocation import comms
+    from missionopt.budget import Budget
 
     class Ticks:
-        """A wall clock that advances one second per reading: the limit stops the
-        simulation after a fixed number of events, whatever the machine's speed."""
+        """A clock that advances one second per reading: the budget stops the simulation
+        after a fixed number of events, whatever the machine's speed."""
 
         def __init__(self) -> None:
             self.now = 0.0
 
-        def perf_counter(self) -> float:
+        def __call__(self) -> float:
             self.now += 1.0
             return self.now
 
-    monkeypatch.setattr(comms, "time", Ticks())
     problem = dataclasses.replace(small_problem, comms=Comms(delay=2.0))
-    result = negotiation_dist(problem, seed=0, time_limit=40.0)
+    result = negotiation_dist(problem, seed=0, budget=Budget.seconds(40.0, clock=Ticks()))
     report = result.info["comms"]
     assert result.termination is Termination.TIME_LIMIT
     assert report["decision_time"] > 0 and report["consensus_time"] > 0

@@ -41,6 +41,8 @@ _LAZY = {
     "SolverFault": "missionopt.faults",
     **dict.fromkeys(("BenchOptions", "run_bench"), "missionopt.bench"),
     "LegTable": "missionopt.legs",
+    **dict.fromkeys(("Budget", "MaxIterations", "NoImprovement", "UNLIMITED"),
+                    "missionopt.budget"),
 }
 
 if TYPE_CHECKING:
@@ -60,6 +62,7 @@ if TYPE_CHECKING:
         register_allocator,
     )
     from .bench import BenchOptions, run_bench
+    from .budget import UNLIMITED, Budget, MaxIterations, NoImprovement
     from .faults import SolverFault
     from .legs import LegTable
     from .paths import (
@@ -98,11 +101,13 @@ def __dir__() -> list[str]:
 
 
 __all__ = [
+    "UNLIMITED",
     "Allocation",
     "AllocationProblem",
     "Allocator",
     "AllocatorResult",
     "BenchOptions",
+    "Budget",
     "CoalitionPlan",
     "Constraint",
     "Estimator",
@@ -110,8 +115,10 @@ __all__ = [
     "LegEstimate",
     "LegQuery",
     "LegTable",
+    "MaxIterations",
     "MemberState",
     "MissionPlan",
+    "NoImprovement",
     "Option",
     "OptionValueError",
     "PlanView",

@@ -752,8 +752,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator, allocator and planner")
     p.add_argument("--time-limit", type=_positive_float, default=None,
-                   help="wall-time budget in seconds for the whole solve, a hard deadline "
-                        "for every stage (default: none)")
+                   help="wall-time budget in seconds for the whole solve, split between the "
+                        "stages as docs/user-guide.md says, a hard deadline for every stage "
+                        "(default: none)")
     p.add_argument("--json", metavar="OUT", type=_output_file, help="write the result as JSON")
     p.add_argument("--plot", metavar="OUT.png", type=_figure_file,
                    help="write the mission figure")
@@ -807,7 +808,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tracking", default="replay", choices=["replay", "nmpc"],
                    help="fly the plan's exact kinematics (replay) or under the NMPC (nmpc)")
     p.add_argument("--time-limit", type=_positive_float, default=None,
-                   help="wall-time budget in seconds for each plan and replan (default: none)")
+                   help="wall-time budget in seconds for each plan and replan, split between "
+                        "the stages as in solve (default: none)")
     p.add_argument("--no-clairvoyant", action="store_true",
                    help="skip the plan with all events known in advance (no regret)")
     p.add_argument("--json", metavar="OUT", type=_output_file, help="write the result as JSON")
@@ -890,7 +892,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default=None,
                    help="Dask scheduler address tcp://HOST:PORT (default: none, run locally)")
     p.add_argument("--time-limit", type=_positive_float, default=60.0,
-                   help="wall-time budget in seconds of each run")
+                   help="wall-time budget in seconds of each run, split between the stages as "
+                        "in solve")
     p.add_argument("--out", default="bench-out", type=_output_folder,
                    help="output folder: results.jsonl, report.html, gaps.csv, summary.txt, "
                         "figures/")

@@ -7,7 +7,7 @@ things can defeat that, and are handled here:
 - native code that calls back into Python (HiGHS's callbacks, numba's compiler through
   ctypes) catches the exception and carries on; the signal is remembered, and :func:`check`
   raises it again where such a call returns (after each HiGHS solve, before a bench row is
-  written, at every check of the solve's deadline);
+  written, at every look at a solver's budget, :meth:`missionopt.budget.Budget.expired`);
 - native code that never returns to Python in time (a long HiGHS presolve, a numba kernel)
   delays the handler itself; a watcher thread, woken by the signal through
   ``signal.set_wakeup_fd``, ends the process after :data:`STUCK_AFTER` seconds with the usual

@@ -27,8 +27,8 @@ from typing import Any
 KINDS = ("allocator", "estimator", "planner")
 ENTRY_POINT_GROUPS = {kind: f"missionopt.{kind}s" for kind in KINDS}
 # Parameters every solver of a kind takes from the pipeline itself: not user options.
-_COMMON = {"allocator": {"problem", "seed", "time_limit", "feedback", "legs"},
-           "estimator": {"name"}, "planner": {"name"}}
+_COMMON = {"allocator": {"problem", "seed", "budget", "feedback", "legs"},
+           "estimator": {"name", "budget"}, "planner": {"name"}}
 _SCALARS = (bool, int, float, str)
 _NULL_WORDS = {"none", "null"}
 _TRUE_WORDS, _FALSE_WORDS = {"true", "yes", "on", "1"}, {"false", "no", "off", "0"}
@@ -188,12 +188,12 @@ class Registration:
     Allocators: ``hook`` (a :class:`RoundHook`: it takes the coalition planner's hook, and
     how; None: it takes none, and is never passed one). Estimators: ``table`` (a function
     scenario -> LegTable that needs no geometry: no world, no clearance check, no
-    re-estimation from arrival headings), ``time_budget`` (takes a per-batch ``time_limit``
-    option the pipeline sets from a solve's budget). Planners: ``backup`` (the planner tried
-    when this one finds no flyable paths). Every kind: ``limits`` (documented size limits,
-    checked before work starts), ``options`` (the schema of its keyword options, each
-    :class:`Option` with its documentation; None when undeclared, then options are passed
-    through unchecked) and ``validate`` (checks option values without running, raising
+    re-estimation from arrival headings), ``time_budget`` (takes a ``budget``, a
+    :class:`missionopt.budget.Budget`, the solve's estimate share). Planners: ``backup`` (the
+    planner tried when this one finds no flyable paths). Every kind: ``limits`` (documented
+    size limits, checked before work starts), ``options`` (the schema of its keyword options,
+    each :class:`Option` with its documentation; None when undeclared, then options are
+    passed through unchecked) and ``validate`` (checks option values without running, raising
     :class:`OptionValueError` for a value the solver refuses, so that the pipeline and the
     bench refuse it up front). Allocators: ``honours``, the model features beyond the paper's
     it honours (``earliest``, ``latest``, ``service``, the rule kinds ``precedence``,

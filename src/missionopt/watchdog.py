@@ -1,13 +1,12 @@
 """A hard wall-clock cap on every solver run: its budget plus a grace, whatever the solver does.
 
-A solver given a budget (``time_limit``, or the solve's deadline) that is still running
-:func:`cap` seconds after it started is stopped. In the main thread of a process the watchdog
-raises :class:`SolverOverrun` into the solver (through ``SIGALRM``, which also cuts a
+A solver given a limited budget (:class:`missionopt.budget.Budget`) that is still running
+:func:`cap` of what its budget had left when it started is stopped. In the main thread of a process
+the watchdog raises :class:`SolverOverrun` into the solver (through ``SIGALRM``, which also cuts a
 ``time.sleep`` short); a solver stuck in native code that does not return to Python within
-:data:`KILL_AFTER` seconds more ends the process, with the same one line, when
-:func:`hard_exit` asked for it (the CLI's ``solve`` and ``simulate``). The bench runs every
-solver it cannot trust to keep its budget in a worker process, which it kills past the cap
-(:mod:`missionopt.bench.watched`).
+:data:`KILL_AFTER` seconds more ends the process, with the same one line, when :func:`hard_exit`
+asked for it (the CLI's ``solve`` and ``simulate``). The bench runs every solver it cannot trust to
+keep its budget in a worker process, which it kills past the cap (:mod:`missionopt.bench.watched`).
 """
 
 from __future__ import annotations
@@ -19,6 +18,8 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
+
+from .budget import Budget
 
 GRACE = 10.0  # s a solver may run past its budget before the watchdog stops it ...
 GRACE_SHARE = 0.5  # ... plus this share of the budget (a loaded machine slows everyone)
@@ -63,20 +64,21 @@ def _alarm(signum: int, frame: Any) -> None:
 
 
 @contextlib.contextmanager
-def watched(solver: str, module: str, budget: float | None) -> Iterator[None]:
-    """Run the block under the cap of ``budget`` seconds (None: no budget, no cap). Nested
-    watches leave the outermost one in charge."""
-    if budget is None or _active:
+def watched(solver: str, module: str, budget: Budget) -> Iterator[None]:
+    """Run the block under the cap of the seconds ``budget`` has left (no deadline: no cap).
+    Nested watches leave the outermost one in charge."""
+    seconds = budget.remaining()
+    if seconds is None or _active:
         yield
         return
-    limit = cap(budget)
+    limit = cap(seconds)
     for callback in _on_start:
         callback(limit)
     if threading.current_thread() is not threading.main_thread():
         yield  # only a process's main thread can be interrupted; its parent watches
         return
     started = time.monotonic()
-    overrun = SolverOverrun(solver, module, budget, limit)
+    overrun = SolverOverrun(solver, module, seconds, limit)
     done = threading.Event()
 
     def watch() -> None:

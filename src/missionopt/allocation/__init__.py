@@ -6,12 +6,12 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from .. import registry
+from ..budget import Budget
 from ..faults import check_allocator_result, solver_call
 from ..legs import LegsOnDemand
 from ..registry import Registration
@@ -59,22 +59,27 @@ def get_allocator(name: str) -> Allocator:
 
 
 def allocate(problem: AllocationProblem, name: str = "negotiation", *, seed: int | None = None,
-             time_limit: float | None = None, feedback: RoundFeedback | None = None,
-             legs: LegsOnDemand | None = None, **options: Any) -> AllocatorResult:
-    """Run the allocator registered as ``name`` on ``problem``; ``options`` are checked
-    against its options schema first. ``feedback`` (the coalition planner's hook) goes only to
-    an allocator registered with a ``hook``, ``legs`` (legs on demand) only to one whose hook
-    has ``legs_on_demand``. ``time_limit`` is None or a finite number of seconds >= 0 (0: stop
-    at the first check); ``seed`` None or an int >= 0."""
+             budget: Budget | None = None, time_limit: float | None = None,
+             feedback: RoundFeedback | None = None, legs: LegsOnDemand | None = None,
+             **options: Any) -> AllocatorResult:
+    """Run the allocator registered as ``name`` on ``problem`` under ``budget``
+    (:class:`missionopt.budget.Budget`; none: no limit), or, for convenience, a budget of
+    ``time_limit`` seconds from now (None or a finite number >= 0; 0: stop at the first
+    check), never both. ``options`` are checked against its options schema first.
+    ``feedback`` (the coalition planner's hook) goes only to an allocator registered with a
+    ``hook``, ``legs`` (legs on demand) only to one whose hook has ``legs_on_demand``;
+    ``seed`` is None or an int >= 0."""
     if not isinstance(problem, AllocationProblem):
         raise TypeError(f"expected an AllocationProblem, got {type(problem).__name__}")
     if not isinstance(name, str):
         raise TypeError(f"the allocator is named by a str, got {type(name).__name__}")
-    if time_limit is not None and (isinstance(time_limit, bool)
-                                   or not isinstance(time_limit, int | float)
-                                   or not (math.isfinite(time_limit) and time_limit >= 0)):
-        raise ValueError(f"time_limit must be a finite number of seconds >= 0 or None, got "
-                         f"{time_limit!r}")
+    if budget is not None and time_limit is not None:
+        raise ValueError("give allocate a budget or a time_limit, not both")
+    if budget is not None and not isinstance(budget, Budget):
+        raise TypeError(f"budget must be a missionopt.budget.Budget, got "
+                        f"{type(budget).__name__}")
+    if budget is None:
+        budget = Budget.seconds(time_limit)
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
                              or seed < 0):
         raise ValueError(f"seed must be an int >= 0 or None, got {seed!r}")
@@ -91,9 +96,9 @@ def allocate(problem: AllocationProblem, name: str = "negotiation", *, seed: int
         checked["legs"] = legs
     # What the solver returns is checked here, where it comes back into missionopt; past its
     # budget plus a grace, the watchdog stops it (missionopt.watchdog).
-    with watched(f"allocator {name!r}", getattr(entry.factory, "__module__", "?"), time_limit), \
+    with watched(f"allocator {name!r}", getattr(entry.factory, "__module__", "?"), budget), \
             solver_call("allocator", name, entry.factory):
-        result = entry.factory(problem, seed=seed, time_limit=time_limit, **checked)
+        result = entry.factory(problem, seed=seed, budget=budget, **checked)
     return check_allocator_result(name, entry.factory, result, problem.n_uavs,
                                   problem.n_targets)
 

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from ..budget import UNLIMITED, Budget
 from ..limits import SizeLimit, SizeLimitError, targets, uavs
 from ..registry import ALL_FEATURES, OptionValueError
 from ..results import SolutionStatus, Termination
@@ -52,7 +53,7 @@ from .problem import Allocation, AllocationProblem, AllocatorResult, register_al
 from .scoring import Scorer, batch_terms
 
 DEFAULT_MAX_PLANS = 2_000_000
-_CLOCK_EVERY = 2048  # plans scored between deadline checks
+_CLOCK_EVERY = 2048  # plans scored between looks at the budget
 
 
 def count_ordered_subsets(n: int, most: int | None = None) -> int:
@@ -95,13 +96,13 @@ def _check_brute_options(options: Mapping[str, Any]) -> None:
     SizeLimit("UAVs", uavs, 8, "use --allocator milp"),
     SizeLimit("targets", targets, 6, "use --allocator milp")))
 def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
-                    time_limit: float | None = None,
+                    budget: Budget = UNLIMITED,
                     max_plans: int = DEFAULT_MAX_PLANS, prune: bool = True) -> AllocatorResult:
     """Exact optimum by enumeration. Raises ValueError beyond ``max_plans`` joint plans.
 
     ``status`` is ``optimal`` (``bound`` = its utility), ``infeasible`` (no plan meets the
-    constraints), or ``time_limit`` when ``time_limit`` seconds ran out first (best plan so far,
-    no bound). ``seed`` is accepted for the common allocator signature and unused: the search
+    constraints), or ``time_limit`` when ``budget`` expired first (best plan so far, no
+    bound). ``seed`` is accepted for the common allocator signature and unused: the search
     is deterministic and sees only the leg table.
     """
     _check_brute_options({"max_plans": max_plans})
@@ -114,8 +115,7 @@ def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
             f"brute force refuses {problem.name!r}: {n_plans:,} joint plans "
             f"({problem.n_uavs} UAVs, {problem.n_targets} targets) exceed the limit of "
             f"{max_plans:,}; use the milp allocator or raise max_plans")
-    deadline = None if time_limit is None else started + time_limit
-    search = _Search(problem, prune, deadline)
+    search = _Search(problem, prune, budget)
     best_sequences, stopped = search.run()
     info: dict[str, Any] = {"joint_plans": n_plans, **search.counts}
     timings = {"solve": time.perf_counter() - started}
@@ -147,10 +147,10 @@ def brute_allocator(problem: AllocationProblem, *, seed: int | None = None,
 class _Search:
     """The two-layer enumeration; ``best`` and ``counts`` describe what it did."""
 
-    def __init__(self, problem: AllocationProblem, prune: bool, deadline: float | None):
+    def __init__(self, problem: AllocationProblem, prune: bool, budget: Budget):
         self.problem = problem
         self.prune = prune
-        self.deadline = deadline
+        self.budget = budget
         self.scorer = Scorer(problem)
         self.best = -math.inf
         self.counts = {"memberships": 0, "covering_memberships": 0, "plans_scored": 0}
@@ -181,7 +181,7 @@ class _Search:
                        for i in range(p.n_uavs)]
             for sequences in itertools.product(*per_uav):
                 scored += 1
-                if scored % _CLOCK_EVERY == 0 and self._late():
+                if scored % _CLOCK_EVERY == 0 and self.budget.expired():
                     self.counts["plans_scored"] = scored
                     return best_sequences, True
                 value = self.scorer.sequences(sequences)
@@ -190,9 +190,6 @@ class _Search:
                     best_sequences = sequences
         self.counts["plans_scored"] = scored
         return best_sequences, False
-
-    def _late(self) -> bool:
-        return self.deadline is not None and time.perf_counter() > self.deadline
 
     def _memberships(self, cand: np.ndarray) -> np.ndarray:
         """Every membership matrix (plans, N, M) with members among the candidates; with

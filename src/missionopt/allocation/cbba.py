@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from ..budget import UNLIMITED, Budget
 from ..limits import SizeLimit, cells
 from ..results import Termination
 from .comms import (
@@ -323,13 +324,13 @@ class _Run:
     SizeLimit("bundle-scoring cells (UAVs x targets x targets)", cells, 100_000,
               "use --allocator negotiation"),))
 def cbba(problem: AllocationProblem, *, seed: int | None = None,
-         time_limit: float | None = None, **options: Any) -> AllocatorResult:
+         budget: Budget = UNLIMITED, **options: Any) -> AllocatorResult:
     """CBBA over the problem's communication model (module docstring); ``options`` are the
     ``[comms]`` keys. ``seed`` drives losses and random delays."""
     started = time.perf_counter()
     run = _Run(problem, options, seed)
     p, net = problem, run.network
-    finished = net.run([agent.start for agent in run.agents], time_limit)
+    finished = net.run([agent.start for agent in run.agents], budget)
 
     uid, tid = p.uav_ids, p.target_ids
     conflicts: list[dict[str, Any]] = []

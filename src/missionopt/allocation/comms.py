@@ -15,7 +15,6 @@ sequence number 4, hop count 1), then 2 per id or count, 4 per real number.
 from __future__ import annotations
 
 import heapq
-import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..budget import UNLIMITED, Budget
 from ..registry import OptionValueError
 from ..results import SolutionStatus, Termination
 from ..scenario import Comms, CommsError, read_comms
@@ -208,15 +208,13 @@ class Network:
     def at(self, time: float, action: Callable[[], None]) -> None:
         heapq.heappush(self._queue, (time, next(self._order), action))
 
-    def run(self, starts: Sequence[Callable[[], None]], time_limit: float | None = None
-            ) -> bool:
+    def run(self, starts: Sequence[Callable[[], None]], budget: Budget = UNLIMITED) -> bool:
         """Call every UAV's ``starts`` at simulated time 0, then process events in time order
-        until none is left (True) or ``time_limit`` seconds of wall time have passed (False)."""
-        started = time.perf_counter()
+        until none is left (True) or ``budget`` has expired (False)."""
         for start in starts:
             self.at(0.0, start)
         while self._queue:
-            if time_limit is not None and time.perf_counter() - started > time_limit:
+            if budget.expired():
                 return False
             self.now, _, action = heapq.heappop(self._queue)
             action()

@@ -49,8 +49,9 @@ are worth sending to the evaluator.
    have deep local optima several coalitions apart, which no neighbourhood of a few targets
    leaves. The best plan over all episodes is kept and returned.
 
-Budget: ``time_limit`` (seconds, wall, including the negotiation start) defaults to
-``DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR x`` the negotiation's runtime;
+Budget: the ``budget`` given (:class:`missionopt.budget.Budget`, including the negotiation
+start); without a deadline, ``DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR x`` the
+negotiation's runtime;
 ``iterations`` caps the destroy-repair iterations. The stall criterion stops the search early
 once it has gone ``max_stall`` iterations in a row without a new best plan *and* spent at least
 ``stall_share`` of its time so far since the last one (so a search that found its best at t
@@ -85,7 +86,7 @@ from typing import Any
 
 import numpy as np
 
-from ..deadline import left as solve_deadline_left
+from ..budget import UNLIMITED, Budget
 from ..registry import ALL_FEATURES, Option, OptionValueError, RoundHook, options_from
 from ..results import SolutionStatus, Termination
 from ._anneal import ResourceCheck, anneal, exchange_targets, small_enough, trade_members
@@ -147,10 +148,10 @@ class _Plan:
 class _Search:
     """One LNS run: the fast scorer, the moves, destroy and repair."""
 
-    def __init__(self, problem: AllocationProblem, rng: np.random.Generator, deadline: float,
+    def __init__(self, problem: AllocationProblem, rng: np.random.Generator, budget: Budget,
                  opts: LnsOptions, seed: int | None, use_milp: bool) -> None:
         p = problem
-        self.problem, self.rng, self.deadline = p, rng, deadline
+        self.problem, self.rng, self.budget = p, rng, budget
         self.destroy_min, self.destroy_max = opts.destroy_min, opts.destroy_max
         self.neighbourhood_uavs = opts.neighbourhood_uavs
         self.swap_candidates = opts.swap_candidates
@@ -180,11 +181,11 @@ class _Search:
         self.milp: _MilpRepair | None = None
         self.milp_error = ""
         if use_milp:
-            self.milp = _MilpRepair(p, seed, max(0.0, deadline - time.perf_counter()))
+            self.milp = _MilpRepair(p, seed, budget)
 
     # ------------------------------------------------------------ scoring
     def late(self) -> bool:
-        return time.perf_counter() > self.deadline
+        return self.budget.expired()
 
     def confirm(self, seqs: Sequences, consumption: Consumption | None) -> _Plan | None:
         """The evaluator's verdict on a candidate; without a consumption, one is found by
@@ -458,9 +459,10 @@ class _Search:
             return self.kick(plan, destroyed[int(self.rng.integers(len(destroyed)))])
         uavs = self.neighbourhood(plan, destroyed)
         repaired: _Plan | None = None
-        budget = min(self.repair_time_limit, self.deadline - time.perf_counter())
+        budget = self.budget.capped(self.repair_time_limit)
+        left = budget.remaining()
         if (self.milp is not None and draw < self.kick_share + self.milp_share
-                and budget >= _MIN_MILP_BUDGET):
+                and (left is None or left >= _MIN_MILP_BUDGET)):
             self.operator = "milp"
             seqs = self.milp.repair(plan.sequences, destroyed, uavs, budget, plan.utility,
                                     plan.allocation)
@@ -626,18 +628,17 @@ def _waits_first(problem: AllocationProblem, order: list[int]) -> list[int]:
 class _MilpRepair:
     """The exact repair: one MILP of the whole problem, parts of it fixed per repair."""
 
-    def __init__(self, problem: AllocationProblem, seed: int | None, time_limit: float) -> None:
-        """ValueError when ``time_limit`` (seconds, capped by the solve's deadline) runs out
-        before the model is built and handed to HiGHS (1.8 s at 6 x 20)."""
+    def __init__(self, problem: AllocationProblem, seed: int | None, budget: Budget) -> None:
+        """ValueError when ``budget`` (lns's) expires before the model is built and handed to
+        HiGHS (1.8 s at 6 x 20)."""
         import pyomo.environ as pyo
 
         from .milp import AllocationMILP
 
-        started = time.perf_counter()
         # Symmetry breaking orders identical UAVs, which a fixed plan need not respect.
-        self.milp = AllocationMILP(problem, symmetry_breaking=False, time_limit=time_limit)
+        self.milp = AllocationMILP(problem, symmetry_breaking=False, budget=budget)
         if self.milp.interrupted is not None:  # lns then runs without exact repairs
-            raise ValueError(f"lns's budget or the solve's deadline passed while the repair "
+            raise ValueError(f"lns's budget expired while the repair "
                              f"MILP was built ({self.milp.interrupted} and the rest not built)")
         self.model = self.milp.model
         self.problem, self.seed = problem, seed
@@ -652,8 +653,8 @@ class _MilpRepair:
         model.lns_cutoff_value = pyo.Param(mutable=True, initialize=self.floor)
         model.lns_cutoff = pyo.Constraint(expr=model.utility >= model.lns_cutoff_value)
         # Into HiGHS once, here: a repair's own short budget would cut the first load off.
-        if not self.milp.load(time_limit - (time.perf_counter() - started)):
-            raise ValueError("lns's budget or the solve's deadline passed while the repair "
+        if not self.milp.load(budget):
+            raise ValueError("lns's budget expired while the repair "
                              "MILP was handed to HiGHS")
 
     def covers(self, seqs: Sequences) -> bool:
@@ -661,7 +662,7 @@ class _MilpRepair:
         return all(self.milp.cand[i, j] for i, seq in enumerate(seqs) for j in seq)
 
     def repair(self, seqs: Sequences, destroyed: Sequence[int], uavs: Sequence[int],
-               time_limit: float, cutoff: float = -math.inf, start: Allocation | None = None
+               budget: Budget, cutoff: float = -math.inf, start: Allocation | None = None
                ) -> Sequences | None:
         """The best plan keeping everything but ``destroyed`` and the routes of ``uavs``
         (see the module docstring), worth at least ``cutoff``; None if HiGHS found none.
@@ -720,7 +721,7 @@ class _MilpRepair:
         try:
             # One chord MILP per repair: the evaluator re-scores the plan anyway, and refining
             # the chords would rebuild their block (a full Pyomo re-sync) every time.
-            result = self.milp.solve(time_limit, seed=self.seed, max_iterations=1,
+            result = self.milp.solve(budget, seed=self.seed, max_iterations=1,
                                      start=start)
         finally:
             for var in fixed:
@@ -755,9 +756,8 @@ OPTION_DOCS = {
                      "replaces the current one (record-to-record travel)",
     "restart_after": "iterations without a new episode best before a restart (none: never)",
     "anneal_steps": "annealing moves per restart on small instances (0: no annealing)",
-    "default_budget": "search for the default budget even when a time limit is given (then "
-                      "only capping it), e.g. under missionopt bench, which hands every "
-                      "solver its limit",
+    "default_budget": "search for the default budget even when the budget given has a "
+                      "deadline (then only capping it), as milp-cg's heuristic start does",
 }
 
 
@@ -835,7 +835,7 @@ def _check_lns_options(options: Mapping[str, Any]) -> None:
     *options_from(LnsOptions, "allocator", OPTION_DOCS),
     Option("options", object, None, "an LnsOptions (its fields given as options override it)",
            nullable=True)))
-def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: float | None = None,
+def lns(problem: AllocationProblem, *, seed: int | None = None, budget: Budget = UNLIMITED,
         feedback: Any = None, options: LnsOptions | None = None, **kwargs: Any
         ) -> AllocatorResult:
     """Large-neighbourhood search from the negotiation plan (see the module docstring).
@@ -848,13 +848,11 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     the search (``iterations``, ``stall``, ``time``).
     """
     opts = LnsOptions.from_kwargs({**(asdict(options) if options else {}), **kwargs})
-    started = time.perf_counter()
+    started, given = time.perf_counter(), budget.remaining()
     start, negotiation_time, planning_time = _negotiation_start(problem, feedback)
-    budget = _budget(opts, time_limit, negotiation_time, planning_time)
-    deadline = started + budget
-    remaining = solve_deadline_left()
-    if remaining is not None:  # the solve's deadline caps lns's own budget
-        deadline = min(deadline, time.perf_counter() + remaining)
+    seconds = _seconds(opts, given, negotiation_time, planning_time)
+    searching = (budget if seconds is None
+                 else budget.capped(seconds - (time.perf_counter() - started)))
     rng = np.random.default_rng(seed)
     arcs = sum(int(c) * (int(c) - 1) for c in candidate_members(problem).sum(axis=1))
     use_milp = arcs <= MAX_MILP_ARCS if opts.milp_repair is None else opts.milp_repair
@@ -865,7 +863,8 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
                             "start_termination": start.termination,
                             "start_solution_status": start.solution_status,
                             "negotiation_seconds": negotiation_time,
-                            "planning_seconds": planning_time, "budget": budget,
+                            "planning_seconds": planning_time,
+                            "budget": given if seconds is None else seconds,
                             "milp_repair": use_milp, "iterations": 0, "improvements": 0,
                             "restarts": 0}
     timings = {"negotiation": negotiation_time}
@@ -880,16 +879,16 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, time_limit: floa
     if n and m:
         tick = time.perf_counter()
         try:
-            search = _Search(problem, rng, deadline, opts, seed, use_milp)
+            search = _Search(problem, rng, searching, opts, seed, use_milp)
         except ValueError as exc:  # the exact model refuses (negative weights) or ran out of time
             info["milp_error"] = str(exc)
-            search = _Search(problem, rng, deadline, opts, seed, False)
+            search = _Search(problem, rng, searching, opts, seed, False)
         timings["setup"] = time.perf_counter() - tick
 
     if current is None and search is not None and search.milp is not None and not search.late():
         # An infeasible start: the whole problem is the neighbourhood.
         found = search.milp.repair(tuple(() for _ in range(n)), list(range(m)),
-                                   list(range(n)), deadline - time.perf_counter())
+                                   list(range(n)), searching)
         if found is not None:
             current = search.confirm(found, None)
             if current is not None:
@@ -930,7 +929,8 @@ _TERMINATIONS = {"time": Termination.TIME_LIMIT, "iterations": Termination.ITERA
 def _negotiation_start(problem: AllocationProblem, feedback: Any
                        ) -> tuple[AllocatorResult, float, float]:
     """The negotiation plan lns starts from, its own seconds and the planning hook's seconds
-    (``feedback`` plans it round by round when given)."""
+    (``feedback`` plans it round by round when given). It runs whole, whatever the budget:
+    lns is never worse than its start."""
     started = time.perf_counter()
     planning_time = 0.0
 
@@ -946,14 +946,15 @@ def _negotiation_start(problem: AllocationProblem, feedback: Any
     return start, time.perf_counter() - started - planning_time, planning_time
 
 
-def _budget(opts: LnsOptions, time_limit: float | None, negotiation_time: float,
-            planning_time: float) -> float:
-    """Seconds for the whole call: the default budget (module docstring), replaced by
-    ``time_limit`` - or only capped by it under ``default_budget``."""
-    budget = planning_time + DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR * negotiation_time
-    if time_limit is None:
-        return budget
-    return min(budget, max(0.0, time_limit)) if opts.default_budget else max(0.0, time_limit)
+def _seconds(opts: LnsOptions, given: float | None, negotiation_time: float,
+             planning_time: float) -> float | None:
+    """Seconds for the whole call: the default (module docstring), at most the ``given``
+    budget's; None (the given budget alone) when it has a deadline and ``default_budget`` is
+    off."""
+    if given is not None and not opts.default_budget:
+        return None
+    default = planning_time + DEFAULT_BASE_SECONDS + DEFAULT_NEGOTIATION_FACTOR * negotiation_time
+    return default if given is None else min(default, given)
 
 
 class _Iterations:

@@ -15,7 +15,7 @@ replaced. Extend before solving::
     milp.model.lateness.deactivate()                          # and without these
     milp.model.no_u1_t2 = Constraint(expr=milp.model.x[0, 1] == 0)
     milp.add_objective_term(-0.5 * milp.model.y[2])
-    result = milp.solve(time_limit=30)
+    result = milp.solve(Budget.seconds(30))
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from pyomo.contrib.solver.common.results import SolutionStatus as PyomoSolutionS
 from pyomo.contrib.solver.common.results import TerminationCondition
 from pyomo.core.expr.numeric_expr import LinearExpression
 
-from ..deadline import left as deadline_left
+from ..budget import UNLIMITED, Budget
 from ..interrupts import check as check_interrupt
 from ..limits import SizeLimit, cells
 from ..outputs import atomic_path
@@ -98,18 +98,18 @@ class AllocationMILP:
     (needed only when your constraints involve ``c``; otherwise ``c`` is continuous, which is
     exact by the integrality of flows, and the consumption is recomputed by max flow).
 
-    ``time_limit`` (seconds, capped by the solve's deadline, :mod:`missionopt.deadline`)
-    bounds the build: it is checked before each block, and once it has passed the rest is left
+    ``budget`` (:class:`missionopt.budget.Budget`) bounds the build: it is checked before
+    each block, and once it has passed the rest is left
     out, ``interrupted`` names the stage cut short, and :meth:`solve` returns at once with
-    status ``time_limit`` (its ``start`` plan as the incumbent when feasible). Without it the
-    model is always built whole.
+    status ``time_limit`` (its ``start`` plan as the incumbent when feasible). Without a
+    deadline the model is always built whole.
     """
 
     def __init__(self, problem: AllocationProblem, *, initial_segments: int = 2,
                  chord_tolerance: float = CHORD_TOLERANCE, symmetry_breaking: bool = True,
                  integer_consumption: bool = False,
                  blocks: Mapping[str, BlockBuilder | None] | None = None,
-                 time_limit: float | None = None) -> None:
+                 budget: Budget = UNLIMITED) -> None:
         unknown = sorted(set(blocks or {}) - set(BLOCKS))
         if unknown:
             raise ValueError(f"unknown MILP blocks {', '.join(unknown)} "
@@ -122,7 +122,7 @@ class AllocationMILP:
         check_objective_signs(problem)
         refuse_inexact(problem, "milp")
         started = time.perf_counter()
-        self._stop_at = _stop_at(started, time_limit)
+        self._budget = budget
         self.interrupted: str | None = None
         self.initial_segments = initial_segments
         self.chord_tolerance = chord_tolerance
@@ -146,20 +146,20 @@ class AllocationMILP:
         # The blocks' builders (and the rules' milp_rows) may read it as ``milp.model``.
         self.model = model
         self._solver = None
-        if _late(self._stop_at):  # the variables take seconds at 6 x 25 under load
+        if self._budget.expired():  # the variables take seconds at 6 x 25 under load
             self.interrupted = "the variables"
             return model
         self._variables(model)
         for name in BLOCKS:
             builder = self._builders.get(name, _DEFAULT_BLOCKS[name])
             if builder is not None:
-                if _late(self._stop_at):
+                if self._budget.expired():
                     self.interrupted = f"the {name} block"
                     return model
                 block = pyo.Block()
                 model.add_component(name, block)
                 builder(self, block)
-        if _late(self._stop_at):
+        if self._budget.expired():
             self.interrupted = "the objective"
             return model
         self._objective(model)
@@ -445,7 +445,7 @@ class AllocationMILP:
 
     # ------------------------------------------------------------------ export
     def write(self, path: str | os.PathLike[str], fmt: str = "lp",
-              stop_at: float | None = None) -> None:
+              budget: Budget = UNLIMITED) -> None:
         """Write the model as :meth:`solve` would solve it next, in ``fmt`` (``lp`` or
         ``mps``, :data:`EXPORT_FORMATS`) with symbolic names (``x[0,1]``, the blocks'
         constraint names): the chord block rebuilt on the current breakpoints, so after a
@@ -453,9 +453,9 @@ class AllocationMILP:
         ``ONE_VAR_CONSTANT`` column carries any objective offset), so another solver's optimum
         of the file is this model's. Written beside ``path`` and renamed into place.
 
-        ``stop_at`` (``time.monotonic``): the writing stops once it has passed, raising
-        :class:`WriteTimeLimit`, and nothing is written (an MPS file is not started when the
-        LP it is converted from took so long that its conversion would end past it)."""
+        ``budget``: the writing stops once it has expired, raising :class:`WriteTimeLimit`,
+        and nothing is written (an MPS file is not started when the LP it is converted from
+        took so long that its conversion would end past it)."""
         from pyomo.repn.plugins.lp_writer import LPWriter
 
         if fmt not in EXPORT_FORMATS:
@@ -465,7 +465,7 @@ class AllocationMILP:
 
         def write_lp(lp_path: os.PathLike[str]) -> None:
             with open(lp_path, "w", newline="") as handle:
-                LPWriter().write(self.model, _StoppingStream(handle, stop_at),
+                LPWriter().write(self.model, _StoppingStream(handle, budget),
                                  symbolic_solver_labels=True)
 
         with atomic_path(path, suffix=f".{fmt}") as tmp:
@@ -478,8 +478,8 @@ class AllocationMILP:
             try:
                 started = time.monotonic()
                 write_lp(lp_path)
-                if stop_at is not None and (time.monotonic() + _MPS_PER_LP
-                                            * (time.monotonic() - started) > stop_at):
+                left = budget.remaining()
+                if left is not None and _MPS_PER_LP * (time.monotonic() - started) > left:
                     raise WriteTimeLimit("the MPS conversion would end past the time limit")
                 highs = highspy.Highs()
                 highs.setOptionValue("output_flag", False)
@@ -490,15 +490,13 @@ class AllocationMILP:
                 lp_path.unlink(missing_ok=True)
 
     # ------------------------------------------------------------------ solve
-    def load(self, time_limit: float | None = None) -> bool:
+    def load(self, budget: Budget = UNLIMITED) -> bool:
         """Hand the model to HiGHS now (otherwise the first :meth:`solve` does), block by
-        block in chunks of rows, checking ``time_limit`` (seconds, capped by the solve's
-        deadline; None: no limit) between chunks; False, with nothing kept, when it passes
-        first. The order of rows and
+        block in chunks of rows, checking ``budget`` between chunks; False, with nothing
+        kept, when it expires first. The order of rows and
         columns is the one Pyomo's own ``set_instance`` gives."""
         if self._solver is not None:
             return True
-        stop_at = _stop_at(time.perf_counter(), time_limit)
         model = self.model
         # Fixed variables stay columns with equal bounds: fixing and unfixing (lns repairs)
         # then changes bounds instead of making Pyomo regenerate every constraint.
@@ -523,7 +521,7 @@ class AllocationMILP:
                 rows = list(block.component_data_objects(pyo.Constraint, active=True,
                                                          descend_into=True))
                 for first in range(0, len(rows), _LOAD_CHUNK):
-                    if _late(stop_at):
+                    if budget.expired():
                         return False
                     solver.add_constraints(rows[first:first + _LOAD_CHUNK])
             if objectives:
@@ -531,14 +529,14 @@ class AllocationMILP:
         self._solver = solver
         return True
 
-    def solve(self, time_limit: float | None = None, *, seed: int | None = None,
+    def solve(self, budget: Budget = UNLIMITED, *, seed: int | None = None,
               gap_tolerance: float = GAP_TOLERANCE, max_iterations: int = 30,
               tee: bool = False, start: Allocation | None = None) -> AllocatorResult:
         """Solve, refining the chords at each plan's arrival times until the certified
         relative gap (UB - LB) / |UB| (:func:`~missionopt.results.relative_gap`, as milp-cg) is
         at most ``gap_tolerance``.
 
-        ``time_limit`` (seconds) is a wall budget for the whole loop; when it runs out the best
+        ``budget`` bounds the whole loop; when it expires the best
         plan so far and the best bound are returned with status ``time_limit``. ``start``: a
         feasible plan handed to HiGHS as its first incumbent (it prunes against it from the
         first node; a plan the model cannot represent, e.g. with a pruned membership, or one
@@ -546,7 +544,6 @@ class AllocationMILP:
         unless HiGHS returns it.
         """
         started = time.perf_counter()
-        deadline = _stop_at(started, time_limit)
         p, model = self.problem, self.model
         random_seed = 0 if seed is None else int(seed) % (2**31 - 1)
         if self.interrupted is not None:
@@ -574,7 +571,7 @@ class AllocationMILP:
             return self._result(best, upper, False, infeasible, termination, 0, history,
                                 rejected, gap_tolerance, random_seed,
                                 time.perf_counter() - started)
-        if not self.load(None if deadline is None else deadline - time.perf_counter()):
+        if not self.load(budget):
             result = self._result(best, upper, True, False, "not run", 0, history, rejected,
                                   gap_tolerance, random_seed, time.perf_counter() - started)
             if result.termination is Termination.TIME_LIMIT:
@@ -583,14 +580,14 @@ class AllocationMILP:
             return result
         warm_start = start is not None and self._load_plan(start)
         for iteration in range(max_iterations):
-            budget = None if deadline is None else deadline - time.perf_counter()
-            if budget is not None and budget <= 0:
+            left = budget.remaining()
+            if budget.expired():
                 stopped = True
                 break
             tick = time.perf_counter()
             results = self._solver.solve(
                 model, tee=tee, threads=1,
-                time_limit=None if budget is None else max(budget, _MIN_HIGHS_TIME),
+                time_limit=None if left is None else max(left, _MIN_HIGHS_TIME),
                 load_solutions=False, raise_exception_on_nonoptimal_result=False,
                 # The model's integer values (the start or the previous solution) as HiGHS's
                 # MIP start; HiGHS completes the continuous ones by an LP.
@@ -1055,19 +1052,18 @@ def _check_milp_options(options: Mapping[str, Any]) -> None:
     SizeLimit("sequencing arcs (UAVs x targets x targets)", cells, 20_000,
               "use --allocator negotiation"),))
 def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
-                   time_limit: float | None = None,
+                   budget: Budget = UNLIMITED,
                    initial_segments: int = 2, chord_tolerance: float = CHORD_TOLERANCE,
                    symmetry_breaking: bool = True, gap_tolerance: float = GAP_TOLERANCE,
                    max_iterations: int = 30, start: Allocation | None = None) -> AllocatorResult:
-    """Build and solve :class:`AllocationMILP`; ``time_limit`` covers build and solve.
+    """Build and solve :class:`AllocationMILP`; ``budget`` covers build and solve.
     ``start``: a plan (e.g. another allocator's) as HiGHS's first incumbent; with symmetry
     breaking on, a plan that orders interchangeable UAVs the other way is not representable
     and is ignored."""
     milp = AllocationMILP(problem, initial_segments=initial_segments,
                           chord_tolerance=chord_tolerance, symmetry_breaking=symmetry_breaking,
-                          time_limit=time_limit)
-    remaining = None if time_limit is None else max(0.0, time_limit - milp.build_time)
-    result = milp.solve(remaining, seed=seed, gap_tolerance=gap_tolerance,
+                          budget=budget)
+    result = milp.solve(budget, seed=seed, gap_tolerance=gap_tolerance,
                         max_iterations=max_iterations, start=start)
     return (_witnessed(milp, result, start) if result.termination is Termination.INFEASIBLE
             else result)
@@ -1143,43 +1139,28 @@ def _dedupe(points: list[float], hi: float) -> list[float]:
     return kept
 
 
-def _stop_at(now: float, time_limit: float | None) -> float | None:
-    """The ``time.perf_counter`` instant a budget of ``time_limit`` seconds from ``now`` ends,
-    no later than the solve's deadline; None (no limit) without a budget, so that a model
-    built without one (lns's repair model) is always whole."""
-    if time_limit is None:
-        return None
-    left = deadline_left()
-    return now + max(0.0, time_limit if left is None else min(time_limit, left))
-
-
 class WriteTimeLimit(Exception):
-    """:meth:`AllocationMILP.write` stopped at its ``stop_at``: nothing was written."""
+    """:meth:`AllocationMILP.write` stopped at its budget: nothing was written."""
 
 
 # HiGHS's LP -> MPS conversion takes at most this fraction of the LP's writing (measured at
 # 10 x 40 coalitions, a 43 MB LP: 3.6 s after the LP's 8.6 s).
 _MPS_PER_LP = 0.5
-# Writes between two looks at the clock (the first write looks too).
+# Writes between two looks at the budget (the first write looks too).
 _WRITES_PER_CHECK = 2048
 
 
 class _StoppingStream:
-    """A text stream that raises :class:`WriteTimeLimit` once ``stop_at`` has passed."""
+    """A text stream that raises :class:`WriteTimeLimit` once ``budget`` has expired."""
 
-    def __init__(self, stream: Any, stop_at: float | None) -> None:
-        self._stream, self._stop_at, self._writes = stream, stop_at, 0
+    def __init__(self, stream: Any, budget: Budget) -> None:
+        self._stream, self._budget, self._writes = stream, budget, 0
 
     def write(self, text: str) -> int:
         self._writes += 1
-        if (self._stop_at is not None and self._writes % _WRITES_PER_CHECK == 1
-                and time.monotonic() >= self._stop_at):
+        if self._writes % _WRITES_PER_CHECK == 1 and self._budget.expired():
             raise WriteTimeLimit("the time limit passed while writing the model")
         return self._stream.write(text)
-
-
-def _late(stop_at: float | None) -> bool:
-    return stop_at is not None and time.perf_counter() >= stop_at
 
 
 def _is_zero(expr: Any) -> bool:

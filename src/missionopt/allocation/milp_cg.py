@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ..budget import UNLIMITED, Budget
 from ..registry import ALL_FEATURES, OptionValueError
 from ..results import SolutionStatus, Termination, relative_gap
 from ._exact import check_objective_signs, required_members
@@ -57,13 +58,13 @@ def _check_shares(options: Mapping[str, Any]) -> None:
     "gap_tolerance": "stop once the relative gap to the bound is at most this",
     "start": "a further plan to start from"})
 def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
-            time_limit: float | None = None, lns_share: float = 0.1,
+            budget: Budget = UNLIMITED, lns_share: float = 0.1,
             bound_share: float = 0.35, plan_share: float = 0.1,
             milp_max_cells: int = 20_000, milp_max_arcs: int = 1000,
             gap_tolerance: float = GAP_TOLERANCE, start: Allocation | None = None
             ) -> AllocatorResult:
     """The exact method at the paper's sizes (``docs/milp.md``): lns's plan as the incumbent
-    (its default budget, at most ``lns_share`` of ``time_limit``), the route bound by column
+    (its default budget, at most ``lns_share`` of ``budget``'s time), the route bound by column
     generation seeded with it (up to ``bound_share``, or until it converges if that takes
     longer: all but ``plan_share`` of what is left) and the master solved in integers over
     its routes (up to ``plan_share``, 60 s without a limit: often a better plan than lns's at
@@ -79,17 +80,19 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     check_objective_signs(problem)
     refuse_inexact(problem, "milp-cg")
     started = time.perf_counter()
-    deadline = None if time_limit is None else started + max(0.0, time_limit)
+    total = budget.remaining()  # the shares are of the time the call was given
 
-    def remaining(share: float = 1.0) -> float | None:
-        if deadline is None or time_limit is None:
-            return None
-        return max(0.0, min(deadline - time.perf_counter(), share * time_limit))
+    def seconds(share: float) -> float | None:
+        left = budget.remaining()
+        return None if left is None or total is None else min(left, share * total)
+
+    def shared(share: float) -> Budget:
+        return budget if total is None else budget.capped(share * total)
 
     timings: dict[str, float] = {}
     tick = time.perf_counter()
     # lns's own default budget (10 s + 10 x negotiation's time), capped by its share.
-    heuristic = _lns(problem, seed=seed, time_limit=remaining(lns_share))
+    heuristic = _lns(problem, seed=seed, budget=shared(lns_share))
     timings["lns"] = time.perf_counter() - tick
     best: tuple[float, Allocation] | None = None
     # Every plan is re-evaluated: only those feasible under the whole model count.
@@ -100,10 +103,10 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             best = (verdict.utility, plan)
     info: dict[str, Any] = {"lns_utility": None if best is None else best[0]}
     tick = time.perf_counter()
-    plan_time = remaining(plan_share)
-    left = remaining()
+    plan_time = seconds(plan_share)
+    left = budget.remaining()
     # Unconverged, the bound is what is missing (6 x 30 under load): it gets the MILP's time.
-    routes = route_bound(problem, time_limit=remaining(bound_share),
+    routes = route_bound(problem, budget=budget, bound_time=seconds(bound_share),
                          plans=[] if best is None else [best[1]],
                          plan_time=60.0 if plan_time is None else plan_time,
                          converge_time=None if left is None or plan_time is None
@@ -123,7 +126,7 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     if gap_open and best is not None and routes.relaxation is not None:
         # Reduced-cost fixing: what cannot beat the incumbent is left out, so the MILP's
         # bound certifies the rest and the incumbent the part left out.
-        fixing = excluded(routes, best[0], remaining())
+        fixing = excluded(routes, best[0], budget)
         # Every feasible plan holds a required membership: fixing it at 0 would leave none.
         required = required_members(problem)
         fixing = ({(i, j) for i, j in fixing[0] if not required[i, j]}, *fixing[1:])
@@ -131,7 +134,7 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
         arcs = int(np.sum(counts * (counts - 1)))
     free = arcs - (0 if fixing is None else len(fixing[1]))
     if (fixing is not None and best is not None and free > milp_max_arcs
-            and (deadline is None or deadline > time.perf_counter())):
+            and not budget.expired()):
         # The MILP proves nothing with this many arcs left free (6 x 15 with 934 free in
         # 170 s, 6 x 20-30: no better bound or plan); lns's local optima differ by seed (by
         # up to 2% at 6 x 30), so the rest goes to lns from further seeds.
@@ -139,12 +142,12 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
                          "starts": len(fixing[2]), "of_arcs": arcs}
         tick = time.perf_counter()
         found_by_seed = []
-        for k in range(1, (1 + _RESTARTS) if deadline is None else sys.maxsize):
-            budget = remaining()
-            if budget is not None and budget < _MIN_RESTART_TIME:
+        for k in range(1, (1 + _RESTARTS) if total is None else sys.maxsize):
+            left = budget.remaining()
+            if left is not None and left < _MIN_RESTART_TIME:
                 searched = True
                 break
-            again = _lns(problem, seed=None if seed is None else seed + k, time_limit=budget)
+            again = _lns(problem, seed=None if seed is None else seed + k, budget=budget)
             if again is None:
                 searched = True
                 break
@@ -156,15 +159,14 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
         timings["restarts"] = time.perf_counter() - tick
         info["restarts"] = found_by_seed
     elif gap_open and n_cells <= milp_max_cells and (
-            deadline is None or time_limit is None
-            or deadline - time.perf_counter() >= _MIN_MILP_SHARE * time_limit):
+            total is None or (budget.remaining() or 0.0) >= _MIN_MILP_SHARE * total):
         tick = time.perf_counter()
-        exact = AllocationMILP(problem, time_limit=remaining())
+        exact = AllocationMILP(problem, budget=budget)
         if fixing is not None and best is not None and exact.interrupted is None:
             info["fixed"] = _fix(exact, *fixing)
             floor = best[0]
-        # remaining() is measured after the build: what is left is the solve's.
-        milp_result = exact.solve(remaining(), seed=seed, gap_tolerance=gap_tolerance,
+        # What the build left of the budget is the solve's.
+        milp_result = exact.solve(budget, seed=seed, gap_tolerance=gap_tolerance,
                                   start=None if best is None else best[1])
         timings["milp"] = time.perf_counter() - tick
         info["milp"] = {k: milp_result.info.get(k) for k in ("gap", "termination", "nodes",
@@ -187,7 +189,7 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             best = (float(found), milp_result.allocation)
     timings["allocate"] = time.perf_counter() - started
     if best is None:
-        late = deadline is not None and time.perf_counter() >= deadline
+        late = total is not None and budget.expired()
         return AllocatorResult(Allocation.empty(problem), "milp-cg",
                                termination=Termination.TIME_LIMIT if late
                                else Termination.INFEASIBLE,
@@ -202,7 +204,7 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     stop, solution = Termination.OPTIMAL, SolutionStatus.FEASIBLE
     if gap is not None and gap <= gap_tolerance:
         solution, message = SolutionStatus.OPTIMAL, ""
-    elif deadline is not None and (searched or time.perf_counter() >= deadline - 1e-3):
+    elif total is not None and (searched or (budget.remaining() or 0.0) <= 1e-3):
         stop, message = Termination.TIME_LIMIT, "time limit reached before the gap closed"
     else:
         message = f"gap {gap:.3g} left" if gap is not None else "no bound"
@@ -211,11 +213,12 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
                            timings=timings, info=info, message=message)
 
 
-def _lns(problem: AllocationProblem, *, seed: int | None, time_limit: float | None
+def _lns(problem: AllocationProblem, *, seed: int | None, budget: Budget
          ) -> AllocatorResult | None:
-    """lns with its default budget, or None when it cannot honour the model."""
+    """lns with its default budget (capped by ``budget``), or None when it cannot honour the
+    model."""
     try:
-        return lns(problem, seed=seed, time_limit=time_limit, default_budget=True)
+        return lns(problem, seed=seed, budget=budget, default_budget=True)
     except UnsupportedModel:
         return None
 

@@ -43,6 +43,7 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
+from ..budget import UNLIMITED, Budget
 from ..legs import LegsOnDemand
 from ..registry import ALL_FEATURES, Option, OptionValueError, RoundHook
 from .problem import (
@@ -448,7 +449,7 @@ def _check_negotiation_options(options: Mapping[str, Any]) -> None:
     Option("max_coalition_size", int, None, "members per coalition at most (none: no cap)",
            nullable=True),))
 def negotiation(problem: AllocationProblem, *, seed: int | None = None,
-                time_limit: float | None = None, feedback: RoundFeedback | None = None,
+                budget: Budget = UNLIMITED, feedback: RoundFeedback | None = None,
                 max_coalition_size: int | None = None, legs: LegsOnDemand | None = None,
                 **options: Any) -> AllocatorResult:
     """Algorithm 1 with Algorithm 2 as the coalition formation (see the module docstring).
@@ -457,14 +458,14 @@ def negotiation(problem: AllocationProblem, *, seed: int | None = None,
     mapping every member to its previous target (None for its start); it returns each
     member's planned length (m) of the leg into the target, which becomes part of its real
     L_before. Without it, member i's length after target j is V_i t_j (synchronised waiting).
-    The heuristic is deterministic; ``seed`` is only recorded. ``time_limit`` (s) stops it
-    between rounds, leaving the rest unserved with status ``time_limit``. ``legs`` supplies
+    The heuristic is deterministic; ``seed`` is only recorded. ``budget`` stops it between
+    rounds, leaving the rest unserved with status ``time_limit``. ``legs`` supplies
     the leg lengths on demand instead of the problem's table (``run_rounds``).
     """
     if options:
         raise OptionValueError(f"negotiation: unknown options {', '.join(sorted(options))}")
     return run_rounds(problem, NegotiationFormation(max_coalition_size), solver="negotiation",
-                      seed=seed, time_limit=time_limit, feedback=feedback,
+                      seed=seed, budget=budget, feedback=feedback,
                       info={"max_coalition_size": max_coalition_size}, legs=legs)
 
 

@@ -79,6 +79,7 @@ from typing import Any
 
 import numpy as np
 
+from ..budget import UNLIMITED, Budget
 from ..limits import SizeLimit, consensus_hops
 from ..registry import RoundHook
 from ..scenario import Comms
@@ -790,17 +791,17 @@ def _coalition_size(value: Any) -> str | None:
     SizeLimit("consensus hops to simulate (targets x UAVs^3)", consensus_hops, 5_000_000,
               "use --allocator negotiation"),))
 def negotiation_dist(problem: AllocationProblem, *, seed: int | None = None,
-                     time_limit: float | None = None, feedback: RoundFeedback | None = None,
+                     budget: Budget = UNLIMITED, feedback: RoundFeedback | None = None,
                      max_coalition_size: int | None = None, **options: Any) -> AllocatorResult:
     """Algorithms 1-2 by message passing (module docstring). The communication model is the
     problem's (the scenario's ``[comms]`` table), with ``options`` (``graph``, ``radius``,
     ``edges``, ``delay``, ``loss``, ``timeout``) overriding it key by key. ``seed`` drives
-    the losses and random delays; ``time_limit`` (s of wall time) stops the simulation, and
+    the losses and random delays; ``budget`` stops the simulation once expired, and
     what was committed by then is assembled with status ``time_limit``."""
     started = time.perf_counter()
     comms = comms_settings("negotiation-dist", problem.comms, problem.uav_ids, options)
     sim = _Simulation(problem, comms, seed, feedback, max_coalition_size)
-    finished = sim.network.run([agent.start_round for agent in sim.agents], time_limit)
+    finished = sim.network.run([agent.start_round for agent in sim.agents], budget)
     allocation, unallocated, kept = _assemble(sim)
     for ident, record in sim.record_of.items():
         if ident in sim.revoked:

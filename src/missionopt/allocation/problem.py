@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from .. import registry
+from ..budget import UNLIMITED, Budget
 from ..legs import LegTable, straight_legs
 from ..results import SolutionStatus, Termination
 from .constraints import Constraint, from_rules
@@ -375,17 +376,19 @@ AllocatorFunction = Callable[..., AllocatorResult]
 
 class Allocator(Protocol):
     """What an allocator is: a function of the problem returning an :class:`AllocatorResult`.
-    ``feedback`` is the coalition planner's hook (:class:`RoundFeedback`), passed only to
-    allocators registered with a ``hook`` (:class:`missionopt.registry.RoundHook`); the rest
-    are the options of its schema."""
+    ``budget`` (:class:`missionopt.budget.Budget`) says when to stop: ask its ``expired()``
+    and return the best plan held, termination ``TIME_LIMIT``. ``feedback`` is the coalition
+    planner's hook (:class:`RoundFeedback`), passed only to allocators registered with a
+    ``hook`` (:class:`missionopt.registry.RoundHook`); the rest are the options of its
+    schema."""
 
     def __call__(self, problem: AllocationProblem, *, seed: int | None = None,
-                 time_limit: float | None = None, **options: Any) -> AllocatorResult: ...
+                 budget: Budget = UNLIMITED, **options: Any) -> AllocatorResult: ...
 
 
 def register_allocator(name: str, allocator: AllocatorFunction | None = None,
                        **capabilities: Any) -> Any:
-    """Register ``fn(problem, *, seed=None, time_limit=None, **options)`` under ``name`` so
+    """Register ``fn(problem, *, seed=None, budget=UNLIMITED, **options)`` under ``name`` so
     that ``allocate(problem, name)``, ``plan`` and the CLI find it. It returns
     ``AllocatorResult(plan, name, termination=Termination.X, solution_status=SolutionStatus.Y)``
     (enums of :mod:`missionopt.results`; a plain string is refused as the solver's fault).

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_flow
 
+from ..budget import UNLIMITED, Budget
 from ..limits import SizeLimit, cells
 from ..registry import ALL_FEATURES, OptionValueError
 from ..results import SolutionStatus, Termination
@@ -234,7 +235,7 @@ def _check_pso_options(options: Mapping[str, Any]) -> None:
     SizeLimit("particle cells (UAVs x targets x targets)", cells, 200_000,
               "use --allocator negotiation"),))
 def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
-                 time_limit: float | None = None,
+                 budget: Budget = UNLIMITED,
                  population: int = 50, iterations: int = 200, c1: float = 2.0, c2: float = 2.0,
                  inertia: tuple[float, float] = (0.9, 0.4), v_max: float | None = None,
                  init_density: float | None = None,
@@ -243,9 +244,9 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
 
     Inertia falls linearly from ``inertia[0]`` to ``inertia[1]`` over the iterations; velocities
     are clamped to +-``v_max`` (default max(1, 0.2 M)); initial entries are nonzero with
-    probability ``init_density`` (default min(0.5, 2 / M)). ``time_limit`` (s) stops the loop
-    early (then the result depends on the machine's speed, not only on ``seed``). The plan
-    returned is the best feasible particle seen, else the best particle.
+    probability ``init_density`` (default min(0.5, 2 / M)). ``budget`` stops the loop early
+    once expired (then the result depends on the machine's speed, not only on ``seed``). The
+    plan returned is the best feasible particle seen, else the best particle.
     """
     started = time.perf_counter()
     n, m = problem.n_uavs, problem.n_targets
@@ -283,7 +284,7 @@ def pso_allocate(problem: AllocationProblem, *, seed: int | None = None,
     stopped, done = "iterations", 0
 
     for iteration in range(1, iterations + 1):
-        if time_limit is not None and time.perf_counter() - started >= time_limit:
+        if budget.expired():
             stopped = "time_limit"
             break
         weight = inertia[0] - (inertia[0] - inertia[1]) * (iteration - 1) / max(iterations - 1, 1)

@@ -52,6 +52,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..budget import UNLIMITED, Budget
 from ..legs import LegsOnDemand
 from ..results import SolutionStatus, Termination
 from .constraints import MaxCoalition, Precedence
@@ -185,20 +186,19 @@ class CoalitionFormation(Protocol):
 
 
 def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, solver: str,
-               seed: int | None = None, time_limit: float | None = None,
+               seed: int | None = None, budget: Budget = UNLIMITED,
                feedback: RoundFeedback | None = None, no_coalition_reason: str = NO_COALITION,
                info: Mapping[str, Any] | None = None,
                legs: LegsOnDemand | None = None) -> AllocatorResult:
     """Algorithm 1 with ``formation`` choosing each round's coalition (module docstring).
 
-    ``feedback(target, coalition, previous)`` is called after each round with ``previous``
-    mapping every member to its previous target (None for its start); it returns each
-    member's planned length (m) of the leg into the target, which becomes part of its real
-    L_before. Without it, member i's length after target j is V_i t_j (synchronised waiting).
-    ``time_limit`` (s) stops the loop between rounds, leaving the rest unserved with status
-    ``time_limit``. ``no_coalition_reason`` explains the targets ``formation`` cannot serve in
-    ``info["dropped"]``; ``info`` adds entries to the result's info. ``solver`` and ``seed``
-    are only recorded.
+    ``feedback(target, coalition, previous)`` is called after each round with ``previous`` mapping
+    every member to its previous target (None for its start); it returns each member's planned
+    length (m) of the leg into the target, which becomes part of its real L_before. Without it,
+    member i's length after target j is V_i t_j (synchronised waiting). ``budget`` stops the loop
+    between rounds once expired, leaving the rest unserved with status ``time_limit``.
+    ``no_coalition_reason`` explains the targets ``formation`` cannot serve in ``info["dropped"]``;
+    ``info`` adds entries to the result's info. ``solver`` and ``seed`` are only recorded.
 
     With ``legs`` the leg lengths come from it, on demand, instead of the problem's table:
     a UAV's pre-allocation (Eq. 16) fetches legs in descending order of the reward bound that
@@ -215,7 +215,7 @@ def run_rounds(problem: AllocationProblem, formation: CoalitionFormation, *, sol
     loop = _RoundLoop(problem, formation, solver, feedback, no_coalition_reason, legs)
     stopped = False
     while loop.open_targets:
-        if time_limit is not None and time.perf_counter() - started > time_limit:
+        if budget.expired():
             stopped = True
             break
         if not loop.play_round():

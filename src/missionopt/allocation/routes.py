@@ -30,6 +30,7 @@ import numba
 import numpy as np
 from pyomo.common.tee import capture_output
 
+from ..budget import UNLIMITED, Budget
 from ..interrupts import check as check_interrupt
 from ._exact import (
     arrival_time_bounds,
@@ -369,16 +370,17 @@ class _Relaxation:
         return visits, _route_value(self, i, visits)
 
 
-def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
+def route_bound(problem: AllocationProblem, *, budget: Budget = UNLIMITED,
+                bound_time: float | None = None,
                 plans: list[Allocation] | tuple[Allocation, ...] = (),
                 columns_per_uav: int = 4, smoothing: float = 0.7,
                 tolerance: float = 1e-7, plan_time: float = 0.0,
                 resources: bool = True, converge_time: float | None = None) -> RouteBound:
     """The best Lagrangian bound of the route relaxation (module docstring) within
-    ``time_limit`` seconds, or until it converges on the grid of :data:`REWARD_STEP` when
-    that takes longer but at most ``converge_time`` seconds; ``plans`` (feasible plans, e.g. a
-    heuristic's) seed the master with their routes. The bound is valid whenever it is
-    returned, converged or not.
+    ``budget`` and ``bound_time`` seconds (None: the budget alone), or until it converges on
+    the grid of :data:`REWARD_STEP` when that takes longer but at most ``converge_time``
+    seconds; ``plans`` (feasible plans, e.g. a heuristic's) seed the master with their routes.
+    The bound is valid whenever it is returned, converged or not.
 
     Multipliers are smoothed (Wentges): routes are priced at ``smoothing`` times the best
     multipliers so far plus the rest times the master's duals; when that finds no route worth
@@ -388,14 +390,15 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
     it goes on over grids :data:`FINE_FACTOR` times finer each
     (two more at most, while small enough: the master's routes re-valued on each) while time
     remains; ``relaxation`` is the grid of the best bound. With ``plan_time`` > 0
-    the master is then solved in integers over the routes found (at most that many seconds)
-    and, when its routes make a feasible plan, ``plan`` and ``plan_value`` (J) hold it.
+    the master is then solved in integers over the routes found (at most that many seconds,
+    within ``budget``) and, when its routes make a feasible plan, ``plan`` and
+    ``plan_value`` (J) hold it.
     ``resources``: also relax each target's coverage and each UAV's load by multipliers
     (:class:`_Prices`), which the capacity-bound instances at 25-30 targets need."""
     started = time.perf_counter()
-    deadline = math.inf if time_limit is None else started + max(0.0, time_limit)
-    converging = deadline if converge_time is None else max(
-        deadline, started + max(0.0, converge_time))
+    pricing = budget if bound_time is None else budget.capped(bound_time)
+    converging = pricing if converge_time is None or bound_time is None else budget.capped(
+        max(bound_time, converge_time))
     if problem.n_uavs == 0 or problem.n_targets == 0:
         return RouteBound(None, "no UAVs or no targets")
     base = _Relaxation(problem)
@@ -419,9 +422,9 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
     for phase in range(2 + _FINE_PHASES):
         if cut_short:
             break
-        stop = converging if phase <= 1 else deadline
+        stop = converging if phase <= 1 else pricing
         if phase:
-            if time.perf_counter() >= stop:
+            if stop.expired():
                 break
             step = REWARD_STEP / FINE_FACTOR ** (phase - 1)
             if phase > 1 and m_count * len(relax.grid) * FINE_FACTOR > _FINE_CELLS:
@@ -449,7 +452,7 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                 total, found = prices.constant, []
                 for i in range(n):
                     # One UAV's pricing takes 0.2 s at 6 x 30 targets: check between them.
-                    if time.perf_counter() >= stop:
+                    if stop.expired():
                         cut_short = True
                         break
                     priced = relax.price(i, prices)
@@ -476,7 +479,7 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
                     if _reduced(own, i, visits, value) - mu[i] > scale:
                         master.add(i, value, visits)
                         added += 1
-                if added or alpha == 0.0 or time.perf_counter() >= stop:
+                if added or alpha == 0.0 or stop.expired():
                     break
                 alpha = 0.0  # mispricing: price the master's duals themselves
             if cut_short:
@@ -484,14 +487,14 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
             if added == 0 and alpha == 0.0:
                 converged = True
                 break
-            if best - objective <= scale or time.perf_counter() >= stop:
+            if best - objective <= scale or stop.expired():
                 converged = best - objective <= scale
                 break
         # Converged on REWARD_STEP's grid; the finer grids only refine that.
         result.converged = result.converged or (converged and phase >= 1)
     result.bound = best if math.isfinite(best) else None
     if plan_time > 0:
-        routes = master.integer_routes(p, plan_time)
+        routes = master.integer_routes(p, budget.capped(plan_time))
         if routes is not None:
             plan = Allocation.from_sequences(p, routes)
             verdict = evaluate(p, plan)
@@ -502,17 +505,13 @@ def route_bound(problem: AllocationProblem, *, time_limit: float | None = None,
     return result
 
 
-def excluded(routes: RouteBound, threshold: float, time_limit: float | None = None
+def excluded(routes: RouteBound, threshold: float, budget: Budget = UNLIMITED
              ) -> tuple[set[tuple[int, int]], set[tuple[int, int, int]], set[tuple[int, int]]]:
     """Memberships (i, j), arcs (i, a, b) and first targets (i, j) that no plan worth more than
     ``threshold`` uses: the route bound with that element forced in (the other UAVs at their
     best routes, this one at its best route through the element) is at most ``threshold``.
-    ``time_limit`` (seconds; pricing and the paths through take 0.5 s a UAV at 6 x 30) is
-    checked between UAVs: what it leaves out stays unfixed (any subset is as valid to fix)."""
-    stop_at = None if time_limit is None else time.perf_counter() + time_limit
-
-    def late() -> bool:
-        return stop_at is not None and time.perf_counter() >= stop_at
+    ``budget`` (pricing and the paths through take 0.5 s a UAV at 6 x 30) is checked
+    between UAVs: what it leaves out stays unfixed (any subset is as valid to fix)."""
 
     relax, lam = routes.relaxation, routes.multipliers
     visits: set[tuple[int, int]] = set()
@@ -523,13 +522,13 @@ def excluded(routes: RouteBound, threshold: float, time_limit: float | None = No
     p = relax.problem
     priced = []
     for i in range(p.n_uavs):
-        if late():
+        if budget.expired():
             return visits, arcs, starts
         priced.append(relax.price(i, lam))
     best = [max(0.0, float(np.max(pr[4], initial=-np.inf))) for pr in priced]
     base = lam.constant + sum(best)
     for i, pr in enumerate(priced):
-        if late():
+        if budget.expired():
             break
         others = base - best[i]
         visit, arc = relax.through(i, lam, pr)
@@ -673,16 +672,15 @@ class _Master:
             rho[:] = point[rows + rows * types:].reshape(p.n_uavs, types)
         return _Prices(p, lam, nu, rho)
 
-    def integer_routes(self, problem: AllocationProblem, time_limit: float
+    def integer_routes(self, problem: AllocationProblem, budget: Budget
                        ) -> list[tuple[int, ...]] | None:
         """Per UAV its route's targets in the master's integer optimum over the elementary
         routes found (coverage slacks off, each UAV holding what its credited targets need;
         each target on one route, or if that is infeasible on at least one: a coalition in
-        the plan), or None (none found within ``time_limit`` seconds)."""
+        the plan), or None (none found within ``budget``)."""
         h, count = self.highs, len(self.routes)
         if count == 0:
             return None
-        started = time.perf_counter()
         columns = np.arange(self.first, self.first + count, dtype=np.int32)
         h.changeColsIntegrality(count, columns, np.full(count, highspy.HighsVarType.kInteger))
         for c, (_, visits) in enumerate(self.routes):
@@ -704,10 +702,11 @@ class _Master:
                 rows = np.arange(self.rows, dtype=np.int32)
                 h.changeRowsBounds(self.rows, rows, np.ones(self.rows),
                                    np.full(self.rows, highspy.kHighsInf))
-            left = time_limit - (time.perf_counter() - started)
-            if left <= 0:
+            if budget.expired():
                 return None
-            h.setOptionValue("time_limit", left / (1 if covering or not self.slacks else 2))
+            left = budget.remaining()
+            h.setOptionValue("time_limit", highspy.kHighsInf if left is None
+                             else left / (1 if covering or not self.slacks else 2))
             h.run()
             check_interrupt()  # HiGHS's callbacks catch Ctrl-C and carry on
             if h.getInfo().primal_solution_status == 2:  # a feasible solution

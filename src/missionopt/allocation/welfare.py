@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from scipy.sparse import csr_matrix
 
+from ..budget import UNLIMITED, Budget
 from ..legs import LegsOnDemand
 from ..limits import SizeLimit, targets, uavs
 from ..registry import ALL_FEATURES, OptionValueError, RoundHook
@@ -235,17 +236,17 @@ def _check_welfare_options(options: Mapping[str, Any]) -> None:
     SizeLimit("targets", targets, 1_000, "use --allocator negotiation"),
     SizeLimit("UAVs", uavs, 100, "use --allocator negotiation")))
 def welfare_allocate(problem: AllocationProblem, *, seed: int | None = None,
-                     time_limit: float | None = None, feedback: RoundFeedback | None = None,
+                     budget: Budget = UNLIMITED, feedback: RoundFeedback | None = None,
                      max_applicants: int = 10, extra_members: int = 1,
                      legs: LegsOnDemand | None = None) -> AllocatorResult:
     """The modified resource-welfare allocation (module docstring). Deterministic; ``seed`` is
-    only recorded. ``time_limit`` (s) stops it between rounds with status ``time_limit``.
+    only recorded. ``budget`` stops it between rounds with status ``time_limit``.
     ``feedback(target, coalition, previous)`` returns the members' planned leg lengths into the
     target, added to their real flown length (L_before of later rounds). ``legs`` supplies the
     leg lengths on demand instead of the problem's table (``run_rounds``)."""
     _check_welfare_options({"max_applicants": max_applicants, "extra_members": extra_members})
     return run_rounds(problem, WelfareFormation(max_applicants, extra_members), solver="welfare",
-                      seed=seed, time_limit=time_limit, feedback=feedback,
+                      seed=seed, budget=budget, feedback=feedback,
                       no_coalition_reason="no candidate coalition can serve it",
                       info={"max_applicants": max_applicants, "extra_members": extra_members},
                       legs=legs)

@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 
 from ..allocation.constraints import UnsupportedModel
-from ..faults import table_legs
 from ..interrupts import check as check_interrupt
 from ..jsonsafe import finite
 from ..limits import SizeLimitError, check_size
@@ -205,18 +204,6 @@ def error_row(spec: RunSpec, message: str) -> dict[str, Any]:
             "coalitions": None, "sequences": None}
 
 
-def _legs(scenario: Any, estimator: str, seed: int) -> Any:
-    from ..allocation import LegTable
-
-    entry = ESTIMATORS.get(estimator)
-    if entry.table is not None:
-        return table_legs(entry, scenario)
-    from ..paths.tables import leg_table
-
-    table = leg_table(scenario, estimator, seed=seed)
-    return table if isinstance(table, LegTable) else table.table
-
-
 def skipped_row(spec: RunSpec, reason: str) -> dict[str, Any]:
     return {**error_row(spec, reason), "status": "skipped", "termination": None,
             "solver_status": "skipped"}
@@ -253,7 +240,10 @@ def execute(spec: RunSpec) -> dict[str, Any]:
 
 
 def _execute(spec: RunSpec) -> dict[str, Any]:
-    from ..allocation import AllocationProblem, allocate, evaluate
+    """One run through ``solve``'s own path (:func:`missionopt.pipeline.plan`), its
+    ``--time-limit`` split between the stages as ``solve`` splits it."""
+    from ..pipeline import SolveOptions, plan
+    from ..pipeline.options import Stages
     from ..scenario import load_scenario
 
     scenario = load_scenario(spec.path)
@@ -261,31 +251,24 @@ def _execute(spec: RunSpec) -> dict[str, Any]:
         from .dynamic import execute_dynamic
 
         return execute_dynamic(spec, scenario)
-    if spec.planner != NO_PLANNER:
-        return _execute_planned(spec, scenario)
-    tic = time.perf_counter()
-    problem = AllocationProblem.from_scenario(
-        scenario, _legs(scenario, spec.estimator, spec.estimator_seed))
-    estimate_time = time.perf_counter() - tic
-    tic = time.perf_counter()
-    result = allocate(problem, spec.solver, seed=spec.run_seed, time_limit=spec.time_limit,
-                      **dict(spec.options))
-    runtime = time.perf_counter() - tic
-    return allocation_row(spec, result, evaluate(problem, result.allocation),
-                          result.allocation.to_ids(problem), runtime, estimate_time)
-
-
-def _execute_planned(spec: RunSpec, scenario: Any) -> dict[str, Any]:
-    from ..pipeline import SolveOptions, plan
-
-    # One seed per (instance, seed index) for every solver: plan() spawns the estimator's
-    # seed from it, so all solvers are compared on the same leg table.
     options = SolveOptions(estimator=spec.estimator, allocator=spec.solver,
                            planner=spec.planner, seed=spec.estimator_seed,
                            time_limit=spec.time_limit, allocator_options=dict(spec.options))
-    tic = time.perf_counter()
-    mission = plan(scenario, options)
-    return mission_row(spec, mission, time.perf_counter() - tic)
+    # The solvers' modules are imported before the run's budget starts (a worker's first
+    # run would pay seconds of imports out of it).
+    Stages.of(options)
+    if spec.planner != NO_PLANNER:
+        # One seed per (instance, seed index) for every solver: plan() spawns the estimator's
+        # seed from it, so all solvers are compared on the same leg table.
+        tic = time.perf_counter()
+        mission = plan(scenario, options)
+        return mission_row(spec, mission, time.perf_counter() - tic)
+    # Without a planner the leg table is the instance's estimator seed's, the solver's seed
+    # its own run seed.
+    mission = plan(scenario, options, seeds=(spec.estimator_seed, spec.run_seed, None))
+    return allocation_row(spec, mission.result, mission.estimated,
+                          mission.result.allocation.to_ids(mission.problem),
+                          mission.timings["allocate"], mission.timings["estimate"])
 
 
 # ---------------------------------------------------------------------------- results log

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from ..budget import Budget, stage_budget
 from ..faults import check_coalition_plan, solver_call
 from ..geometry import World
 from ..limits import SizeLimitError
@@ -554,8 +555,11 @@ class Engine:
             else:
                 policy["repaired" if len(alive) < len(c.members) else "kept"].append(tid)
         self._trim_routes(tau, keep_chain, retime)
-        for c in retime:
-            why = self._retime(tau, c)
+        # The re-timings share one budget of the limit as a solve's coalitions do; the
+        # residual problem's plan() has its own.
+        budget = Budget.seconds(self.options.time_limit)
+        for n, c in enumerate(retime):
+            why = self._retime(tau, c, stage_budget(budget, "plan", left=len(retime) - n))
             if why is None:
                 policy["retimed"].append(c.target)
             else:
@@ -646,8 +650,9 @@ class Engine:
                                       speed=uav.speed, min_turn_radius=uav.min_turn_radius))
         return states
 
-    def _retime(self, tau: float, c: Commitment) -> str | None:
-        """Plan ``c``'s members anew from their poses to a common arrival; None when done,
+    def _retime(self, tau: float, c: Commitment, budget: Budget) -> str | None:
+        """Plan ``c``'s members anew from their poses to a common arrival within ``budget``
+        (a planner it cuts short finds no flyable paths); None when done,
         else why not (no planner finds flyable paths, or a member cannot arrive within the
         flight horizon)."""
         from ..paths import get_planner, spawn_seeds
@@ -679,7 +684,8 @@ class Engine:
                     result = planner.plan(
                         0, target.position, members, world,
                         goal_sector=arrival_sector(target, world, radius),
-                        smooth_weight=self.scenario.params.smooth_weight, seed=seed, **timed)
+                        smooth_weight=self.scenario.params.smooth_weight, seed=seed,
+                        budget=budget, **timed)
             except ValueError:
                 continue
             check_coalition_plan(name, planner, result, 0, [m.uav for m in members])

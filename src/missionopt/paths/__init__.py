@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Any
 
 from .. import registry
+from ..budget import UNLIMITED, Budget
 from ..faults import solver_call
 from ..registry import Registration
 from .base import (
@@ -42,10 +43,13 @@ def planner_info(name: str) -> Registration:
     return registry.PLANNERS.get(name)
 
 
-def get_estimator(name: str, **options: Any) -> Estimator:
-    """A fresh estimator registered as ``name``, its options checked against its schema."""
+def get_estimator(name: str, *, budget: Budget = UNLIMITED, **options: Any) -> Estimator:
+    """A fresh estimator registered as ``name``, its options checked against its schema; one
+    registered with ``time_budget`` obeys ``budget``."""
     entry = registry.ESTIMATORS.get(name)
     checked = entry.check_options(options)
+    if entry.time_budget:
+        checked["budget"] = budget
     with solver_call("estimator", name, entry.factory):
         return entry.factory(**checked)
 

@@ -14,6 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .. import registry
+from ..budget import UNLIMITED, Budget
 from ..geometry import PHPath, World
 
 
@@ -98,14 +99,15 @@ class CoalitionPlanner(Protocol):
     """Plans simultaneous-arrival paths for a coalition into ``goal``. ``not_before`` (s, on
     the members' clock (L_before + L) / V) is the earliest common arrival allowed: a target's
     window, or a precedence's wait; the pipeline passes it only when it is above 0, so a
-    planner for the paper's model alone need not take it."""
+    planner for the paper's model alone need not take it. ``budget`` is the coalition's share
+    of the solve's (:class:`missionopt.budget.Budget`): stop once it has expired."""
 
     name: str
 
     def plan(self, target: int, goal: tuple[float, float], members: Sequence[MemberState],
              world: World, *, goal_sector: tuple[float, float] | None = None,
              smooth_weight: float = 0.8, seed: int | None = None,
-             time_limit: float | None = None, not_before: float = 0.0) -> CoalitionPlan: ...
+             budget: Budget = UNLIMITED, not_before: float = 0.0) -> CoalitionPlan: ...
 
 
 # Planner is the name the registries and the top-level package use.

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from ..budget import UNLIMITED, Budget
 from ..geometry import NoPathError, PHPath, World
 from ..limits import SizeLimit, targets, uavs
 from ..registry import OptionValueError, options_from
@@ -115,7 +116,7 @@ class CPSOPlanner:
     def plan(self, target: int, goal: tuple[float, float], members: Sequence[MemberState],
              world: World, *, goal_sector: tuple[float, float] | None = None,
              smooth_weight: float = 0.8, seed: int | None = None,
-             time_limit: float | None = None, not_before: float = 0.0) -> CoalitionPlan:
+             budget: Budget = UNLIMITED, not_before: float = 0.0) -> CoalitionPlan:
         check_members(members)
         t0 = time.perf_counter()
         seeds = spawn_seeds(seed, (1 + len(_REACH_FACTORS)) * len(members))
@@ -128,17 +129,18 @@ class CPSOPlanner:
         natural = solve_specs(specs, world, seeds[: len(members)],
                               PSOOptions(population=self.population,
                                          iterations=self.natural_iterations,
-                                         stall_iterations=15),
+                                         stall_iterations=15, budget=budget),
                               self.samples_per_segment, freespace=self.freespace)
         hard = [k for k, e in enumerate(natural) if not e.feasible]
-        if hard and not _late(t0, time_limit):
+        if hard and not budget.expired():
             # A tight turn out of the previous target (an obstacle beside it, or a wall) can
             # escape the default swarm: a larger one, on fresh streams, finds some.
             again = solve_specs([specs[k] for k in hard], world,
                                 [reseed(seeds[k], _HARD_RESEED) for k in hard],
                                 PSOOptions(population=_HARD_SCALE * self.population,
                                            iterations=_HARD_SCALE * self.natural_iterations,
-                                           stall_iterations=_HARD_SCALE * 15),
+                                           stall_iterations=_HARD_SCALE * 15,
+                                           budget=budget),
                                 self.samples_per_segment)
             for k, est in zip(hard, again, strict=True):
                 if est.feasible:
@@ -171,7 +173,7 @@ class CPSOPlanner:
 
         cpso_lengths: dict[int, float] = {}
         for attempt, widen in enumerate(_REACH_FACTORS):
-            if not detour or (attempt and _late(t0, time_limit)):
+            if not detour or (attempt and budget.expired()):
                 break
             reaches = [widen * (0.5 * (needed[k] - natural[k].length)
                                 + math.dist(specs[k].start, specs[k].goal)
@@ -180,7 +182,7 @@ class CPSOPlanner:
                                      for k, r in zip(detour, reaches, strict=True)],
                                     [needed[k] for k in detour],
                                     [seeds[(attempt + 1) * len(members) + k] for k in detour],
-                                    world, t0, time_limit)
+                                    world, budget)
             still = []
             for k, (group, candidates, best) in zip(detour, found, strict=True):
                 cpso_lengths[members[k].uav] = best
@@ -249,7 +251,7 @@ class CPSOPlanner:
     # ------------------------------------------------------------------ CPSO phase
 
     def _cooperate(self, specs: Sequence[LegSpec], needed: Sequence[float],
-                   seeds: Sequence[int], world: World, t0: float, time_limit: float | None
+                   seeds: Sequence[int], world: World, budget: Budget
                    ) -> list[tuple[LegGroup, np.ndarray, float]]:
         """One sub-swarm per spec against the reference's arrival (Eq. 31 penalty); members
         of one layout share a batched swarm. Per spec: its one-leg group, the exactly
@@ -259,10 +261,8 @@ class CPSOPlanner:
         by_layout: dict[tuple[int, bool, bool], list[int]] = {}
         for k, spec in enumerate(specs):
             by_layout.setdefault(spec.layout, []).append(k)
-        left = None if time_limit is None else max(time_limit - (time.perf_counter() - t0),
-                                                   0.1 * time_limit)
         options = PSOOptions(population=self.population, iterations=self.iterations,
-                             time_limit=left)
+                             budget=budget)
         for chunk in by_layout.values():
             group = LegGroup([specs[k] for k in chunk], world, self.samples_per_segment)
             target = np.array([needed[k] for k in chunk])
@@ -468,10 +468,6 @@ def _nearest(group: LegGroup, candidates: np.ndarray, needed: float
         if verify_path(group.decode(candidates[k]), group.world, float(group.r_min[0])).ok:
             return candidates[k].copy(), float(ev.length[0, k])
     return None
-
-
-def _late(t0: float, time_limit: float | None) -> bool:
-    return time_limit is not None and time.perf_counter() - t0 > time_limit
 
 
 def _failed(target: int, message: str) -> CoalitionPlan:

@@ -14,10 +14,10 @@
   solved again with an excursion node (reach ``4 R_min + 2 chord``), and one that is still
   infeasible twice more with fresh seeds derived from its own; if all fail the
   least-violating answer is returned with ``feasible=False`` and its violation. With
-  ``freespace`` the free-space table (:mod:`.freespace`) answers the legs it covers first. A
-  batch that would start after the solve's deadline (:mod:`missionopt.deadline`) is not
-  optimised: its legs get their visibility-graph length (a lower bound) with status
-  ``time-limit``.
+  ``freespace`` the free-space table (:mod:`.freespace`) answers the legs it covers first.
+  Given a ``budget`` (:class:`missionopt.budget.Budget`), each swarm batch gets an even share
+  of what is left of it; a batch that would start after it expired is not optimised: its
+  legs get their visibility-graph length (a lower bound) with status ``time-limit``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import deadline
+from ..budget import UNLIMITED, Budget
 from ..geometry import NoPathError, World
 from ..legs import straight_legs
 from ..limits import PH_PSO_LEGS, SizeLimit, distinct_legs, visgraph_legs
@@ -84,21 +84,22 @@ class VisgraphEstimator:
 class PHPSOEstimator:
     """The ph-pso estimator: one PSO swarm per leg over the PH leg parametrisation (its
     options are documented by its registration's schema; the pipeline's leg estimation turns
-    ``freespace`` on)."""
+    ``freespace`` on). ``budget`` bounds its swarms (the pipeline's estimate share), not an
+    option."""
 
     population: int = 50
     iterations: int = 100
     stall_iterations: int = 10
-    time_limit: float | None = None
     samples_per_segment: int = 32
     batch_size: int = 128
     verify: bool = False
     freespace: bool = False
     name: str = "ph-pso"
+    budget: Budget = UNLIMITED
 
     def options(self) -> PSOOptions:
         return PSOOptions(population=self.population, iterations=self.iterations,
-                          stall_iterations=self.stall_iterations, time_limit=self.time_limit)
+                          stall_iterations=self.stall_iterations, budget=self.budget)
 
     def estimate_many(self, queries: Sequence[LegQuery], world: World,
                       seed: int | None = None) -> list[LegEstimate]:
@@ -166,8 +167,8 @@ def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
                 freespace: bool = False) -> list[LegEstimate]:
     """PSO for each leg spec (batched by layout); one LegEstimate per spec, in order.
     Infeasible legs without an excursion node are retried with one (module notes), and legs
-    still infeasible with ``RESEEDS`` fresh seeds, unless the deadline has passed.
-    ``lower_bound_when_late``: batches after the deadline get the visibility-graph length
+    still infeasible with ``RESEEDS`` fresh seeds, unless ``options.budget`` expired.
+    ``lower_bound_when_late``: batches after it expired get the visibility-graph length
     instead of a path (module notes). With ``freespace`` the free-space table answers the
     specs it covers (:mod:`.freespace`)."""
     if freespace:
@@ -182,7 +183,7 @@ def solve_specs(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
     # A swarm can miss a tight flyable leg (a turn back near a wall): fresh streams, twice.
     for attempt in range(1, RESEEDS + 1):
         bad = [k for k, e in enumerate(out) if not e.feasible and e.status != "time-limit"]
-        if not bad or deadline.passed():
+        if not bad or options.budget.expired():
             break
         again = _solve_looping([specs[k] for k in bad], world,
                                [reseed(seeds[k], attempt) for k in bad], options,
@@ -210,7 +211,7 @@ def _solve_looping(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
                          lower_bound_when_late)
     retry = [k for k, e in enumerate(out) if not e.feasible and specs[k].excursion_reach == 0.0
              and e.status != "time-limit"]
-    if retry and not deadline.passed():
+    if retry and not options.budget.expired():
         wider = [replace(specs[k], excursion_reach=4.0 * specs[k].min_turn_radius
                          + 2.0 * math.dist(specs[k].start, specs[k].goal)) for k in retry]
         again = _solve_batched(wider, world, [seeds[k] for k in retry], options,
@@ -228,19 +229,20 @@ def _solve_batched(specs: Sequence[LegSpec], world: World, seeds: Sequence[int],
     by_layout: dict[tuple[int, bool, bool], list[int]] = {}
     for k, spec in enumerate(specs):
         by_layout.setdefault(spec.layout, []).append(k)
-    for members in by_layout.values():
-        for start in range(0, len(members), batch_size):
-            chunk = members[start : start + batch_size]
-            if lower_bound_when_late and deadline.passed():
-                for k in chunk:
-                    out[k] = LegEstimate(length=specs[k].ref_length, feasible=False,
-                                         status="time-limit",
-                                         info={"message": "not estimated: time limit"})
-                continue
-            group = LegGroup([specs[k] for k in chunk], world, samples_per_segment)
-            rngs = [np.random.default_rng(seeds[k]) for k in chunk]
-            for k, est in zip(chunk, solve_group(group, rngs, options), strict=True):
-                out[k] = est
+    chunks = [members[start : start + batch_size] for members in by_layout.values()
+              for start in range(0, len(members), batch_size)]
+    for n, chunk in enumerate(chunks):
+        if lower_bound_when_late and options.budget.expired():
+            for k in chunk:
+                out[k] = LegEstimate(length=specs[k].ref_length, feasible=False,
+                                     status="time-limit",
+                                     info={"message": "not estimated: time limit"})
+            continue
+        group = LegGroup([specs[k] for k in chunk], world, samples_per_segment)
+        rngs = [np.random.default_rng(seeds[k]) for k in chunk]
+        share = replace(options, budget=options.budget.share(1.0 / (len(chunks) - n)))
+        for k, est in zip(chunk, solve_group(group, rngs, share), strict=True):
+            out[k] = est
     return [e for e in out if e is not None]
 
 
@@ -316,8 +318,8 @@ def make_visgraph(**options: Any) -> VisgraphEstimator:
                     limits=(SizeLimit("distinct PH legs (N*M + R*M*(M-1))", distinct_legs,
                                       PH_PSO_LEGS, "use --estimator straight or visgraph"),))
 def make_ph_pso(**options: Any) -> PHPSOEstimator:
-    known = {"population", "iterations", "stall_iterations", "time_limit",
-             "samples_per_segment", "batch_size", "verify", "freespace"}
+    known = {"population", "iterations", "stall_iterations", "samples_per_segment",
+             "batch_size", "verify", "freespace", "budget"}  # budget: from get_estimator
     unknown = set(options) - known
     if unknown:
         raise OptionValueError(f"unknown ph-pso options {sorted(unknown)} (known: {sorted(known)})")

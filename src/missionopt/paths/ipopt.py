@@ -11,7 +11,6 @@ by :func:`~missionopt.paths.verify.verify_path` (strict clearance, G2 joins); se
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -19,6 +18,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ..budget import UNLIMITED, Budget
 from ..geometry.angles import unwrap_headings
 from ..geometry.ph import PHPath
 from ..geometry.world import World
@@ -207,9 +207,8 @@ class IpoptCoalitionPlanner:
     def plan(self, target: int, goal: tuple[float, float], members: Sequence[MemberState],
              world: World, *, goal_sector: tuple[float, float] | None = None,
              smooth_weight: float = 0.8, seed: int | None = None,
-             time_limit: float | None = None, not_before: float = 0.0) -> CoalitionPlan:
+             budget: Budget = UNLIMITED, not_before: float = 0.0) -> CoalitionPlan:
         check_members(members)
-        deadline = math.inf if time_limit is None else time.perf_counter() + time_limit
         crew: list[_Member] = []
         streams = spawn_seeds(seed, len(members))
         for m, stream in zip(members, streams, strict=True):
@@ -241,9 +240,9 @@ class IpoptCoalitionPlanner:
         # Members one excursion cannot lengthen enough go straight to a holding loop.
         looped = {c.state.uav for c, t_max in zip(crew, latest, strict=True) if t_max < t0}
         for c in crew:
-            if time.perf_counter() > deadline:
+            if budget.expired():
                 return self._report(target, crew, "time limit reached while lengthening", info)
-            c.result = self._lengthen(c, world, t0, deadline,
+            c.result = self._lengthen(c, world, t0, budget,
                                       excursions=c.state.uav not in looped)
         late = [c.state.uav for c in crew if c.result is None]
         if late:
@@ -253,13 +252,13 @@ class IpoptCoalitionPlanner:
         segments = sum(len(c.result.path.segments) for c in crew
                        if c.result is not None and c.result.path is not None)
         if self.polish and len(crew) > 1 and segments <= POLISH_MAX_SEGMENTS \
-                and time.perf_counter() < deadline:
-            polished = self._polish(crew, world, t0, deadline, not_before)
+                and not budget.expired():
+            polished = self._polish(crew, world, t0, budget, not_before)
             info["polish_status"] = polished
             status = "optimal" if polished == "optimal" else status
         return self._report(target, crew, "", info, status)
 
-    def _lengthen(self, c: _Member, world: World, t0: float, deadline: float,
+    def _lengthen(self, c: _Member, world: World, t0: float, budget: Budget,
                   excursions: bool = True) -> LegResult | None:
         """A verified path of length V T0 - L_before, or None. First the fixed-length NLP from
         the shortest leg (small extras) and from excursion seeds (MAX_LENGTHEN_TRIES at most);
@@ -277,13 +276,13 @@ class IpoptCoalitionPlanner:
             seeds += excursion_seeds(c.shortest.path, world, extra, c.state.heading,
                                      c.query.goal_sector)
         for s in seeds[:MAX_LENGTHEN_TRIES]:
-            if time.perf_counter() > deadline:
+            if budget.expired():
                 return None
             result = self._legs.solve(c.query, world, s, c.spec.ref_length, target_length=target)
             if result.status == "optimal" and result.path is not None \
                     and _length_ok(result.path, target):
                 return result
-        if not self.loops or time.perf_counter() > deadline:
+        if not self.loops or budget.expired():
             return None
         looped = lengthen(c.shortest.path, target, c.state.min_turn_radius, world)
         if looped is None or not _length_ok(looped, target):
@@ -293,7 +292,7 @@ class IpoptCoalitionPlanner:
         return LegResult(looped, "optimal", 0, 0, check, {"mechanism": "loop"}) \
             if check.ok else None
 
-    def _polish(self, crew: list[_Member], world: World, t0: float, deadline: float,
+    def _polish(self, crew: list[_Member], world: World, t0: float, budget: Budget,
                 not_before: float = 0.0) -> str:
         """The joint NLP over all members with the arrival time T free."""
         opti = ca.Opti()
@@ -321,7 +320,8 @@ class IpoptCoalitionPlanner:
         opti.subject_to(tau >= max(0.5, not_before / t0))
         opti.set_initial(tau, 1.0)
         opti.minimize(total + self.time_weight * tau)
-        wall = max(0.1, min(self.max_wall_time, deadline - time.perf_counter()))
+        left = budget.remaining()
+        wall = max(0.1, min(self.max_wall_time, math.inf if left is None else left))
         opti.solver("ipopt", *ipopt_options(self.max_iter, wall, self.tol))
         status, _ = solve_opti(opti)
         if status not in ACCEPTED:

@@ -11,8 +11,8 @@ budget. Velocities are clamped to ``velocity_clamp`` times the bound range per c
 positions are clipped to the bounds with the offending velocity component zeroed (absorbing
 walls), so no particle leaves the box. A problem stops when its global best has not improved by
 more than ``stall_tolerance`` (relative) for ``stall_iterations`` iterations; the batch stops at
-``iterations``, ``time_limit`` seconds or the solve's deadline (:mod:`missionopt.deadline`),
-checked before every iteration. Stopped problems are no longer evaluated.
+``iterations`` or when its ``budget`` (:class:`missionopt.budget.Budget`) expires, checked
+before every iteration. Stopped problems are no longer evaluated.
 
 With the compiled PH backend (the default; ``geometry.ph.backend()``) the update and the
 bests run as compiled loops (``_swarm_kernels``) that give bit-identical numbers: a batch of
@@ -30,7 +30,7 @@ from types import ModuleType
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import deadline
+from ..budget import UNLIMITED, Budget
 from ..geometry.ph import backend
 from ..registry import OptionValueError
 
@@ -51,7 +51,7 @@ class PSOOptions:
     velocity_clamp: float = 0.2
     stall_iterations: int = 20
     stall_tolerance: float = 1e-6
-    time_limit: float | None = None
+    budget: Budget = UNLIMITED
 
     def __post_init__(self) -> None:
         if self.population < 2 or self.iterations < 1:
@@ -199,8 +199,7 @@ def minimize(objective: Objective, lower: FloatArray, upper: FloatArray,
     iterations = np.zeros(p, dtype=np.int64)
     status = ["iterations"] * p
     for _ in range(options.iterations):
-        if deadline.passed() or (options.time_limit is not None
-                                 and time.perf_counter() - t0 > options.time_limit):
+        if options.budget.expired():
             for i in active:
                 status[i] = "time-limit"
             break

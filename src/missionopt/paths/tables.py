@@ -11,8 +11,9 @@ bearing when the corridor is clear; inside m's entry sector when it has one, cli
 nearest sector edge): it is what a UAV heading on to j would choose if its arrival heading at m
 were free, and it keeps the table independent of the unknown previous leg. The estimate is
 therefore optimistic about the turn at m; the coalition planner plans the real one.
-Under a solve's deadline the legs are estimated in chunks, and once it has passed the rest get
-their chord length and straight bearing at once (status ``time-limit``), as legs on demand do.
+Under a budget with a deadline the legs are estimated in chunks, and once it has expired the
+rest get their chord length and straight bearing at once (status ``time-limit``), as legs on
+demand do.
 
 Seeds. Each leg's seed is derived from the table seed and the leg's query (positions, headings,
 radius, sector, weight), not from its position in a list, so the same leg gets the same answer
@@ -38,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .. import deadline
+from ..budget import UNLIMITED, Budget
 from ..faults import check_estimates, solver_call
 from ..geometry import NoPathError, World
 from ..legs import LegRequest, LegsOnDemand, LegTable, straight_legs
@@ -118,16 +119,15 @@ def _estimate_seeded(est: Estimator, world: World, queries: Sequence[LegQuery],
     return [est.estimate_many([q], world, seed=s)[0] for q, s in zip(queries, seeds, strict=True)]
 
 
-def _init_worker(est: Estimator, world: World, instant: float | None = None) -> None:
+def _init_worker(est: Estimator, world: World) -> None:
     global _WORKER
-    _WORKER = (est, world, instant)
+    _WORKER = (est, world)  # an estimator's budget keeps the parent's instant (its clock)
 
 
 def _worker_chunk(chunk: tuple[list[LegQuery], list[int]]) -> list[LegEstimate]:
     assert _WORKER is not None
-    est, world, instant = _WORKER
-    with deadline.deadline_at(instant):  # the parent solve's deadline holds here too
-        return _estimate_seeded(est, world, *chunk)
+    est, world = _WORKER
+    return _estimate_seeded(est, world, *chunk)
 
 
 def _estimate_parallel(est: Estimator, world: World, queries: list[LegQuery],
@@ -137,8 +137,7 @@ def _estimate_parallel(est: Estimator, world: World, queries: list[LegQuery],
     size = max(MIN_CHUNK, int(getattr(est, "batch_size", 0)),
                math.ceil(len(queries) / (CHUNKS_PER_JOB * jobs)))
     chunks = [(queries[a:a + size], seeds[a:a + size]) for a in range(0, len(queries), size)]
-    with spawn_pool(min(jobs, len(chunks)), _init_worker,
-                    (est, world, deadline.current())) as pool:
+    with spawn_pool(min(jobs, len(chunks)), _init_worker, (est, world)) as pool:
         return [answer for part in pool.map(_worker_chunk, chunks) for answer in part]
 
 
@@ -193,22 +192,22 @@ def bearing_heading(scenario: Scenario, a: int, b: int, radius: float, world: Wo
 
 def chord_heading(scenario: Scenario, a: int, b: int, radius: float, world: World) -> float:
     """The straight bearing from target ``a`` towards ``b`` (in ``a``'s sector): the start
-    heading of a leg whose estimation the deadline cut short."""
+    heading of a leg whose estimation its budget cut short."""
     (xa, ya), (xb, yb) = scenario.targets[a].position, scenario.targets[b].position
     return _sector_heading(math.atan2(yb - ya, xb - xa),
                            arrival_sector(scenario.targets[a], world, radius))
 
 
 # Legs per estimate_legs call of a table built under a deadline (the estimator's batch, when
-# larger): the deadline is checked between calls.
+# larger): the budget is checked between calls.
 _DEADLINE_CHUNK = 256
 
 
 def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None = None,
               world: World | None = None, cache: LegCache | None = None,
-              jobs: int = 1) -> LegTableResult:
+              jobs: int = 1, budget: Budget = UNLIMITED) -> LegTableResult:
     """The N x M start legs and M x M target legs of a scenario (see the module notes),
-    estimated by ``jobs`` processes."""
+    estimated by ``jobs`` processes within ``budget``."""
     world = World.from_scenario(scenario) if world is None else world
     est = get_estimator(estimator) if isinstance(estimator, str) else estimator
     uavs, targets = scenario.uavs, scenario.targets
@@ -238,16 +237,16 @@ def leg_table(scenario: Scenario, estimator: str | Estimator, seed: int | None =
                    else bearing_heading(scenario, a, b, radius, world))
         return target_leg_query(scenario, a, b, heading, radius, world)
 
-    if deadline.current() is None:
+    if not budget.limited:
         answers = estimate_legs([query(leg, False) for leg in legs], est, world, seed, cache,
                                 jobs)
     else:
-        # Under a deadline, in chunks: once it has passed, the rest get their chord length
-        # at once (no bearing search, no estimator), as legs on demand do.
+        # Under a deadline, in chunks: once the budget has expired, the rest get their chord
+        # length at once (no bearing search, no estimator), as legs on demand do.
         answers = []
         step = max(_DEADLINE_CHUNK, int(getattr(est, "batch_size", 0)))
         for first in range(0, len(legs), step):
-            if deadline.passed():
+            if budget.expired():
                 late = [query(leg, True) for leg in legs[first:]]
                 answers += [replace(a, status="time-limit") for a in
                             StraightEstimator().estimate_many(late, world)]
@@ -290,20 +289,22 @@ class LegsFromPoses:
     real arrival heading there, when ``arrivals[(i, origin)]`` holds one (the coalition
     planner's, Algorithm 1 line 12), else, or when that leg cannot be flown, the table's leg
     (bearing heading, module notes). Each answer is exactly what ``leg_table`` or a
-    re-estimation of the same query gives (seeds come from the query). Once the solve's
-    deadline has passed, requests get their chord length (``late`` counts them and the legs
-    whose estimation the deadline cut short)."""
+    re-estimation of the same query gives (seeds come from the query). Once ``budget`` (the
+    solve's) has expired, requests get their chord length (``late`` counts them and the legs
+    whose estimation it cut short)."""
 
     def __init__(self, scenario: Scenario, estimator: str | Estimator, world: World,
                  seed: int | None, arrivals: Mapping[tuple[int, int], float] | None = None,
-                 cache: LegCache | None = None, jobs: int = 1) -> None:
+                 cache: LegCache | None = None, jobs: int = 1,
+                 budget: Budget = UNLIMITED) -> None:
         self.scenario, self.world, self.seed, self.jobs = scenario, world, seed, jobs
+        self.budget = budget
         self.est = get_estimator(estimator) if isinstance(estimator, str) else estimator
         self.arrivals = {} if arrivals is None else arrivals
         self.cache: LegCache = {} if cache is None else cache
         self._headings: dict[tuple[int, int, float], float] = {}
         self.seconds = 0.0  # spent estimating
-        self.late = 0  # legs whose estimation the solve's deadline cut short
+        self.late = 0  # legs whose estimation the budget cut short
 
     def on_demand(self) -> LegsOnDemand:
         """The LegsOnDemand this fills, with chord lengths as the lower bounds."""
@@ -325,12 +326,12 @@ class LegsFromPoses:
             return self._fill(requests)
         finally:
             self.seconds += time.perf_counter() - tic
-            if deadline.passed():
+            if self.budget.expired():
                 self.late += len(requests)
 
     def _fill(self, requests: list[LegRequest]) -> list[float]:
         scenario, world = self.scenario, self.world
-        if deadline.passed():  # out of time: the chords (lower bounds), at once
+        if self.budget.expired():  # out of time: the chords (lower bounds), at once
             return [math.dist(scenario.targets[j].position, scenario.uavs[i].position
                               if origin is None else scenario.targets[origin].position)
                     for i, origin, j in requests]

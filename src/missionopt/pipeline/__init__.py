@@ -1,6 +1,6 @@
 """The hierarchical planner: ``plan(scenario, SolveOptions(...)) -> MissionPlan``.
 
-``options`` (what a solve is asked, checked before any work), ``clock`` (its budget),
+``options`` (what a solve is asked, checked before any work),
 ``stages`` (estimate -> allocate -> plan -> evaluate), ``coalitions`` (path planning in the
 rounds), ``mission`` (the result and its JSON), ``export`` (the MILP to a file), ``check``
 (a plan made elsewhere), ``report`` (the terminal summary), ``result`` (reading a result JSON).

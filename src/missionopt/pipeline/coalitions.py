@@ -9,23 +9,23 @@ from typing import Any
 
 import numpy as np
 
-from .. import deadline
 from ..allocation import (
     AllocationProblem,
     RoundPlan,
 )
+from ..budget import Budget, stage_budget, too_short
 from ..faults import check_coalition_plan, solver_call
 from ..registry import planner_registration
 from ..scenario import Scenario
-from .clock import Clock
 from .options import SolveOptions
 
 
 class CoalitionPlanning:
-    """Plans coalitions in flight order, keeping each UAV's pose and planned length."""
+    """Plans coalitions in flight order, keeping each UAV's pose and planned length, within
+    the solve's ``budget``."""
 
     def __init__(self, scenario: Scenario, options: SolveOptions, seed: int | None,
-                 clock: Clock, world: Any = None,
+                 budget: Budget, world: Any = None,
                  start_lengths: np.ndarray | None = None) -> None:
         from ..geometry import World
         from ..paths import get_planner
@@ -37,7 +37,7 @@ class CoalitionPlanning:
         # The planner tried when this one finds no flyable paths (the paper's backs up others).
         self.backup = None if backup in (None, options.planner) else get_planner(backup)
         self.seed = seed
-        self.clock = clock
+        self.budget = budget
         self.pose = {i: (u.position, u.heading) for i, u in enumerate(scenario.uavs)}
         self.start_lengths = (np.zeros(len(scenario.uavs)) if start_lengths is None
                               else np.asarray(start_lengths, dtype=float))
@@ -74,9 +74,11 @@ class CoalitionPlanning:
                     *(self.times[a] + gap for a, b, gap in problem.waits
                       if b == j and a in self.times)])
 
-    def plan_target(self, j: int, coalition: tuple[int, ...], budget: float | None) -> Any:
-        """The coalition's plan, or None (recorded in ``failed``) when no planner finds paths
-        for all members; the members then stand at the target, heading along their approach.
+    def plan_target(self, j: int, coalition: tuple[int, ...], budget: Budget) -> Any:
+        """The coalition's plan within ``budget`` (its share of the solve's), or None
+        (recorded in ``failed``) when no planner finds paths for all members; the members
+        then stand at the target, heading along their approach. None, counted out of time,
+        when ``budget`` cut the planners short.
         Paths that break the curvature bound or the clearance are kept (for inspection) but
         recorded in ``failed`` too: such a mission cannot be flown."""
         from ..geometry import NoPathError
@@ -99,7 +101,7 @@ class CoalitionPlanning:
         unflyable = None  # the first plan whose paths exist but break curvature or clearance
         notes_before = len(self.notes)
         for planner in planners:
-            if planner is not self.planner and deadline.passed():
+            if planner is not self.planner and budget.expired():
                 continue  # no time for the backup: the coalition counts as not planned
             try:
                 name = str(getattr(planner, "name", type(planner).__name__))
@@ -107,7 +109,7 @@ class CoalitionPlanning:
                     plan = planner.plan(j, target.position, members, self.world,
                                         goal_sector=arrival_sector(target, self.world, radius),
                                         smooth_weight=self.scenario.params.smooth_weight,
-                                        seed=seed, time_limit=budget, **timed)
+                                        seed=seed, budget=budget, **timed)
                 plan = check_coalition_plan(name, planner, plan, j, coalition)
                 missing, message = [i for i in coalition if i not in plan.paths], plan.message
             except NoPathError as exc:  # a planner that raises instead of reporting
@@ -123,8 +125,8 @@ class CoalitionPlanning:
                 self.notes.append(f"{target.id}: {planner.name}'s paths are not flyable"
                                   + (f" ({message})" if message else ""))
         else:
-            if deadline.passed():
-                # Cut short by the deadline, not shown unflyable: scored on estimated legs.
+            if budget.expired():
+                # Cut short by its budget, not shown unflyable: scored on estimated legs.
                 del self.notes[notes_before:]
                 self.elapsed += time.perf_counter() - tic
                 self.out_of_time = True
@@ -224,13 +226,12 @@ class CoalitionPlanning:
         def hook(target: int, coalition: tuple[int, ...],
                  previous: Mapping[int, int | None]) -> dict[int, float] | RoundPlan:
             left = max(problem.n_targets - len(self.plans), 1)
-            budget = self.clock.remaining(0.5 / left)
+            share = stage_budget(self.budget, "rounds", left=left)
             plan = None
-            if self.out_of_time or (budget is not None and (budget <= 0.05
-                                                            or deadline.passed())):
+            if self.out_of_time or too_short(share):
                 self.out_of_time = True
             else:
-                plan = self.plan_target(target, tuple(coalition), budget)
+                plan = self.plan_target(target, tuple(coalition), share)
             if plan is None:
                 return self.advance_unplanned(target, tuple(coalition), {
                     i: estimated_leg(i, previous[i], target) for i in coalition})

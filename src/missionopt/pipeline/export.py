@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import os
-import time
 from typing import Any
 
-from .. import deadline
 from ..allocation import (
     AllocatorResult,
 )
+from ..budget import Budget
 from ..scenario import Scenario
 from .options import SolveInputError, SolveOptions, check_options
 from .stages import estimated_problem
@@ -34,27 +33,27 @@ def export_milp(scenario: Scenario, path: str | os.PathLike[str], fmt: str = "lp
                               f"(use {' or '.join(EXPORT_FORMATS)})")
     check_options(scenario, options)
     seeds = spawn_seeds(options.seed, 3) if options.seed is not None else [None] * 3
-    # One deadline for the legs (late ones get their chord length, as in solve), the build,
-    # the refinement and the writing; a model that cannot be built and written by then is
+    # One budget for the legs (late ones get their chord length, as in solve), the build,
+    # the refinement and the writing; a model that cannot be built and written within it is
     # not written at all.
-    stop = None if options.time_limit is None else time.monotonic() + options.time_limit
-    with deadline.deadline_at(stop):
-        problem = estimated_problem(scenario, options, seed=seeds[0])
-        milp = AllocationMILP(problem, time_limit=deadline.left())
-        if milp.interrupted is not None:
-            raise ExportTimeLimit(f"the model was not built within --time-limit "
-                                  f"{options.time_limit:g} s ({milp.interrupted} and the rest "
-                                  "not built); nothing written")
-        left = deadline.left()
-        # Writing walks every row as building did, several times slower: that time is kept
-        # back from the refinement.
-        result = milp.solve(None if left is None else max(0.0, left - WRITE_PER_BUILD
-                                                           * milp.build_time), seed=seeds[1])
-        try:
-            milp.write(path, fmt, stop)
-        except WriteTimeLimit as exc:
-            raise ExportTimeLimit(f"the model was not written within --time-limit "
-                                  f"{options.time_limit:g} s ({exc}); nothing written") from None
+    budget = Budget.seconds(options.time_limit)
+    problem = estimated_problem(scenario, options, seeds[0], budget)
+    milp = AllocationMILP(problem, budget=budget)
+    if milp.interrupted is not None:
+        raise ExportTimeLimit(f"the model was not built within --time-limit "
+                              f"{options.time_limit:g} s ({milp.interrupted} and the rest "
+                              "not built); nothing written")
+    left = budget.remaining()
+    # Writing walks every row as building did, several times slower: that time is kept back
+    # from the refinement.
+    refining = budget if left is None else budget.capped(left - WRITE_PER_BUILD
+                                                          * milp.build_time)
+    result = milp.solve(refining, seed=seeds[1])
+    try:
+        milp.write(path, fmt, budget)
+    except WriteTimeLimit as exc:
+        raise ExportTimeLimit(f"the model was not written within --time-limit "
+                              f"{options.time_limit:g} s ({exc}); nothing written") from None
     return result
 
 

@@ -1,4 +1,8 @@
-"""The hierarchical planner (the paper's Figure 1): estimate -> allocate -> plan -> evaluate."""
+"""The hierarchical planner (the paper's Figure 1): estimate -> allocate -> plan -> evaluate.
+
+:func:`plan` is the one orchestration path: ``solve``, every bench row and every plan and
+replan of ``simulate`` go through it, so a ``--time-limit`` is split between the stages one
+way everywhere (:func:`missionopt.budget.stage_budget`, ``docs/reliability.md``)."""
 
 from __future__ import annotations
 
@@ -7,11 +11,11 @@ import time
 import warnings
 from collections import Counter
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .. import deadline
 from ..allocation import (
     Allocation,
     AllocationProblem,
@@ -20,12 +24,12 @@ from ..allocation import (
     allocate,
     evaluate,
 )
+from ..budget import UNLIMITED, Budget, stage_budget, too_short
 from ..faults import table_legs
 from ..legs import LegsOnDemand
 from ..registry import ESTIMATORS
 from ..results import SolutionStatus, Termination
 from ..scenario import Scenario, check_scenario
-from .clock import Clock
 from .coalitions import CoalitionPlanning
 from .mission import MissionPlan
 from .options import (
@@ -38,45 +42,41 @@ from .options import (
 )
 
 
-def _estimator(name: str, fast: bool, **options: Any) -> Any:
+def _estimator(name: str, fast: bool, budget: Budget, **options: Any) -> Any:
     """The estimator ``name``; one that declares a ``freespace`` option gets ``fast`` there
-    unless the options set it."""
+    unless the options set it, one registered with ``time_budget`` gets ``budget``."""
     from ..paths import get_estimator
 
     if ESTIMATORS.get(name).option("freespace") is not None:
         options.setdefault("freespace", fast)
-    return get_estimator(name, **options)
+    return get_estimator(name, budget=budget, **options)
 
 
 def estimate_legs(scenario: Scenario, estimator: str, seed: int | None,
-                  budget: float | None = None, jobs: int = 1,
+                  budget: Budget = UNLIMITED, jobs: int = 1,
                   options: Mapping[str, Any] | None = None, fast: bool = True) -> LegTable:
     """The leg table for ``estimator`` (with its ``options``), by ``jobs`` processes; an
-    estimator registered with a ``table`` needs no geometry. With a ``budget`` (seconds) an
-    estimator registered with ``time_budget`` gets a matching per-batch time limit, so results
-    then depend on machine speed. ``fast`` lets an estimator with a ``freespace`` option
-    (ph-pso) answer legs in clear corridors from its free-space table."""
+    estimator registered with a ``table`` needs no geometry. An estimator registered with
+    ``time_budget`` obeys ``budget``, so results then depend on machine speed when it has a
+    deadline. ``fast`` lets an estimator with a ``freespace`` option (ph-pso) answer legs in
+    clear corridors from its free-space table."""
     entry = ESTIMATORS.get(estimator)
     if entry.table is not None:
         return table_legs(entry, scenario)
-    from ..limits import distinct_legs, instance_size
     from ..paths.tables import leg_table
 
-    options = dict(options or {})
-    est = _estimator(estimator, fast, **options)
-    if budget is not None and entry.time_budget and "time_limit" not in options:
-        batches = max(math.ceil(distinct_legs(instance_size(scenario)) / est.batch_size), 1)
-        est = _estimator(estimator, fast, **options, time_limit=max(budget / batches, 0.05))
-    return leg_table(scenario, est, seed=seed, jobs=jobs).table
+    est = _estimator(estimator, fast, budget, **dict(options or {}))
+    return leg_table(scenario, est, seed=seed, jobs=jobs, budget=budget).table
 
 
-def _reestimator(scenario: Scenario, options: SolveOptions, seed: int | None, world: Any):
+def _reestimator(scenario: Scenario, options: SolveOptions, seed: int | None, world: Any,
+                 budget: Budget):
     """Legs from target j to ``targets`` for UAV i leaving j with heading ``heading``; a leg
     the estimator cannot fly keeps its table value (``fallback``)."""
     from ..paths.tables import estimate_legs as estimate_queries
     from ..paths.tables import target_leg_query
 
-    est = _estimator(options.estimator, fast_legs_enabled(options),
+    est = _estimator(options.estimator, fast_legs_enabled(options), budget,
                      **options.estimator_options)
     cache: dict[Any, Any] = {}
 
@@ -96,14 +96,15 @@ def _reestimator(scenario: Scenario, options: SolveOptions, seed: int | None, wo
 
 
 def _heuristic_fallback(problem: AllocationProblem, stopped: AllocatorResult, fallback: str,
-                        seed: int | None) -> AllocatorResult:
+                        seed: int | None, budget: Budget) -> AllocatorResult:
     """An allocator stopped by its time limit without a feasible plan: its registered
-    ``fallback``'s plan (a fast heuristic) instead, keeping the stopped solver's name, bound
-    and ``time_limit`` status, so that a feasible mission is never reported infeasible for
-    lack of time. The stopped result when the fallback finds no feasible plan either."""
+    ``fallback``'s plan (a fast heuristic, under ``budget``) instead, keeping the stopped
+    solver's name, bound and ``time_limit`` status, so that a feasible mission is never
+    reported infeasible for lack of time. The stopped result when the fallback finds no
+    feasible plan either."""
     from dataclasses import replace
 
-    backup = allocate(problem, fallback, seed=seed)
+    backup = allocate(problem, fallback, seed=seed, budget=budget)
     if not evaluate(problem, backup.allocation).feasible:
         return stopped
     message = (f"{stopped.message or 'time limit reached'}; no feasible plan of its own, so "
@@ -165,8 +166,11 @@ def planned_problem(problem: AllocationProblem, allocation: Allocation,
 
 
 def estimated_problem(scenario: Scenario, options: SolveOptions, seed: Any,
-                      budget: float | None = None) -> AllocationProblem:
+                      budget: Budget = UNLIMITED) -> AllocationProblem:
     """The allocation problem on ``options.estimator``'s legs (``seed``: the estimator's)."""
+    entry = ESTIMATORS.get(options.estimator)
+    if entry.table is not None:  # no geometry: nothing to import for it (bench rows)
+        return AllocationProblem.from_scenario(scenario, table_legs(entry, scenario))
     from ..geometry import NoPathError
 
     try:
@@ -178,28 +182,38 @@ def estimated_problem(scenario: Scenario, options: SolveOptions, seed: Any,
 
 
 def plan(scenario: Scenario, options: SolveOptions | None = None, *,
-         start_lengths: Mapping[str, float] | None = None, **overrides: Any) -> MissionPlan:
-    """Solve ``scenario``: estimate leg lengths, allocate, plan coalition paths, evaluate.
+         start_lengths: Mapping[str, float] | None = None,
+         seeds: Sequence[int | None] | None = None, **overrides: Any) -> MissionPlan:
+    """Solve ``scenario``: estimate leg lengths, allocate, plan coalition paths, evaluate,
+    within ``options.time_limit`` seconds from the call, split between the stages by
+    :func:`missionopt.budget.stage_budget`.
 
     ``start_lengths`` ({uav id: metres}, default 0) counts as flown before a UAV's first leg:
     its arrival times and range include them (a replan from mid-flight: the UAV is free only
-    once it has flown its remaining commitments, ``docs/dynamic.md``).
+    once it has flown its remaining commitments, ``docs/dynamic.md``). ``seeds`` (estimator,
+    allocator, planner) replaces the three spawned from ``options.seed`` (the bench's rows
+    without a planner keep their solver's own run seed).
 
     The scenario and options are validated as the CLI validates a file and its flags. Python
     warnings raised by the numerical work (numpy, shapely) are not shown: they are recorded,
     counted, in the plan's ``warnings``."""
     from dataclasses import replace
 
-    entered = Clock.now()
+    entered = _Started.now()
     check_scenario(scenario)
     if options is not None and not isinstance(options, SolveOptions):
         raise TypeError(f"options must be a SolveOptions, got {type(options).__name__}")
     options = replace(options or SolveOptions(), **overrides)
     check_options(scenario, options)
     check_start_lengths(scenario, start_lengths)
+    if seeds is not None and len(seeds) != 3:
+        raise ValueError(f"seeds are three (estimator, allocator, planner), got {len(seeds)}")
+    # The limit counts from the call: validation and solver imports are inside it.
+    budget = Budget(None if options.time_limit is None
+                    else entered.monotonic + options.time_limit)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        mission = _plan(scenario, options, start_lengths, entered)
+        mission = _plan(scenario, options, budget, entered, start_lengths, seeds)
     counts = Counter(f"{type(w.message).__name__}: {w.message}" for w in caught
                      if isinstance(w.message, Warning))
     mission.warnings.extend(f"python warning: {text}" + (f" ({n} times)" if n > 1 else "")
@@ -207,31 +221,41 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, *,
     return mission
 
 
-def _plan(scenario: Scenario, options: SolveOptions,
-          start_lengths: Mapping[str, float] | None = None,
-          entered: tuple[float, float, float] | None = None) -> MissionPlan:
-    clock = Clock(options.time_limit, entered)
-    with deadline.deadline_at(clock.deadline):
-        return _plan_within(scenario, options, clock, start_lengths)
+@dataclass(frozen=True)
+class _Started:
+    """When :func:`plan` was entered: wall (perf_counter), processor and monotonic time."""
+
+    wall: float
+    cpu: float
+    monotonic: float
+
+    @classmethod
+    def now(cls) -> _Started:
+        return cls(time.perf_counter(), time.process_time(), time.monotonic())
 
 
-def _plan_within(scenario: Scenario, options: SolveOptions, clock: Clock,
-                 start_lengths: Mapping[str, float] | None) -> MissionPlan:
-    """``_plan`` under the solve's deadline: a stage it cuts short is recorded in
+def _plan(scenario: Scenario, options: SolveOptions, budget: Budget, entered: _Started,
+          start_lengths: Mapping[str, float] | None,
+          given_seeds: Sequence[int | None] | None) -> MissionPlan:
+    """The stages under the solve's ``budget``: a stage it cuts short is recorded in
     ``out_of_time`` and its warning."""
-    from ..paths import spawn_seeds
-
     stages = Stages.of(options)
-    seeds = spawn_seeds(options.seed, 3) if options.seed is not None else [None] * 3
+    if given_seeds is not None:
+        seeds = list(given_seeds)
+    else:
+        from ..paths import spawn_seeds
+
+        seeds = spawn_seeds(options.seed, 3) if options.seed is not None else [None] * 3
     timings: dict[str, float] = {}
 
     own = np.array([float((start_lengths or {}).get(u.id, 0.0)) for u in scenario.uavs])
     rounds = None
     if stages.planner is not None:
-        rounds = CoalitionPlanning(scenario, options, seeds[2], clock, start_lengths=own)
-    problem, lazy = _estimate(scenario, options, stages, own, rounds, seeds[0], clock, timings)
-    cut_legs = deadline.passed()
-    result, problem = _allocate(scenario, options, stages, problem, rounds, lazy, seeds, clock,
+        rounds = CoalitionPlanning(scenario, options, seeds[2], budget, start_lengths=own)
+    problem, lazy = _estimate(scenario, options, stages, own, rounds, seeds[0], budget,
+                              timings)
+    cut_legs = budget.expired()
+    result, problem = _allocate(scenario, options, stages, problem, rounds, lazy, seeds, budget,
                                 timings)
     cut_legs = cut_legs or (lazy is not None and lazy.fill.late > 0)  # type: ignore[attr-defined]
     tic = time.perf_counter()
@@ -245,20 +269,20 @@ def _plan_within(scenario: Scenario, options: SolveOptions, clock: Clock,
             f"time limit: the {options.time_limit:g} s budget ran out while legs were "
             "estimated: their lengths are the best the PSO held when it stopped")
     if rounds is not None:
-        _plan_paths(mission, rounds, seeds[2], clock, own)
+        _plan_paths(mission, rounds, seeds[2], budget, own)
     if not mission.feasible:
         mission.warnings.append(f"{mission.status}: {mission.reason}")
     if result.termination is Termination.TIME_LIMIT:
         mission.warnings.append("allocator stopped at its time limit: plan not proven optimal")
     if options.follow and mission.coalition_plans:
         _follow(mission)
-    timings["total"] = time.perf_counter() - clock.start
-    mission.cpu_time = time.process_time() - clock.cpu_start
+    timings["total"] = time.perf_counter() - entered.wall
+    mission.cpu_time = time.process_time() - entered.cpu
     return mission
 
 
 def _estimate(scenario: Scenario, options: SolveOptions, stages: Stages, own: np.ndarray,
-              rounds: CoalitionPlanning | None, seed: int | None, clock: Clock,
+              rounds: CoalitionPlanning | None, seed: int | None, budget: Budget,
               timings: dict[str, float]) -> tuple[AllocationProblem, LegsOnDemand | None]:
     """The allocation problem on the estimator's leg table, and the legs on demand when the
     allocator fetches them itself (its problem then holds only their lower bounds)."""
@@ -275,11 +299,11 @@ def _estimate(scenario: Scenario, options: SolveOptions, stages: Stages, own: np
 
         # One process: the batches are small, and a worker pool per batch costs more than it
         # saves (``jobs`` parallelises the eager table).
-        fill = LegsFromPoses(scenario, _estimator(options.estimator, True,
+        fill = LegsFromPoses(scenario, _estimator(options.estimator, True, budget,
                                                   **options.estimator_options),
                              World.from_scenario(scenario) if rounds is None
                              else rounds.world, seed,
-                             None if rounds is None else rounds.arrivals)
+                             None if rounds is None else rounds.arrivals, budget=budget)
         lazy = fill.on_demand()
         if rounds is not None:
             rounds.legs = lazy
@@ -287,7 +311,7 @@ def _estimate(scenario: Scenario, options: SolveOptions, stages: Stages, own: np
             lazy.start_bound, np.broadcast_to(lazy.leg_bound, (
                 len(scenario.uavs), *lazy.leg_bound.shape)), lazy.estimator))
     else:
-        problem = estimated_problem(scenario, options, seed, clock.remaining(0.4))
+        problem = estimated_problem(scenario, options, seed, stage_budget(budget, "estimate"))
         if own.any():
             problem = problem.with_legs(problem.start_leg + own[:, None], problem.leg)
     timings["estimate"] = time.perf_counter() - tic
@@ -296,36 +320,41 @@ def _estimate(scenario: Scenario, options: SolveOptions, stages: Stages, own: np
 
 def _allocate(scenario: Scenario, options: SolveOptions, stages: Stages,
               problem: AllocationProblem, rounds: CoalitionPlanning | None,
-              lazy: LegsOnDemand | None, seeds: list[int | None], clock: Clock,
+              lazy: LegsOnDemand | None, seeds: list[int | None], budget: Budget,
               timings: dict[str, float]) -> tuple[AllocatorResult, AllocationProblem]:
     """Run the allocator, with the planning hook when it takes one (Algorithm 1 line 12).
     Returns its result and the problem to score it on: for an allocator whose round hook runs
     every round (``RoundHook.every_round``) the legs its rounds used (fetched on demand, or
     re-estimated from the real arrival headings)."""
-    from ..geometry import NoPathError
+    unreachable: tuple[type[Exception], ...] = ()
+    if lazy is not None:  # a leg fetched on demand may have no path
+        from ..geometry import NoPathError
 
+        unreachable = (NoPathError,)
     feedback, hook = None, stages.allocator.hook
     if rounds is not None and hook is not None:
         feedback = rounds.feedback(problem)
         if stages.estimator.table is None and lazy is None:
-            rounds.reestimator = _reestimator(scenario, options, seeds[0], rounds.world)
+            rounds.reestimator = _reestimator(scenario, options, seeds[0], rounds.world,
+                                              budget)
     round_planned = feedback is not None and hook is not None and hook.every_round
     tic = time.perf_counter()
     # An allocator planning every round is fast; its budget is enforced through the hook.
-    # Otherwise the allocator gets 60% of what is left when paths are planned after it, and
-    # all of it when they are not (docs/user-guide.md, "Time limits").
+    # Otherwise the allocator gets its share of what is left (missionopt.budget.SPLIT).
     extra = {} if lazy is None else {"legs": lazy}
     try:
         result = allocate(problem, options.allocator, seed=seeds[1],
-                          time_limit=None if round_planned
-                          else clock.remaining(0.6 if rounds is not None else 1.0),
+                          budget=UNLIMITED if round_planned
+                          else stage_budget(budget, "allocate", planned=rounds is not None),
                           feedback=feedback, **dict(options.allocator_options), **extra)
-    except NoPathError as exc:  # a leg fetched on demand that no path reaches
+    except unreachable as exc:
         raise ScenarioGeometryError("", f"estimator {options.estimator}: {exc}") from None
     fallback = stages.allocator.fallback
     if (fallback is not None and result.termination is Termination.TIME_LIMIT
             and not evaluate(problem, result.allocation).feasible):
-        result = _heuristic_fallback(problem, result, fallback, seeds[1])
+        result = _heuristic_fallback(problem, result, fallback, seeds[1],
+                                     stage_budget(budget, "fallback",
+                                                  limit=options.time_limit))
     timings["allocate"] = time.perf_counter() - tic - (rounds.elapsed if rounds else 0.0)
     # Legs estimated during the rounds count as estimation, not allocation.
     reestimated = (lazy.fill.seconds if lazy is not None  # type: ignore[attr-defined]
@@ -347,13 +376,13 @@ def _allocate(scenario: Scenario, options: SolveOptions, stages: Stages,
 
 
 def _plan_paths(mission: MissionPlan, rounds: CoalitionPlanning, seed: int | None,
-                clock: Clock, own: np.ndarray) -> None:
+                budget: Budget, own: np.ndarray) -> None:
     """Plan every coalition in flight order and score the planned legs. A coalition the
     allocator's rounds already planned from the same member states is taken as it is, so
     only coalitions that changed are replanned."""
     problem, allocation = mission.problem, mission.allocation
     order = flight_order(allocation, mission.estimated.arrival_times, problem.waits)
-    planning = CoalitionPlanning(mission.scenario, mission.options, seed, clock, rounds.world,
+    planning = CoalitionPlanning(mission.scenario, mission.options, seed, budget, rounds.world,
                                   own)
     planning.timing = problem
     planning.notes, planning.elapsed = list(rounds.notes), rounds.elapsed
@@ -361,11 +390,11 @@ def _plan_paths(mission: MissionPlan, rounds: CoalitionPlanning, seed: int | Non
         coalition = allocation.coalitions[j]
         if planning.out_of_time or planning.reuse(rounds, j, coalition):
             continue
-        budget = clock.remaining(0.9 / max(len(order) - n, 1))
-        if budget is not None and (budget <= 0.05 or deadline.passed()):
+        share = stage_budget(budget, "plan", left=len(order) - n)
+        if too_short(share):
             planning.out_of_time = True  # later legs start from this one's pose
             continue
-        if planning.plan_target(j, coalition, budget) is None:
+        if planning.plan_target(j, coalition, share) is None:
             planning.advance_unplanned(j, coalition, {
                 i: planning.estimated_leg(problem, i, _previous(allocation.sequences[i], j), j)
                 for i in coalition})

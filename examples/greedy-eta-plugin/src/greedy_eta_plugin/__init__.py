@@ -14,9 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from missionopt import (
+    UNLIMITED,
     Allocation,
     AllocationProblem,
     AllocatorResult,
+    Budget,
     LegEstimate,
     LegQuery,
     Option,
@@ -34,9 +36,10 @@ ORDERS = ("value", "index")
     Option("order", str, "value", "serve targets by descending value or by index",
            choices=ORDERS)])
 def greedy_eta(problem: AllocationProblem, *, seed: int | None = None,
-               time_limit: float | None = None, order: str = "value") -> AllocatorResult:
+               budget: Budget = UNLIMITED, order: str = "value") -> AllocatorResult:
     """Targets one by one; each takes the UAVs that can reach it earliest (from where they
-    stand, when they are free) until its requirement is covered, or stays unserved."""
+    stand, when they are free) until its requirement is covered, or stays unserved. Once
+    ``budget`` has expired the targets left stay unserved, its termination ``TIME_LIMIT``."""
     n, m = problem.n_uavs, problem.n_targets
     free_at = np.zeros(n)  # when each UAV is free to leave its last target
     last: list[int | None] = [None] * n
@@ -44,7 +47,11 @@ def greedy_eta(problem: AllocationProblem, *, seed: int | None = None,
     sequences: list[list[int]] = [[] for _ in range(n)]
     consumption: dict[int, dict[int, tuple[int, ...]]] = {}
     targets = np.argsort(-problem.value, kind="stable") if order == "value" else range(m)
+    stop = Termination.OPTIMAL
     for j in map(int, targets):
+        if budget.expired():
+            stop = Termination.TIME_LIMIT
+            break
         eta = np.array([free_at[i] + problem.travel_time(i, last[i], j) for i in range(n)])
         need, row = problem.requirement[j].copy(), {}
         for i in map(int, np.argsort(eta, kind="stable")):
@@ -63,9 +70,9 @@ def greedy_eta(problem: AllocationProblem, *, seed: int | None = None,
             sequences[i].append(j)
         consumption[j] = row
     allocation = Allocation.from_sequences(problem, sequences, consumption)
-    # It completes its construction (its own stopping rule) with a plan it does not check:
-    # missionopt's evaluator confirms or overrules the claim.
-    return AllocatorResult(allocation, "greedy-eta", termination=Termination.OPTIMAL,
+    # It completes its construction (its own stopping rule), or is stopped by its budget,
+    # with a plan it does not check: missionopt's evaluator confirms or overrules the claim.
+    return AllocatorResult(allocation, "greedy-eta", termination=stop,
                            solution_status=SolutionStatus.FEASIBLE, seed=seed,
                            info={"order": order})
 
