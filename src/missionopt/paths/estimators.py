@@ -309,7 +309,6 @@ def make_visgraph(**options: Any) -> VisgraphEstimator:
     "population": "particles per leg's swarm",
     "iterations": "PSO iterations at most",
     "stall_iterations": "stop a swarm after this many iterations without a better leg",
-    "time_limit": "seconds per batch of legs (none: no limit)",
     "samples_per_segment": "samples per PH segment of the clearance check",
     "batch_size": "legs per swarm batch",
     "verify": "re-check each path at 1 m spacing with the world",
