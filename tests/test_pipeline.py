@@ -68,7 +68,7 @@ def test_flight_order_respects_sequences() -> None:
         assert [position[j] for j in seq] == sorted(position[j] for j in seq)
 
 
-def test_a_planner_that_finds_no_path_is_backed_up_by_cpso() -> None:
+def test_a_planner_that_finds_no_path_is_backed_up_by_its_declared_backup() -> None:
     from missionopt.paths import CoalitionPlan, register_planner
 
     class NoPaths:
@@ -78,7 +78,7 @@ def test_a_planner_that_finds_no_path_is_backed_up_by_cpso() -> None:
             return CoalitionPlan(target, {}, {}, {}, {}, float("inf"), False, False,
                                  "no-path", "nothing flyable")
 
-    register_planner("no-paths")(NoPaths)
+    register_planner("no-paths", backup="cpso")(NoPaths)
     mission = plan(load_scenario(MODELS / "paper_5_2.toml"),
                    SolveOptions(estimator="straight", planner="no-paths"))
     assert set(mission.coalition_plans) == {0, 1}

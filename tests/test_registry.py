@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from missionopt.allocation import (
 from missionopt.bench import add_gaps
 from missionopt.paths import planner_info, register_planner
 from missionopt.pipeline import SolveInputError, SolveOptions, plan
-from missionopt.registry import ALLOCATORS, REGISTRIES, Option, RoundHook
+from missionopt.registry import ALLOCATORS, ESTIMATORS, REGISTRIES, Option, RoundHook
 from missionopt.results import SolutionStatus, Termination, relative_gap
 from missionopt.scenario import load_scenario
 
@@ -206,3 +207,64 @@ def test_public_face_lists_what_users_import() -> None:
     assert missionopt.register_allocator is register_allocator
     assert missionopt.allocate is allocate
     assert ALLOCATORS.get("negotiation").factory.__module__ == "missionopt.allocation.negotiation"
+
+
+class _NoPaths:
+    name = "t-no-paths"
+
+    def plan(self, target, goal, members, world, **_options):
+        from missionopt.paths import CoalitionPlan
+
+        return CoalitionPlan(target, {}, {}, {}, {}, float("inf"), False, False, "no-path",
+                             "nothing flyable")
+
+
+def test_a_plugin_planner_has_the_backup_it_declares_and_none_else(registrations: None) -> None:
+    register_planner("t-no-paths")(_NoPaths)
+    assert planner_info("t-no-paths").backup is None
+    mission = plan(load_scenario(PAPER), SolveOptions(estimator="straight",
+                                                      planner="t-no-paths"))
+    assert not mission.coalition_plans, "no backup declared: nothing plans its coalitions"
+    assert not any("instead" in w for w in mission.warnings)
+
+
+def test_a_backup_naming_no_planner_is_refused_in_one_line(registrations: None) -> None:
+    register_planner("t-lost-backup", backup="t-nowhere")(_NoPaths)
+    with pytest.raises(SolveInputError) as caught:
+        plan(load_scenario(PAPER), SolveOptions(estimator="straight", planner="t-lost-backup"))
+    message = str(caught.value)
+    assert "\n" not in message
+    assert "'t-lost-backup'" in message and "'t-nowhere'" in message
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_an_estimator_declaring_freespace_gets_the_solves_fast_legs(registrations: None,
+                                                                    fast: bool) -> None:
+    from missionopt.paths import LegEstimate, register_estimator
+
+    seen: list[bool] = []
+
+    class Straight:
+        name = "t-freespace"
+
+        def __init__(self, freespace: bool = False) -> None:
+            seen.append(freespace)
+
+        def estimate_many(self, queries, world, seed=None):
+            return [LegEstimate(length=math.dist(q.start[:2], q.goal), status="ok")
+                    for q in queries]
+
+    register_estimator("t-freespace", Straight, freespace=True)
+    assert not ESTIMATORS.get("straight").freespace and ESTIMATORS.get("ph-pso").freespace
+    plan(load_scenario(PAPER), SolveOptions(estimator="t-freespace", planner="none",
+                                            fast_legs=fast))
+    assert seen and set(seen) == {fast}
+
+
+def test_freespace_is_an_estimators_capability_only(registrations: None) -> None:
+    with pytest.raises(ValueError, match="freespace"):
+        register_planner("t-freespace-planner", freespace=True)(DirectPlanner)
+    with pytest.raises(ValueError, match="freespace"):
+        from missionopt.paths import register_estimator
+
+        register_estimator("t-no-switch", lambda: None, freespace=True)

@@ -189,8 +189,10 @@ class Registration:
     how; None: it takes none, and is never passed one). Estimators: ``table`` (a function
     scenario -> LegTable that needs no geometry: no world, no clearance check, no
     re-estimation from arrival headings), ``time_budget`` (takes a ``budget``, a
-    :class:`missionopt.budget.Budget`, the solve's estimate share). Planners: ``backup`` (the
-    planner tried when this one finds no flyable paths). Every kind: ``limits`` (documented
+    :class:`missionopt.budget.Budget`, the solve's estimate share), ``freespace`` (takes a
+    bool ``freespace=``, which the pipeline sets, unless the options do, to whether the solve
+    uses fast legs: answer legs from the free-space table). Planners: ``backup`` (the planner
+    tried when this one finds no flyable paths; None: none). Every kind: ``limits`` (documented
     size limits, checked before work starts), ``options`` (the schema of its keyword options,
     each :class:`Option` with its documentation; None when undeclared, then options are
     passed through unchecked) and ``validate`` (checks option values without running, raising
@@ -216,6 +218,7 @@ class Registration:
     hook: RoundHook | None = None
     table: Callable[..., Any] | None = None
     time_budget: bool = False
+    freespace: bool = False
     backup: str | None = None
     honours: frozenset[str] = frozenset()
     fallback: str | None = None
@@ -229,6 +232,10 @@ class Registration:
         object.__setattr__(self, "honours", frozenset(self.honours))
         if self.hook is not None:
             self._check_hook(self.hook)
+        if self.freespace and (self.kind != "estimator" or not _takes(self.factory,
+                                                                      "freespace")):
+            raise ValueError(f"{self.kind} {self.name!r}: freespace=True needs an estimator "
+                             "whose function takes freespace=")
 
     def _check_hook(self, hook: Any) -> None:
         """The round hook's invariants: an allocator's, a RoundHook, legs on demand only
@@ -546,3 +553,18 @@ def load_plugin(module: str) -> None:
 def planner_registration(name: str) -> Registration | None:
     """The planner registered as ``name``; None for ``none`` (no planning)."""
     return None if name == NO_PLANNER else PLANNERS.get(name)
+
+
+def backup_planner(name: str) -> str | None:
+    """The planner tried when planner ``name`` finds no flyable paths: its registration's
+    ``backup`` (None when it declares none, names itself, or ``name`` is ``none``);
+    ValueError (one line) when that backup is no known planner."""
+    entry = planner_registration(name)
+    if entry is None or entry.backup in (None, name):
+        return None
+    try:
+        PLANNERS.get(entry.backup)
+    except ValueError:
+        raise ValueError(f"planner {name!r} declares backup planner {entry.backup!r}, which "
+                         f"is not registered (known: {', '.join(PLANNERS.names())})") from None
+    return entry.backup

@@ -36,7 +36,7 @@ from ..geometry import World
 from ..limits import SizeLimitError
 from ..pipeline import MissionPlan, SolveInputError, SolveOptions, plan
 from ..pipeline.options import ScenarioGeometryError
-from ..registry import planner_registration
+from ..registry import backup_planner
 from ..scenario import UAV, Event, Obstacle, Rule, Scenario, ScenarioError, Target
 from ..scenario.io import unreachable_targets
 from .flight import Piece
@@ -674,10 +674,8 @@ class Engine:
         seed = spawn_seeds(self._seed(tau), 1)[0]
         not_before = self._not_before(tau, c.target)
         timed = {"not_before": not_before} if not_before > 0 else {}
-        backup = planner_registration(self.options.planner)
-        for name in dict.fromkeys([self.options.planner, *(() if backup is None or
-                                                         backup.backup is None
-                                                         else (backup.backup,))]):
+        backup = backup_planner(self.options.planner)
+        for name in [self.options.planner, *(() if backup is None else (backup,))]:
             planner = get_planner(name)
             try:
                 with solver_call("planner", name, planner):

@@ -117,17 +117,16 @@ def register_estimator(name: str, factory: Callable[..., Estimator] | None = Non
                        **capabilities: Any) -> Any:
     """Register a factory ``(**options) -> Estimator`` under ``name`` (decorator or call).
     Capabilities (see :class:`missionopt.registry.Registration`): ``table``,
-    ``time_budget``, ``limits``, ``options`` (default: read off the factory's parameters),
-    ``doc``."""
+    ``time_budget``, ``freespace``, ``limits``, ``options`` (default: read off the factory's
+    parameters), ``doc``."""
     return registry.registrar(registry.ESTIMATORS, name, factory, capabilities)
 
 
 def register_planner(name: str, factory: Callable[..., CoalitionPlanner] | None = None,
                      **capabilities: Any) -> Any:
     """Register a factory ``(**options) -> CoalitionPlanner`` under ``name`` (decorator or
-    call). Capabilities: ``backup`` (default ``"cpso"``, the paper's planner, tried when this
-    one finds no flyable paths; None for no backup), ``limits``, ``options``, ``doc``."""
-    capabilities.setdefault("backup", "cpso")
+    call). Capabilities: ``backup`` (the planner tried when this one finds no flyable paths;
+    default none), ``limits``, ``options``, ``doc``."""
     return registry.registrar(registry.PLANNERS, name, factory, capabilities)
 
 

@@ -475,7 +475,7 @@ def _failed(target: int, message: str) -> CoalitionPlan:
 
 
 @register_planner("cpso", doc="simultaneous-arrival paths by cooperative PSO (Section 4.3)",
-                  backup=None, options=options_from(CPSOPlanner, "planner", {
+                  options=options_from(CPSOPlanner, "planner", {
     "population": "particles per member's sub-swarm in the cooperative phase",
     "iterations": "iterations of the cooperative phase",
     "natural_iterations": "iterations for each member's natural (shortest) path",

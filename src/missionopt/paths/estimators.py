@@ -305,6 +305,7 @@ def make_visgraph(**options: Any) -> VisgraphEstimator:
 
 
 @register_estimator("ph-pso", doc="flyable PH-curve legs by PSO (Section 4.2)", time_budget=True,
+                    freespace=True,
                     options=options_from(PHPSOEstimator, "estimator", {
     "population": "particles per leg's swarm",
     "iterations": "PSO iterations at most",

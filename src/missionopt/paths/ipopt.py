@@ -389,7 +389,8 @@ class IpoptCoalitionPlanner:
 
 
 @register_planner("ipopt", doc="simultaneous-arrival paths by one IPOPT NLP per coalition "
-                  "(Eq. 28)", options=options_from(IpoptCoalitionPlanner, "planner", {
+                  "(Eq. 28)", backup="cpso",
+                  options=options_from(IpoptCoalitionPlanner, "planner", {
     "max_iter": "IPOPT iterations per solve at most",
     "max_wall_time": "seconds per IPOPT call at most",
     "tol": "IPOPT's convergence tolerance",

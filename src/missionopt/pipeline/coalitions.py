@@ -15,7 +15,7 @@ from ..allocation import (
 )
 from ..budget import Budget, stage_budget, too_short
 from ..faults import check_coalition_plan, solver_call
-from ..registry import planner_registration
+from ..registry import backup_planner
 from ..scenario import Scenario
 from .options import SolveOptions
 
@@ -33,9 +33,8 @@ class CoalitionPlanning:
         self.scenario = scenario
         self.world = World.from_scenario(scenario) if world is None else world
         self.planner = get_planner(options.planner, **options.planner_options)
-        backup = planner_registration(options.planner).backup  # type: ignore[union-attr]
-        # The planner tried when this one finds no flyable paths (the paper's backs up others).
-        self.backup = None if backup in (None, options.planner) else get_planner(backup)
+        backup = backup_planner(options.planner)
+        self.backup = None if backup is None else get_planner(backup)
         self.seed = seed
         self.budget = budget
         self.pose = {i: (u.position, u.heading) for i, u in enumerate(scenario.uavs)}

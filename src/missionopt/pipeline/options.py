@@ -17,6 +17,7 @@ from ..registry import (
     NO_PLANNER,
     PLANNERS,
     Registration,
+    backup_planner,
     planner_registration,
 )
 from ..scenario import Scenario
@@ -142,6 +143,7 @@ def check_options(scenario: Scenario, options: SolveOptions) -> None:
             stages.planner.check_options(options.planner_options)
         elif options.planner_options:
             raise ValueError("planner options given, but --planner is none")
+        backup_planner(options.planner)
         check_size(scenario, options.allocator, options.estimator, options.planner)
         if stages.estimator.table is None or stages.planner is not None:
             check_obstacles(scenario)

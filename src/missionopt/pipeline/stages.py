@@ -43,11 +43,11 @@ from .options import (
 
 
 def _estimator(name: str, fast: bool, budget: Budget, **options: Any) -> Any:
-    """The estimator ``name``; one that declares a ``freespace`` option gets ``fast`` there
-    unless the options set it, one registered with ``time_budget`` gets ``budget``."""
+    """The estimator ``name``; one registered with ``freespace`` gets ``fast`` there unless
+    the options set it, one registered with ``time_budget`` gets ``budget``."""
     from ..paths import get_estimator
 
-    if ESTIMATORS.get(name).option("freespace") is not None:
+    if ESTIMATORS.get(name).freespace:
         options.setdefault("freespace", fast)
     return get_estimator(name, budget=budget, **options)
 
@@ -58,8 +58,8 @@ def estimate_legs(scenario: Scenario, estimator: str, seed: int | None,
     """The leg table for ``estimator`` (with its ``options``), by ``jobs`` processes; an
     estimator registered with a ``table`` needs no geometry. An estimator registered with
     ``time_budget`` obeys ``budget``, so results then depend on machine speed when it has a
-    deadline. ``fast`` lets an estimator with a ``freespace`` option (ph-pso) answer legs in
-    clear corridors from its free-space table."""
+    deadline. ``fast`` lets an estimator registered with ``freespace`` (ph-pso) answer legs
+    in clear corridors from its free-space table."""
     entry = ESTIMATORS.get(estimator)
     if entry.table is not None:
         return table_legs(entry, scenario)
