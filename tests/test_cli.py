@@ -403,3 +403,34 @@ def test_follow_without_a_path_planner_is_refused(capsys: pytest.CaptureFixture[
     assert main(argv) == EXIT_INPUT
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "--planner" in err and "follow" in err
+
+
+def test_the_solver_flags_default_to_solve_options(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dataclasses import dataclass
+
+    import missionopt.pipeline.options as options
+    from missionopt.cli import build_parser
+
+    @dataclass(frozen=True)
+    class Elsewhere(options.SolveOptions):
+        estimator: str = "straight"
+        allocator: str = "welfare"
+        planner: str = "ipopt"
+
+    monkeypatch.setattr(options, "SolveOptions", Elsewhere)
+    for command in ("solve", "simulate"):
+        args = build_parser().parse_args([command, "scenario.toml"])
+        assert (args.estimator, args.allocator, args.planner) == (
+            "straight", "welfare", "ipopt"), command
+
+
+def test_simulate_without_a_planner_names_the_registered_ones() -> None:
+    from missionopt.dynamic import simulate_mission
+    from missionopt.pipeline import SolveInputError, SolveOptions
+    from missionopt.registry import PLANNERS
+    from missionopt.scenario import load_scenario
+
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "models" / "paper_5_2.toml")
+    with pytest.raises(SolveInputError) as caught:
+        simulate_mission(scenario, SolveOptions(estimator="straight", planner="none"))
+    assert all(name in str(caught.value) for name in PLANNERS.builtin)

@@ -710,6 +710,9 @@ def _names_help(kind: str, no_planner: bool = False) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .pipeline.options import SolveOptions
+
+    defaults = SolveOptions()
     parser = _Parser(
         prog="missionopt",
         description="Multi-UAV coalition mission planning: estimate, allocate, plan, evaluate.")
@@ -743,11 +746,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("solve", _cmd_solve, "plan a mission: estimate, allocate, plan, evaluate")
     p.add_argument("scenario")
-    p.add_argument("--estimator", default="ph-pso",
+    p.add_argument("--estimator", default=defaults.estimator,
                    help=f"leg-length estimator: {_names_help('estimator')}")
-    p.add_argument("--allocator", default="negotiation",
+    p.add_argument("--allocator", default=defaults.allocator,
                    help=f"allocator: {_names_help('allocator')}")
-    p.add_argument("--planner", default="cpso",
+    p.add_argument("--planner", default=defaults.planner,
                    help=f"coalition path planner: {_names_help('planner', no_planner=True)}")
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator, allocator and planner")
@@ -783,7 +786,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario")
     p.add_argument("--format", required=True, choices=["lp", "mps"])
     p.add_argument("--out", required=True, type=_output_file, help="model file to write")
-    p.add_argument("--estimator", default="ph-pso",
+    p.add_argument("--estimator", default=defaults.estimator,
                    help="leg-length estimator, as for solve")
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator and HiGHS, as for solve")
@@ -797,11 +800,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("simulate", _cmd_simulate,
                 "fly a mission with its [[events]], replanning at each (docs/dynamic.md)")
     p.add_argument("scenario")
-    p.add_argument("--estimator", default="ph-pso",
+    p.add_argument("--estimator", default=defaults.estimator,
                    help=f"leg-length estimator: {_names_help('estimator')}")
-    p.add_argument("--allocator", default="negotiation",
+    p.add_argument("--allocator", default=defaults.allocator,
                    help=f"allocator: {_names_help('allocator')}")
-    p.add_argument("--planner", default="cpso",
+    p.add_argument("--planner", default=defaults.planner,
                    help=f"coalition path planner: {_names_help('planner')}")
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator, allocator and planner")

@@ -13,7 +13,7 @@ import numpy as np
 from ..allocation import UnsupportedModel
 from ..jsonsafe import finite
 from ..pipeline import SolveInputError, SolveOptions, plan
-from ..registry import NO_PLANNER
+from ..registry import NO_PLANNER, PLANNERS
 from ..scenario import UAV, Event, Obstacle, Scenario, Target, write_atomic
 from ..scenario.io import MAX_VALUE
 from .engine import TRACKING, Engine, FlightError
@@ -87,7 +87,7 @@ def simulate_mission(scenario: Scenario, options: SolveOptions | None = None, *,
     options = options or SolveOptions()
     if options.planner == NO_PLANNER:
         raise SolveInputError("simulate flies planned paths: choose a path planner "
-                              "(cpso or ipopt), not none")
+                              f"({', '.join(PLANNERS.builtin)}), not none")
     if tracking not in TRACKING:
         raise SolveInputError(f"unknown tracking {tracking!r} (one of {', '.join(TRACKING)})")
     engine = Engine(scenario, replace(options, follow=False), tracking)
