@@ -126,3 +126,16 @@ def test_an_interrupt_swallowed_by_native_code_is_raised_again() -> None:
         with pytest.raises(KeyboardInterrupt):
             check()
     check()  # outside the command, nothing is raised again
+
+
+def test_a_run_planning_paths_after_its_allocator_is_not_killed_at_the_allocators_cap() -> None:
+    from watchdog_plugins import Run, slow_after_allocation
+
+    from missionopt.bench.watched import run_watched
+
+    overruns: list[str] = []
+    rows = list(run_watched([Run("slow-after", 1.0)], 1, slow_after_allocation,
+                            lambda spec, seconds: overruns.append(spec.key),
+                            lambda spec, attempts: None, 0))
+    assert not overruns, "killed within the run's cap"
+    assert rows == [{"key": "slow-after", "status": "feasible"}]

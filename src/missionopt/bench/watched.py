@@ -1,13 +1,14 @@
 """Bench runs in worker processes that are killed when a run passes its watchdog cap.
 
 Each worker is a spawned process serving one run at a time over a pipe. When a run's solver
-starts, the worker reports its cap (:func:`missionopt.watchdog.cap` of the budget); the worker
-itself stops the solver at the cap, and a worker still busy :data:`~missionopt.watchdog.
-KILL_AFTER` seconds later (a solver stuck in native code) is killed, its run recorded by
-``overrun(spec, seconds)``, and a fresh worker takes the next run. A worker that dies is
-replaced and its run retried, at most ``retries`` times, then recorded by ``lost(spec, n)``.
-Leaving early (Ctrl-C, SIGTERM, the consumer stopping) kills every worker at once: the runs
-in flight are dropped, never written.
+starts, the worker reports its cap (:func:`missionopt.watchdog.cap` of the solver's budget)
+and itself stops the solver at that cap. From then on the run as a whole (the paths planned
+after allocation too) may take the cap of its whole budget, the larger of the two; a worker
+still busy :data:`~missionopt.watchdog.KILL_AFTER` seconds past it (a solver stuck in native
+code) is killed, its run recorded by ``overrun(spec, seconds)``, and a fresh worker takes the
+next run. A worker that dies is replaced and its run retried, at most ``retries`` times,
+then recorded by ``lost(spec, n)``. Leaving early (Ctrl-C, SIGTERM, the consumer stopping)
+kills every worker at once: the runs in flight are dropped, never written.
 """
 
 from __future__ import annotations
@@ -99,8 +100,9 @@ def run_watched(specs: Sequence[Any], jobs: int, execute: Callable[[Any], Any],
                         else:
                             pending.appendleft(spec)
                         continue
-                    if kind == "start":
-                        worker.deadline = time.monotonic() + value + KILL_AFTER
+                    if kind == "start":  # the rest of the run, not the solver alone
+                        worker.deadline = (time.monotonic() + max(value, cap(spec.time_limit))
+                                           + KILL_AFTER)
                     else:
                         worker.spec = None
                         yield value
