@@ -300,3 +300,34 @@ def test_cli_simulate_takes_solver_options(tmp_path: Path) -> None:
     notes = json.loads(out.read_text())["achieved"]["clairvoyant_notes"]
     milp = next(n for n in notes if n.startswith("milp: "))
     float(milp.removeprefix("milp: "))
+
+
+def test_a_replan_shares_one_budget_between_its_retimings_and_its_residual(
+        registrations: None) -> None:
+    from missionopt.paths import get_planner, register_planner
+
+    roots: list[Any] = []
+
+    class Recording:
+        name = "t-recording"
+
+        def __init__(self) -> None:
+            self.inner = get_planner("cpso")
+
+        def plan(self, *args: Any, budget: Any, **kwargs: Any):
+            root = budget
+            while root.parent is not None:
+                root = root.parent
+            if not any(root is seen for seen in roots):
+                roots.append(root)
+            return self.inner.plan(*args, budget=budget, **kwargs)
+
+    register_planner("t-recording", Recording)
+    moved_and_new = [{**LATER[0], "t": 12.0}, APPEARS]
+    doc = _run(moved_and_new, SolveOptions(estimator="straight", planner="t-recording", seed=3,
+                                           time_limit=600.0), clairvoyant=False)
+    (replan,) = doc["replans"]
+    assert replan["policy"]["retimed"] == ["T2"] and replan["policy"]["new"] == ["T4"]
+    # One root for the plan at t = 0, one for the replan: its re-timings and its residual
+    # solve are parts of one budget.
+    assert len(roots) == 2

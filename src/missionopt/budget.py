@@ -175,15 +175,18 @@ class Split:
     an allocator that plans coalitions in its rounds is bounded by ``rounds`` instead).
     ``rounds``: each coalition planned inside the allocator's rounds, spread over the targets
     not yet planned. ``plan``: each coalition planned after allocation, spread over those not
-    yet planned. ``fallback``: the fallback heuristic of an allocator stopped without a
-    feasible plan gets this fraction of the whole limit, even past the deadline (it is fast;
-    a feasible mission is not reported infeasible for lack of time). ``least``: seconds below
-    which a coalition is not started at all (counted out of time)."""
+    yet planned. ``retime``: a replan's re-timings of the coalitions it keeps, together (each
+    spread over those not yet re-timed, as ``plan``); the replan's residual solve gets what
+    they leave of its one budget. ``fallback``: the fallback heuristic of an allocator stopped
+    without a feasible plan gets this fraction of the whole limit, even past the deadline (it
+    is fast; a feasible mission is not reported infeasible for lack of time). ``least``:
+    seconds below which a coalition is not started at all (counted out of time)."""
 
     estimate: float = 0.4
     allocate: float = 0.6
     rounds: float = 0.5
     plan: float = 0.9
+    retime: float = 0.5
     fallback: float = 0.1
     least: float = 0.05
 
@@ -194,13 +197,15 @@ SPLIT = Split()
 def stage_budget(budget: Budget, stage: str, *, planned: bool = False, left: int = 1,
                  limit: float | None = None) -> Budget:
     """The share of ``budget`` that ``stage`` (``estimate``, ``allocate``, ``rounds``,
-    ``plan`` or ``fallback``) gets under :data:`SPLIT`: ``planned`` when paths are planned
-    after allocation, ``left`` the coalitions still to plan, ``limit`` the solve's whole
-    ``--time-limit`` (seconds; for the fallback)."""
+    ``plan``, ``retime`` or ``fallback``) gets under :data:`SPLIT`: ``planned`` when paths
+    are planned after allocation, ``left`` the coalitions still to plan, ``limit`` the
+    solve's whole ``--time-limit`` (seconds; for the fallback)."""
     if stage == "estimate":
         return budget.share(SPLIT.estimate)
     if stage == "allocate":
         return budget.share(SPLIT.allocate if planned else 1.0)
+    if stage == "retime":
+        return budget.share(SPLIT.retime)
     if stage in ("rounds", "plan"):
         return budget.share(getattr(SPLIT, stage) / max(left, 1))
     if stage == "fallback":

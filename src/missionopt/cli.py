@@ -811,8 +811,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tracking", default="replay", choices=["replay", "nmpc"],
                    help="fly the plan's exact kinematics (replay) or under the NMPC (nmpc)")
     p.add_argument("--time-limit", type=_positive_float, default=None,
-                   help="wall-time budget in seconds for each plan and replan, split between "
-                        "the stages as in solve (default: none)")
+                   help="wall-time budget in seconds for each plan and replan (one budget "
+                        "for a replan's re-timings and its residual solve, docs/dynamic.md), "
+                        "split between the stages as in solve (default: none)")
     p.add_argument("--no-clairvoyant", action="store_true",
                    help="skip the plan with all events known in advance (no regret)")
     p.add_argument("--json", metavar="OUT", type=_output_file, help="write the result as JSON")

@@ -555,11 +555,12 @@ class Engine:
             else:
                 policy["repaired" if len(alive) < len(c.members) else "kept"].append(tid)
         self._trim_routes(tau, keep_chain, retime)
-        # The re-timings share one budget of the limit as a solve's coalitions do; the
-        # residual problem's plan() has its own.
+        # One budget of the limit for the whole replan: the re-timings share their part of
+        # it as a solve's coalitions do, the residual problem's plan() gets what they leave.
         budget = Budget.seconds(self.options.time_limit)
+        retiming = stage_budget(budget, "retime")
         for n, c in enumerate(retime):
-            why = self._retime(tau, c, stage_budget(budget, "plan", left=len(retime) - n))
+            why = self._retime(tau, c, stage_budget(retiming, "plan", left=len(retime) - n))
             if why is None:
                 policy["retimed"].append(c.target)
             else:
@@ -569,7 +570,7 @@ class Engine:
                 for u in c.members:
                     if u in changed["sped"]:  # its path was planned at the old speed
                         self._depart(u, tau)
-        policy["new"] = self._residual(tau, notes)
+        policy["new"] = self._residual(tau, notes, budget)
         self.replans.append(Replan(
             t=tau, trigger=_trigger(events), coalitions=self.coalitions(),
             sequences=self.sequences(),
@@ -721,9 +722,9 @@ class Engine:
             return None
         return int(self.options.seed) * 1_000_003 + len(self.replans) * 7919 + int(tau * 1000)
 
-    def _residual(self, tau: float, notes: list[str]) -> list[str]:
-        """Open targets and free UAVs through the allocator and planner: the new
-        commitments' targets."""
+    def _residual(self, tau: float, notes: list[str], budget: Budget) -> list[str]:
+        """Open targets and free UAVs through the allocator and planner, within what the
+        replan's ``budget`` has left: the new commitments' targets."""
         state = self.state
         committed = set(state.pending) | set(state.served)
         open_targets = [t for tid, t in state.targets.items() if tid not in committed]
@@ -782,7 +783,7 @@ class Engine:
                            constraints=rules)
         options = replace(self.options, seed=self._seed(tau), follow=False)
         try:
-            mission = plan(residual, options, start_lengths=start_lengths)
+            mission = plan(residual, options, start_lengths=start_lengths, budget=budget)
         except ScenarioGeometryError as exc:
             notes.append(f"residual problem not planned: {exc}")
             for t in clear_targets:

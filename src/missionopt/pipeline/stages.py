@@ -183,9 +183,11 @@ def estimated_problem(scenario: Scenario, options: SolveOptions, seed: Any,
 
 def plan(scenario: Scenario, options: SolveOptions | None = None, *,
          start_lengths: Mapping[str, float] | None = None,
-         seeds: Sequence[int | None] | None = None, **overrides: Any) -> MissionPlan:
+         seeds: Sequence[int | None] | None = None, budget: Budget | None = None,
+         **overrides: Any) -> MissionPlan:
     """Solve ``scenario``: estimate leg lengths, allocate, plan coalition paths, evaluate,
-    within ``options.time_limit`` seconds from the call, split between the stages by
+    within ``options.time_limit`` seconds from the call (or within ``budget`` when given: a
+    replan's, shared with its re-timings), split between the stages by
     :func:`missionopt.budget.stage_budget`.
 
     ``start_lengths`` ({uav id: metres}, default 0) counts as flown before a UAV's first leg:
@@ -208,9 +210,11 @@ def plan(scenario: Scenario, options: SolveOptions | None = None, *,
     check_start_lengths(scenario, start_lengths)
     if seeds is not None and len(seeds) != 3:
         raise ValueError(f"seeds are three (estimator, allocator, planner), got {len(seeds)}")
-    # The limit counts from the call: validation and solver imports are inside it.
-    budget = Budget(None if options.time_limit is None
-                    else entered.monotonic + options.time_limit)
+    if budget is None:  # the limit counts from the call: validation and imports inside it
+        budget = Budget(None if options.time_limit is None
+                        else entered.monotonic + options.time_limit)
+    elif not isinstance(budget, Budget):
+        raise TypeError(f"budget must be a Budget, got {type(budget).__name__}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         mission = _plan(scenario, options, budget, entered, start_lengths, seeds)
