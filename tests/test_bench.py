@@ -391,3 +391,48 @@ def test_a_malformed_scheduler_address_names_the_flag() -> None:
 
     with pytest.raises(ValueError, match=r"^--scheduler host: .*port"):
         runner.dask_client("host")
+
+
+def _stopped_without_plan(termination):
+    from missionopt.allocation import Allocation, AllocatorResult
+    from missionopt.results import SolutionStatus
+
+    def allocator(problem, *, seed=None, budget=None):
+        return AllocatorResult(Allocation.empty(problem), "stopped", termination=termination,
+                               solution_status=SolutionStatus.NONE, seed=seed,
+                               message="stopped without a plan")
+
+    return allocator
+
+
+@pytest.mark.parametrize(("termination", "short", "status"), [
+    ("error", False, "error"),          # as a MILP whose solver stops without a plan
+    ("time_limit", True, "infeasible"),  # out of time, but provably short of resources
+    ("time_limit", False, "time_limit")])
+def test_solve_and_a_bench_row_agree_without_a_planner(
+        tmp_path: Path, registrations: None, termination: str, short: bool, status: str) -> None:
+    import tomllib
+
+    from missionopt.allocation import register_allocator
+    from missionopt.bench.runner import RunSpec, execute
+    from missionopt.pipeline import SolveOptions, plan
+    from missionopt.results import Termination
+    from missionopt.scenario import load_scenario, save_scenario, scenario_from_dict
+
+    doc = tomllib.loads((Path(__file__).resolve().parents[1] / "models" / "paper_5_2.toml"
+                         ).read_text())
+    if short:
+        doc["targets"][0]["requirement"] = [40, 4]  # more than all UAVs carry
+    path = tmp_path / "case.toml"
+    save_scenario(scenario_from_dict(doc, "case.toml"), path)
+    register_allocator("t-stopped", _stopped_without_plan(Termination(termination)))
+    scenario = load_scenario(path)
+    mission = plan(scenario, SolveOptions(estimator="straight", allocator="t-stopped",
+                                          planner="none", time_limit=60.0)).to_json()
+    row = execute(RunSpec(suite="s", instance="case", path=str(path),
+                          n_uavs=len(scenario.uavs), n_targets=len(scenario.targets),
+                          solver="t-stopped", seed=0, run_seed=0, estimator_seed=0,
+                          estimator="straight", planner="none", time_limit=60.0))
+    assert (mission["status"], mission["termination"]) == (status, termination)
+    assert (row["status"], str(row["termination"])) == (status, termination)
+    assert row["feasible"] is mission["feasible"] is False

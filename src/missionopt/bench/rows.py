@@ -5,10 +5,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-from ..results import SolutionStatus, Termination, confirmed, status_word
+from ..results import SolutionStatus, Termination, status_word
 
 if TYPE_CHECKING:
-    from ..allocation import AllocatorResult, Evaluation
     from ..pipeline import MissionPlan
     from .runner import RunSpec
 
@@ -29,19 +28,18 @@ def scored_row(spec: RunSpec, status: str, solver_status: str, termination: Term
             "coalitions": dict(plan["coalitions"]), "sequences": dict(plan["sequences"])}
 
 
-def allocation_row(spec: RunSpec, result: AllocatorResult, evaluation: Evaluation,
-                   plan: Mapping[str, Any], runtime: float, estimate_time: float
-                   ) -> dict[str, Any]:
-    """The row of an allocator run scored on the estimated legs alone: the evaluator
-    overrules a solver that calls an infeasible plan optimal or feasible (``status``), while
-    ``solver_status`` is the solver's own word."""
-    claim = result.solution_status
-    return scored_row(spec, status_word(result.termination, claim, evaluation.feasible),
-                      status_word(result.termination, claim), result.termination,
-                      confirmed(claim, evaluation.feasible), evaluation.feasible,
-                      evaluation.utility, None, evaluation.mission_time, runtime,
-                      estimate_time, result.bound,
-                      result.message or "; ".join(evaluation.violations[:3]), plan)
+def allocation_row(spec: RunSpec, mission: MissionPlan) -> dict[str, Any]:
+    """The row of a mission solved without paths (scored on the estimated legs alone): its
+    ``status`` is the result JSON's (the evaluator overrules a solver that calls an
+    infeasible plan optimal or feasible), while ``solver_status`` is the solver's own word."""
+    result, evaluation = mission.result, mission.estimated
+    return scored_row(spec, mission.status,
+                      status_word(result.termination, result.solution_status),
+                      result.termination, mission.solution_status, mission.feasible,
+                      evaluation.utility, None, evaluation.mission_time,
+                      mission.timings["allocate"], mission.timings["estimate"], result.bound,
+                      result.message or "; ".join(evaluation.violations[:3]),
+                      result.allocation.to_ids(mission.problem))
 
 
 def mission_row(spec: RunSpec, mission: MissionPlan, runtime: float) -> dict[str, Any]:

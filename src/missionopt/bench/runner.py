@@ -266,9 +266,7 @@ def _execute(spec: RunSpec) -> dict[str, Any]:
     # Without a planner the leg table is the instance's estimator seed's, the solver's seed
     # its own run seed.
     mission = plan(scenario, options, seeds=(spec.estimator_seed, spec.run_seed, None))
-    return allocation_row(spec, mission.result, mission.estimated,
-                          mission.result.allocation.to_ids(mission.problem),
-                          mission.timings["allocate"], mission.timings["estimate"])
+    return allocation_row(spec, mission)
 
 
 # ---------------------------------------------------------------------------- results log

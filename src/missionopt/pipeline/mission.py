@@ -73,10 +73,15 @@ class MissionPlan:
         """Why the solve stopped: the allocator's termination, ``time_limit`` when the
         deadline cut a stage short; for an infeasible mission ``infeasible``, except that an
         allocator stopped by its time limit before it held a feasible plan gives
-        ``time_limit`` (the mission itself may well be feasible)."""
+        ``time_limit`` (the mission itself may well be feasible), and one that failed
+        (``error``) keeps it: neither proves the mission infeasible."""
         if self.feasible:
             return Termination.TIME_LIMIT if self.out_of_time else self.result.termination
-        return Termination.TIME_LIMIT if self.timed_out_without_plan else Termination.INFEASIBLE
+        if self.timed_out_without_plan:
+            return Termination.TIME_LIMIT
+        if self.result.termination is Termination.ERROR:
+            return Termination.ERROR
+        return Termination.INFEASIBLE
 
     @property
     def status(self) -> str:
