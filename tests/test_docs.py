@@ -34,3 +34,15 @@ def test_no_document_carries_a_path_of_the_machine_it_was_written_on() -> None:
              for n, line in enumerate(page.read_text(errors="replace").splitlines(), 1)
              if machine_path.search(line)]
     assert not found, f"machine paths in {', '.join(found)}"
+
+
+def test_every_module_says_its_one_idea_in_its_first_docstring_line() -> None:
+    import ast
+
+    unsaid = []
+    for path in sorted((ROOT / "src" / "missionopt").rglob("*.py")):
+        doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8")))
+        first = doc.splitlines()[0].rstrip() if doc else ""
+        if not first.endswith((".", ".)")):
+            unsaid.append(f"{path.relative_to(ROOT)}: {first or 'no docstring'}")
+    assert not unsaid, "\n".join(unsaid)

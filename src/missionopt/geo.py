@@ -1,5 +1,7 @@
-"""The local metre frame of a geographic scenario: a transverse Mercator projection centred on
-the scenario's origin, its inverse, true bearings as frame headings, and its distortion.
+"""The local metre frame of a geographic scenario, and the way into and out of it.
+
+A transverse Mercator projection centred on the scenario's origin, its inverse, true bearings
+as frame headings, and its distortion.
 
 The frame is pyproj's ``+proj=tmerc +lat_0=LAT +lon_0=LON +k=1 +x_0=0 +y_0=0 +datum=WGS84``:
 x east and y north in metres, scale exactly 1 along the origin's meridian. The projection is

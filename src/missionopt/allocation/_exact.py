@@ -1,5 +1,7 @@
-"""Instance analysis shared by the exact allocators (``brute`` and ``milp``): travel times,
-shortest chains, who can possibly serve what, and valid bounds on the arrival times.
+"""Instance analysis the exact allocators (``brute``, ``milp``) share, bounds included.
+
+Travel times, shortest chains, who can possibly serve what, and valid bounds on the arrival
+times.
 
 Every reduction here keeps at least one optimal plan of the evaluator's model; the reasons are
 given next to each one.

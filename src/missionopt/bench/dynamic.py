@@ -1,5 +1,7 @@
-"""Bench runs of dynamic scenarios (files with ``[[events]]``): ``missionopt simulate`` per
-(instance, solver, seed), and the per-allocator summary of what the flights achieved."""
+"""Bench runs of dynamic scenarios (files with ``[[events]]``) and their summary.
+
+``missionopt simulate`` per (instance, solver, seed), and the per-allocator summary of what
+the flights achieved."""
 
 from __future__ import annotations
 

@@ -1,5 +1,7 @@
-"""Sweeps: one run per (instance, solver, seed), executed serially, on a local process pool,
-or on a Dask cluster, with every finished row appended to ``results.jsonl`` at once.
+"""Sweeps: one run per (instance, solver, seed), each finished row logged at once.
+
+Runs execute serially, on a local process pool, or on a Dask cluster, with every finished row
+appended to ``results.jsonl`` at once.
 
 Determinism: each run's seeds are spawned from the root seed by ``numpy.random.SeedSequence``
 keyed by the instance and the seed index (the leg-length estimator's seed, shared by every

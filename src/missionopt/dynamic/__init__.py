@@ -1,5 +1,7 @@
-"""Dynamic missions (``docs/dynamic.md``): events during the flight, replanning from the state
-at each event, and what was achieved against a plan that knew the events in advance.
+"""Dynamic missions: events during the flight, and replanning at each (``docs/dynamic.md``).
+
+Replanning starts from the state at each event; what was achieved is compared with a plan
+that knew the events in advance.
 
 ``simulate_mission(scenario, SolveOptions(...), tracking="replay")`` flies a scenario with
 ``[[events]]``; ``animate(result_doc, out_gif)`` draws the flight.

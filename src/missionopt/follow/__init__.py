@@ -1,6 +1,8 @@
-"""Path following (the last layer of the paper's Figure 1): each UAV flies its planned PH path
-under the kinematics of Eq. 4 and the turn-rate bound of Eq. 5, steered by an NMPC controller
-(CasADi + IPOPT) or a pure-pursuit baseline. See docs/following.md."""
+"""Path following, the last layer of the paper's Figure 1: each UAV flies its planned path.
+
+Each UAV flies its planned PH path under the kinematics of Eq. 4 and the turn-rate bound of
+Eq. 5, steered by an NMPC controller (CasADi + IPOPT) or a pure-pursuit baseline. See
+docs/following.md."""
 
 from .controllers import Controller, NMPCController, NMPCWeights, PurePursuitController
 from .model import max_turn_rate, rk4_step

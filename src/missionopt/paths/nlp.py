@@ -1,5 +1,6 @@
-"""CasADi/IPOPT path estimator ``ph-ipopt``, and the leg NLP it shares with the ``ipopt``
-coalition planner (:mod:`missionopt.paths.ipopt`).
+"""The ``ph-ipopt`` estimator: flyable PH-curve legs by CasADi/IPOPT NLPs (Eqs. 24-25).
+
+Its leg NLP is shared with the ``ipopt`` coalition planner (:mod:`missionopt.paths.ipopt`).
 
 Both solve smooth NLPs built by :mod:`missionopt.paths.casadi_ph` (see its docstring for the
 formulation) and verify every answer independently of the NLP with

@@ -1,5 +1,6 @@
-"""Mission figures, drawn from a result document (the JSON ``missionopt solve`` writes):
-paths over obstacles coloured by coalition (the paper's Fig. 2a), curvature along arc length
+"""Mission figures, drawn from a result document (the JSON ``missionopt solve`` writes).
+
+Paths over obstacles coloured by coalition (the paper's Fig. 2a), curvature along arc length
 against the bound (Fig. 2b), and arrival times per target and member (Fig. 3)."""
 
 from __future__ import annotations

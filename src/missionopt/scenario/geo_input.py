@@ -1,6 +1,7 @@
-"""Geographic scenario input: the ``[geo]`` table and every latitude/longitude key (``latlon``,
-``bearing``, ``polygon_latlon``, ``center_latlon``, ``bounds_latlon``, ``geojson`` obstacle
-files) turned into the metre document the scenario reader checks.
+"""Geographic scenario input, turned into the metre document the scenario reader checks.
+
+The ``[geo]`` table and every latitude/longitude key (``latlon``, ``bearing``,
+``polygon_latlon``, ``center_latlon``, ``bounds_latlon``, ``geojson`` obstacle files).
 
 A file places its points either in metres (``position``, ``polygon``, ``center``, ``bounds``)
 or in degrees, never both; degrees need ``[geo]``. A ``[geo]`` table with metre positions is

@@ -1,6 +1,7 @@
-"""Waypoint missions from a planned result: curvature-adaptive sampling of the PH paths, the
-QGroundControl, MAVLink, KML and GeoJSON writers, and the check that flies the waypoints
-under L1 guidance. See docs/real-world.md."""
+"""Waypoint missions from a planned result, written for autopilots and checked by flying.
+
+Curvature-adaptive sampling of the PH paths, the QGroundControl, MAVLink, KML and GeoJSON
+writers, and the check that flies the waypoints under L1 guidance. See docs/real-world.md."""
 
 from .check import SPREAD_BOUND, CheckReport, check_mission, check_summary
 from .l1 import L1Guidance

@@ -1,7 +1,8 @@
-"""Flying the written waypoints: each UAV under L1 guidance (:mod:`.l1`) with the unicycle
-model of the following layer (Eq. 4, RK4, dt 0.05 s) at its speed and turn limit, from its
-start pose at t = 0; then each coalition's arrival spread and each UAV's worst distance from
-its planned PH path.
+"""Flying the written waypoints, to measure how far they keep the plan.
+
+Each UAV flies under L1 guidance (:mod:`.l1`) with the unicycle model of the following layer
+(Eq. 4, RK4, dt 0.05 s) at its speed and turn limit, from its start pose at t = 0; then each
+coalition's arrival spread and each UAV's worst distance from its planned PH path.
 
 The UAVs fly the waypoints at the constant planned speed and nothing else: they arrive together
 only because the planned paths have equal flight times, and the polyline and the guidance

@@ -1,6 +1,8 @@
-"""The mission as one GeoJSON FeatureCollection (``mission.geojson``, RFC 7946: positions are
-[longitude, latitude(, altitude)]): a LineString per UAV path, a Point per target, a Polygon
-per obstacle (a circle as a 64-gon, with its centre and radius), each with its properties."""
+"""The mission as one GeoJSON FeatureCollection (``mission.geojson``, RFC 7946).
+
+Positions are [longitude, latitude(, altitude)]: a LineString per UAV path, a Point per
+target, a Polygon per obstacle (a circle as a 64-gon, with its centre and radius), each with
+its properties."""
 
 from __future__ import annotations
 

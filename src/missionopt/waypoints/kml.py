@@ -1,5 +1,7 @@
-"""The mission as one KML document (``mission.kml``, written with simplekml): each UAV's path
-at its altitude, the targets with their coalitions and planned arrivals, the obstacles.
+"""The mission as one KML document (``mission.kml``, written with simplekml).
+
+Each UAV's path at its altitude, the targets with their coalitions and planned arrivals, the
+obstacles.
 
 KML has no altitude above a home position: paths are drawn ``relativeToGround``, which equals
 the plan's above-home altitude where the ground is as high as the home."""

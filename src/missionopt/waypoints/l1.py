@@ -1,6 +1,7 @@
-"""L1 lateral guidance along a polyline of waypoints (Park, Deyst and How, "A New Nonlinear
-Guidance Logic for Trajectory Tracking", AIAA Guidance, Navigation and Control Conference,
-2004), the law fixed-wing autopilots (PX4's and ArduPilot's L1 controllers) fly missions with.
+"""L1 lateral guidance along a polyline of waypoints, as fixed-wing autopilots fly missions.
+
+Park, Deyst and How, "A New Nonlinear Guidance Logic for Trajectory Tracking", AIAA Guidance,
+Navigation and Control Conference, 2004: the law of PX4's and ArduPilot's L1 controllers.
 
 The reference point lies on the path at distance L1 from the UAV, ahead of it; with eta the
 angle from the velocity to the line of sight to that point, the lateral acceleration command is

@@ -1,6 +1,8 @@
-"""MAVLink waypoint files (``QGC WPL 110`` text, as pymavlink's ``MAVWPLoader`` and MAVProxy
-read them), one per UAV: home, a speed change, then the waypoints at the UAV's layer. A ``#``
-line after the header records the tolerance and the planned arrivals (the loader skips it)."""
+"""MAVLink waypoint files (``QGC WPL 110`` text), one per UAV.
+
+As pymavlink's ``MAVWPLoader`` and MAVProxy read them: home, a speed change, then the
+waypoints at the UAV's layer. A ``#`` line after the header records the tolerance and the
+planned arrivals (the loader skips it)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,7 @@
-"""A result as a geographic mission: each UAV's sampled waypoints in latitude, longitude and
-altitude, its planned legs, and the targets and obstacles, ready for the file writers.
+"""A result as a geographic mission, ready for the file writers.
+
+Each UAV's sampled waypoints in latitude, longitude and altitude, its planned legs, and the
+targets and obstacles.
 
 The frame comes from the scenario's ``[geo]`` table, or from an origin given for a result of a
 metre scenario (at :data:`DEFAULT_ALTITUDE`, one layer for all). Coordinates are rounded to

@@ -1,6 +1,8 @@
-"""Where the waypoint files go: their names per format, the checks made before any work (an
-existing output that is not a regular file is refused) and the atomic writes (a temporary file
-in the same folder, renamed into place; missing folders are made)."""
+"""Where the waypoint files go: their names, checks before any work, and atomic writes.
+
+Names per format; an existing output that is not a regular file is refused before any work;
+each file is written to a temporary file in the same folder and renamed into place (missing
+folders are made)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,8 @@
-"""QGroundControl ``.plan`` files, one per UAV: a fixed-wing mission of a speed change and the
-sampled waypoints at the UAV's altitude layer, the obstacles as exclusion geofences, and the
-planned arrivals in the mission's ``missionopt`` metadata (QGroundControl keeps unknown keys
-out of its way)."""
+"""QGroundControl ``.plan`` files, one per UAV.
+
+A fixed-wing mission of a speed change and the sampled waypoints at the UAV's altitude layer,
+the obstacles as exclusion geofences, and the planned arrivals in the mission's ``missionopt``
+metadata (QGroundControl keeps unknown keys out of its way)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,7 @@
-"""Curvature-adaptive sampling of a planned path: the fewest vertices (greedily) whose polyline
-stays within a tolerance of the PH curve, every leg's end (a target) among them.
+"""Curvature-adaptive sampling of a planned path into the fewest waypoints within a tolerance.
+
+The fewest vertices (greedily) whose polyline stays within a tolerance of the PH curve, every
+leg's end (a target) among them.
 
 Each leg is sampled densely by arc length (``PathTable``, 0.25 m); from each vertex the next is
 the farthest dense sample whose chord keeps every sample between within the tolerance (found by
