@@ -299,11 +299,16 @@ def test_loading_the_model_into_highs_stops_between_chunks(monkeypatch):
     assert milp.solve(seed=0).solution_status is SolutionStatus.OPTIMAL
 
 
-def test_no_false_infeasible_at_extreme_valid_time_scales(tmp_path) -> None:
+@pytest.mark.parametrize("fallback", ["negotiation", "welfare"])
+def test_no_false_infeasible_at_extreme_valid_time_scales(tmp_path, monkeypatch,
+                                                           fallback: str) -> None:
     """A UAV at 1e-3 m/s (arrival times near 1e10 s, within the documented bounds) made HiGHS
-    call the model infeasible; the negotiation heuristic's plan proves it is not."""
+    call the model infeasible; the plan of milp's registered fallback proves it is not."""
+    import dataclasses
+
     from missionopt.pipeline import SolveOptions
     from missionopt.pipeline.stages import estimated_problem
+    from missionopt.registry import ALLOCATORS
     from missionopt.scenario import load_scenario
 
     path = tmp_path / "slow.toml"
@@ -339,8 +344,11 @@ value = 50.0
 """)
     problem = estimated_problem(load_scenario(path), SolveOptions(
         estimator="straight", allocator="milp", planner="none"), 0, None)
+    monkeypatch.setitem(ALLOCATORS.entries, "milp",
+                        dataclasses.replace(ALLOCATORS.get("milp"), fallback=fallback))
     result = allocate(problem, "milp", seed=0)
     assert result.termination is not Termination.INFEASIBLE
+    assert result.info.get("witness") == fallback
     verdict = evaluate(problem, result.allocation)
     assert verdict.feasible
     assert result.bound is not None and result.bound >= verdict.utility

@@ -41,7 +41,7 @@ from ..budget import UNLIMITED, Budget
 from ..interrupts import check as check_interrupt
 from ..limits import SizeLimit, cells
 from ..outputs import atomic_path
-from ..registry import ALL_FEATURES, OptionValueError
+from ..registry import ALL_FEATURES, ALLOCATORS, OptionValueError
 from ..results import SolutionStatus, Termination, relative_gap
 from ._exact import (
     RANGE_TOLERANCE,
@@ -1071,19 +1071,21 @@ def milp_allocator(problem: AllocationProblem, *, seed: int | None = None,
 
 def _witnessed(milp: AllocationMILP, result: AllocatorResult,
                start: Allocation | None) -> AllocatorResult:
-    """HiGHS's "infeasible" checked against a feasible plan (``start``, else the negotiation
-    heuristic's): arrival times of 1e9 s and more (valid magnitudes, a UAV at 1e-2 m/s) are
-    beyond what its 1e-9 tolerances resolve, and it then calls a feasible model infeasible.
+    """HiGHS's "infeasible" checked against a feasible plan (``start``, else that of milp's
+    registered fallback allocator): arrival times of 1e9 s and more (valid magnitudes, a UAV
+    at 1e-2 m/s) are beyond what its 1e-9 tolerances resolve, and it then calls a feasible
+    model infeasible.
     With such a plan the result is that plan, status ``feasible``, termination ``error`` and
     every reward at its earliest time as the bound."""
     from . import allocate
 
     p = milp.problem
     witnesses = [] if start is None else [("start", start)]
-    # A model negotiation cannot honour gives no witness from it.
-    with contextlib.suppress(UnsupportedModel):
-        witnesses.append(("negotiation", allocate(p, "negotiation",
-                                                  seed=result.seed).allocation))
+    fallback = ALLOCATORS.get("milp").fallback
+    # A model the fallback cannot honour gives no witness from it.
+    if fallback is not None:
+        with contextlib.suppress(UnsupportedModel):
+            witnesses.append((fallback, allocate(p, fallback, seed=result.seed).allocation))
     for name, plan in witnesses:
         verdict = evaluate(p, plan)
         if verdict.feasible and verdict.utility is not None:
