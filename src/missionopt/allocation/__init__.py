@@ -58,7 +58,7 @@ def get_allocator(name: str) -> Allocator:
     return registry.ALLOCATORS.get(name).factory
 
 
-def allocate(problem: AllocationProblem, name: str = "negotiation", *, seed: int | None = None,
+def allocate(problem: AllocationProblem, name: str, *, seed: int | None = None,
              budget: Budget | None = None, time_limit: float | None = None,
              feedback: RoundFeedback | None = None, legs: LegsOnDemand | None = None,
              **options: Any) -> AllocatorResult:
