@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from .constraints import Precedence
@@ -40,11 +41,26 @@ def satisfies_triangle(problem: AllocationProblem) -> np.ndarray:
     idx = np.arange(problem.n_targets)
     legs[:, idx, idx] = 0.0
     slack = 1e-9 * max(1.0, float(np.max(legs, initial=0.0)), float(np.max(problem.start_leg)))
-    via_start = problem.start_leg[:, :, None] + legs  # start -> m -> j, indexed [i, m, j]
-    ok_start = np.all(problem.start_leg[:, None, :] <= via_start + slack, axis=(1, 2))
-    via_target = legs[:, :, :, None] + legs[:, None, :, :]  # a -> b -> c, indexed [i, a, b, c]
-    ok_legs = np.all(legs[:, :, None, :] <= via_target + slack, axis=(1, 2, 3))
-    return ok_start & ok_legs
+    start = problem.start_leg.astype(float)
+    return np.array([_triangle(start[i], legs[i], slack) for i in range(problem.n_uavs)],
+                    dtype=bool)
+
+
+@numba.njit(cache=True)
+def _triangle(start: np.ndarray, legs: np.ndarray, slack: float) -> bool:
+    """One UAV's table obeys the triangle inequality within ``slack``: start -> j never longer
+    than start -> m -> j, a -> c never longer than a -> b -> c (one pass, no N x M^3 array)."""
+    m_count = legs.shape[0]
+    for m in range(m_count):
+        for j in range(m_count):
+            if start[j] > start[m] + legs[m, j] + slack:
+                return False
+    for a in range(m_count):
+        for b in range(m_count):
+            for c in range(m_count):
+                if legs[a, c] > legs[a, b] + legs[b, c] + slack:
+                    return False
+    return True
 
 
 def useful_resources(problem: AllocationProblem) -> np.ndarray:

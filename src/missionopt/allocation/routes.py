@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,6 +38,7 @@ from ._exact import (
     arrival_time_bounds,
     candidate_members,
     check_objective_signs,
+    satisfies_triangle,
     travel_times,
 )
 from .evaluate import evaluate
@@ -92,7 +95,7 @@ class RouteBound:
                 "converged": self.converged, "plan_value": self.plan_value}
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndarray,
            leg_decay: np.ndarray, reward: np.ndarray, lam: np.ndarray, bonus: np.ndarray,
            cost: float, beta: float, latest: np.ndarray, allowed: np.ndarray,
@@ -104,23 +107,51 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
     target differs (read when the best would return straight to the predecessor).
     ``start_value[m]``: the best route value with first target m (-inf if none). A credited
     visit of m is charged ``lam[m]``; every visit of m earns ``bonus[m]``. ``legs[k, m]``:
-    k's service and the flight to m; a visit of m is no earlier than ``earliest[m]``."""
-    m_count, points = legs.shape[0], grid.shape[0]
+    k's service and the flight to m; a visit of m is no earlier than ``earliest[m]`` and no
+    later than ``latest[m]``. The arrays end at the last grid point by the latest allowed
+    visit (nothing is reached later), and each target's moves are tried nearest first up to
+    that time; ties go to the lower target index, so the result does not depend on that
+    order."""
+    m_count = legs.shape[0]
+    horizon = -np.inf
+    for m in range(m_count):
+        if allowed[m] and latest[m] > horizon:
+            horizon = latest[m]
+    points = max(1, min(grid.shape[0], int(np.searchsorted(grid, horizon, side="right"))))
     value = np.zeros((m_count, points))
     move = np.full((m_count, points), -1, dtype=np.int32)
     value2 = np.zeros((m_count, points))
     move2 = np.full((m_count, points), -1, dtype=np.int32)
     pointer = np.full((m_count, m_count), points - 1, dtype=np.int64)
+    order = np.empty((m_count, m_count), dtype=np.int64)
+    reach = np.zeros(m_count, dtype=np.int64)
+    # Past last[k] no move from k arrives in time: k's value to go is 0 there.
+    last = np.full(m_count, -np.inf)
+    for k in range(m_count):
+        ranked = np.argsort(legs[k])
+        n = 0
+        for m in ranked:
+            if m != k and allowed[m]:
+                order[k, n] = m
+                n += 1
+                if latest[m] >= earliest[m] and latest[m] - legs[k, m] > last[k]:
+                    last[k] = latest[m] - legs[k, m]
+        reach[k] = n
+    index, opening = _first_visits(grid[:points], first, reward, lam, bonus, cost, beta,
+                                   latest, allowed, earliest)
+    # Each target's first grid point any route reaches: no state before it is ever read.
+    low = _first_reached(grid[:points], legs, latest, allowed, earliest, index)
     for b in range(points - 1, -1, -1):
         t = grid[b]
         for k in range(m_count):
-            if not allowed[k]:
+            if not allowed[k] or b < low[k] or t > last[k]:
                 continue
             b1, m1, b2, m2 = 0.0, -1, 0.0, -1
-            for m in range(m_count):
-                if m == k or not allowed[m]:
-                    continue
+            for r in range(reach[k]):
+                m = order[k, r]
                 a = t + legs[k, m]
+                if a > horizon:
+                    break
                 earned = reward[m] * decay[b] * leg_decay[k, m]
                 if a < earliest[m]:
                     a, earned = earliest[m], reward[m] * math.exp(-beta * earliest[m])
@@ -137,22 +168,52 @@ def _price(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.ndar
                 if gain < 0.0:
                     gain, code = 0.0, m + m_count
                 total = gain + bonus[m] - cost * a + after
-                if total > b1:
+                if total > b1 or (total == b1 and m1 >= 0 and m < m1 % m_count):
                     b2, m2 = b1, m1
                     b1, m1 = total, code
-                elif total > b2:
+                elif total > b2 or (total == b2 and m2 >= 0 and m < m2 % m_count):
                     b2, m2 = total, code
             value[k, b], move[k, b], value2[k, b], move2[k, b] = b1, m1, b2, m2
     start_value = np.full(m_count, -np.inf)
-    index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed,
-                                earliest)
     for m in range(m_count):
         if index[m] >= 0:
-            start_value[m] = gain[m] + value[m, index[m]]
+            start_value[m] = opening[m] + value[m, index[m]]
     return value, move, value2, move2, start_value
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
+def _first_reached(grid: np.ndarray, legs: np.ndarray, latest: np.ndarray,
+                   allowed: np.ndarray, earliest: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Per target the least grid point the DP's routes reach it at (first visits at
+    ``index``, then moves rounded down as the DP rounds them; points.size when none):
+    Dijkstra over the targets, a move's rounded arrival being non-decreasing in its start."""
+    m_count, points = legs.shape[0], grid.shape[0]
+    low = np.full(m_count, points, dtype=np.int64)
+    done = np.zeros(m_count, dtype=np.bool_)
+    for m in range(m_count):
+        if index[m] >= 0:
+            low[m] = index[m]
+    for _ in range(m_count):
+        k, here = -1, points
+        for m in range(m_count):
+            if not done[m] and low[m] < here:
+                k, here = m, low[m]
+        if k < 0:
+            break
+        done[k] = True
+        for m in range(m_count):
+            if m == k or done[m] or not allowed[m]:
+                continue
+            a = max(grid[here] + legs[k, m], earliest[m])
+            if a > latest[m]:
+                continue
+            p = int(np.searchsorted(grid, a, side="right")) - 1
+            if p < low[m]:
+                low[m] = p
+    return low
+
+
+@numba.njit(cache=True, nogil=True)
 def _first_visits(grid: np.ndarray, first: np.ndarray, reward: np.ndarray, lam: np.ndarray,
                   bonus: np.ndarray, cost: float, beta: float, latest: np.ndarray,
                   allowed: np.ndarray, earliest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,12 +261,12 @@ def _through(grid: np.ndarray, decay: np.ndarray, first: np.ndarray, legs: np.nd
     prefixes joined to the backward DP (``_price``'s ``value``, ``move``, ``value2``), both
     without immediate returns, as the pricing's routes: a join that allowed one (a -> k -> a)
     overstated every visit by a second reward of a, and nothing could be fixed."""
-    m_count, points = legs.shape[0], grid.shape[0]
+    m_count, points = legs.shape[0], value.shape[1]  # the pricing's grid points
     best = np.full((m_count, points), -np.inf)
     second = np.full((m_count, points), -np.inf)
     pred = np.full((m_count, points), -2, dtype=np.int32)  # -1: from the start
-    index, gain = _first_visits(grid, first, reward, lam, bonus, cost, beta, latest, allowed,
-                                earliest)
+    index, gain = _first_visits(grid[:points], first, reward, lam, bonus, cost, beta, latest,
+                                allowed, earliest)
     for m in range(m_count):
         if index[m] >= 0:
             _keep_two(best, pred, second, m, index[m], gain[m], -1)
@@ -276,31 +337,87 @@ class _Prices:
 
 class _Relaxation:
     """The instance data the pricing reads: per UAV its allowed targets, flight times and
-    latest allowed arrivals; the grid."""
+    latest allowed arrivals; the grid. ``like``: a relaxation of the same problem whose
+    analysis (everything but the grid) is reused.
 
-    def __init__(self, problem: AllocationProblem, step: float = REWARD_STEP) -> None:
+    ``sparse`` prices each UAV only up to the times where a visit can still be worth
+    something: past the time at which no target's visit has a positive value under the
+    multipliers (:meth:`horizons`), every value to go is 0 (the same DP values, fewer grid
+    points); when the UAV's legs obey the triangle inequality, each target is priced only up
+    to its own such time (a visit worth at most 0 can be left out of any elementary route:
+    flying past it makes every later visit no later)."""
+
+    def __init__(self, problem: AllocationProblem, step: float = REWARD_STEP, *,
+                 sparse: bool = False, like: _Relaxation | None = None) -> None:
         p = self.problem = problem
-        self.step = step
-        check_objective_signs(p)
-        self.cand = candidate_members(p)
-        self.servable = self.cand.any(axis=0)
-        self.start, self.legs = travel_times(p)
-        # A move k -> m takes k's service and the leg (the member leaves k no earlier).
-        self.hops = self.legs + p.service[None, :, None] if p.timed else self.legs
-        self.earliest = p.earliest.astype(float)
-        _, hi = arrival_time_bounds(p, self.cand)
-        endurance = p.max_range * (1 + RANGE_TOLERANCE) / p.speed
-        # A member's relaxed arrival is at most its real one: at most t_j <= hi_j and within
-        # its endurance (less j's service, range binding at t_last + service_last).
-        self.latest = np.minimum(hi[None, :], endurance[:, None] - p.service[None, :])
-        self.reward = p.w1 * p.value.astype(float)
-        self.cost = p.w2 * p.speed.astype(float) / p.length_unit
+        self.step, self.sparse = step, sparse
+        if like is not None:
+            self.cand, self.servable, self.start = like.cand, like.servable, like.start
+            self.legs, self.hops, self.earliest = like.legs, like.hops, like.earliest
+            self.lo, self.latest, self.metric = like.lo, like.latest, like.metric
+            self.reward, self.cost = like.reward, like.cost
+        else:
+            check_objective_signs(p)
+            self.cand = candidate_members(p)
+            self.servable = self.cand.any(axis=0)
+            self.start, self.legs = travel_times(p)
+            # A move k -> m takes k's service and the leg (the member leaves k no earlier).
+            self.hops = self.legs + p.service[None, :, None] if p.timed else self.legs
+            self.earliest = p.earliest.astype(float)
+            self.lo, hi = arrival_time_bounds(p, self.cand)
+            endurance = p.max_range * (1 + RANGE_TOLERANCE) / p.speed
+            # A member's relaxed arrival is at most its real one: at most t_j <= hi_j and
+            # within its endurance (less j's service, range binding at t_last + service_last).
+            self.latest = np.minimum(hi[None, :], endurance[:, None] - p.service[None, :])
+            self.reward = p.w1 * p.value.astype(float)
+            self.cost = p.w2 * p.speed.astype(float) / p.length_unit
+            self.metric = satisfies_triangle(p) if sparse else np.zeros(p.n_uavs, dtype=bool)
         self.reason = ""
         if p.serve_all and not self.servable.all():
             self.reason = "a target no UAV can serve (the problem is infeasible)"
         self.grid = np.zeros(1)
         if not self.reason:
             self.grid = self._grid()
+
+    def visit_bound(self, i: int, prices: _Prices, at: np.ndarray) -> np.ndarray:
+        """Per target m, an upper bound on the priced value of UAV i's visit of m at any time
+        from ``at[m]`` on: its reward there less the charge if positive, its supply bonus,
+        less its cost (every term is non-increasing in time)."""
+        p = self.problem
+        reward = np.maximum(self.reward * np.exp(-p.beta * at) - prices.charge, 0.0)
+        return reward + prices.bonus(i) - self.cost[i] * at
+
+    def route_cap(self, i: int, prices: _Prices) -> float:
+        """An upper bound on UAV i's best elementary route under ``prices`` without pricing
+        it: each allowed target's visit at best at its earliest possible arrival ``lo``."""
+        values = self.visit_bound(i, prices, self.lo)
+        return float(np.sum(np.maximum(values[self.cand[i]], 0.0)))
+
+    def horizons(self, i: int, prices: _Prices) -> np.ndarray:
+        """UAV i's latest arrivals for :meth:`price`: ``latest``, and with ``sparse`` no later
+        than the time after which a visit's value (:meth:`visit_bound`) is below zero by a
+        margin, per target when the legs obey the triangle inequality, else the latest such
+        time over the targets (-inf: a target never worth visiting)."""
+        latest = self.latest[i]
+        if not self.sparse or self.cost[i] <= 0.0:
+            return latest
+        # The DP's arithmetic differs from this one in the last bits: a margin keeps every
+        # time cut off strictly worthless there too.
+        margin = 1e-9 * (1.0 + self.reward + np.abs(prices.charge) + prices.bonus(i))
+        low = np.maximum(self.lo, self.earliest)
+        high = latest.copy()
+        worth = self.visit_bound(i, prices, high) > -margin
+        never = self.visit_bound(i, prices, low) <= -margin
+        for _ in range(60):  # bisection: high is always a time past which nothing is worth
+            mid = 0.5 * (low + high)
+            below = self.visit_bound(i, prices, mid) <= -margin
+            high = np.where(below, mid, high)
+            low = np.where(below, low, mid)
+        cut = np.where(worth, latest, np.where(never, -np.inf, high))
+        if not self.metric[i]:
+            horizon = float(np.max(np.where(self.cand[i], cut, -np.inf), initial=-np.inf))
+            return np.minimum(latest, horizon)
+        return np.minimum(latest, cut)
 
     def _grid(self) -> np.ndarray:
         p = self.problem
@@ -317,11 +434,13 @@ class _Relaxation:
             return np.zeros(1)
         widest = min(_MAX_STEP, shortest)
         horizon = float(np.max(np.where(self.cand, self.latest, 0.0), initial=0.0))
-        points, t = [], 0.0
+        points, t, step = [], 0.0, 0.0
         while t <= horizon:
             points.append(t)
-            step = widest if p.beta <= 0 else min(widest, self.step * math.exp(
-                p.beta * t) / p.beta)
+            # The step grows with t: once it reaches ``widest`` it stays (exp would overflow).
+            if step < widest:
+                step = widest if p.beta <= 0 else min(widest, self.step * math.exp(
+                    p.beta * t) / p.beta)
             t += step
             if len(points) > _MAX_POINTS:
                 self.reason = (f"the time grid would need more than {_MAX_POINTS} points "
@@ -333,8 +452,8 @@ class _Relaxation:
         p, grid = self.problem, self.grid
         return _price(grid, np.exp(-p.beta * grid), self.start[i], self.hops[i],
                       np.exp(-p.beta * self.hops[i]), self.reward, prices.charge,
-                      prices.bonus(i), float(self.cost[i]), float(p.beta), self.latest[i],
-                      self.cand[i], self.earliest)
+                      prices.bonus(i), float(self.cost[i]), float(p.beta),
+                      self.horizons(i, prices), self.cand[i], self.earliest)
 
     def through(self, i: int, prices: _Prices, priced: tuple[Any, ...]
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -375,12 +494,14 @@ def route_bound(problem: AllocationProblem, *, budget: Budget = UNLIMITED,
                 plans: list[Allocation] | tuple[Allocation, ...] = (),
                 columns_per_uav: int = 4, smoothing: float = 0.7,
                 tolerance: float = 1e-7, plan_time: float = 0.0,
-                resources: bool = True, converge_time: float | None = None) -> RouteBound:
+                resources: bool = True, converge_time: float | None = None,
+                sparse: bool = False, workers: int = 1) -> RouteBound:
     """The best Lagrangian bound of the route relaxation (module docstring) within
     ``budget`` and ``bound_time`` seconds (None: the budget alone), or until it converges on
     the grid of :data:`REWARD_STEP` when that takes longer but at most ``converge_time``
     seconds; ``plans`` (feasible plans, e.g. a heuristic's) seed the master with their routes.
-    The bound is valid whenever it is returned, converged or not.
+    The bound is valid whenever it is returned, converged or not: a pricing pass the budget
+    stops part-way bounds the UAVs it has not priced by :meth:`_Relaxation.route_cap`.
 
     Multipliers are smoothed (Wentges): routes are priced at ``smoothing`` times the best
     multipliers so far plus the rest times the master's duals; when that finds no route worth
@@ -394,19 +515,72 @@ def route_bound(problem: AllocationProblem, *, budget: Budget = UNLIMITED,
     within ``budget``) and, when its routes make a feasible plan, ``plan`` and
     ``plan_value`` (J) hold it.
     ``resources``: also relax each target's coverage and each UAV's load by multipliers
-    (:class:`_Prices`), which the capacity-bound instances at 25-30 targets need."""
+    (:class:`_Prices`), which the capacity-bound instances at 25-30 targets need.
+    ``sparse``: price each UAV only up to the times a visit can be worth something
+    (:class:`_Relaxation`); ``workers``: UAVs priced at once (threads; the pricing releases
+    the GIL)."""
     started = time.perf_counter()
     pricing = budget if bound_time is None else budget.capped(bound_time)
     converging = pricing if converge_time is None or bound_time is None else budget.capped(
         max(bound_time, converge_time))
     if problem.n_uavs == 0 or problem.n_targets == 0:
         return RouteBound(None, "no UAVs or no targets")
-    base = _Relaxation(problem)
+    base = _Relaxation(problem, sparse=sparse)
     if base.reason:
         return RouteBound(None, base.reason, seconds=time.perf_counter() - started)
-    relax = _Relaxation(problem, REWARD_STEP * COARSE_FACTOR)
+    with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        return _generate(problem, base, started, budget, pricing, converging, pool, plans,
+                         columns_per_uav, smoothing, tolerance, plan_time, resources)
+
+
+def _pricing_pass(relax: _Relaxation, prices: _Prices, stop: Budget, columns_per_uav: int,
+                  pool: ThreadPoolExecutor | None, compile_fixing: bool = False
+                  ) -> tuple[float, list[tuple[int, list[tuple[int, bool]], float]], bool]:
+    """One pass over the UAVs: L at ``prices`` (the UAVs left unpriced at ``stop`` bounded by
+    :meth:`_Relaxation.route_cap`), each UAV's best routes (up to ``columns_per_uav``, one per
+    first target, of positive priced value), and whether every UAV was priced.
+    ``compile_fixing``: also run the fixing pass's kernel on the first UAV (below)."""
+
+    def one(i: int) -> tuple[float, list[tuple[int, list[tuple[int, bool]], float]]] | None:
+        # One UAV's pricing takes 0.2 s at 6 x 30 targets: the budget is checked between.
+        if stop.expired():
+            return None
+        priced = relax.price(i, prices)
+        if compile_fixing and i == 0:
+            # The fixing pass (``excluded``) comes last, with little time left: its kernel
+            # compiles now (seconds on a machine's first run, which no deadline can cut
+            # short), on the bound's long share.
+            relax.through(i, prices, priced)
+        start_value = priced[4]
+        found = []
+        for first in np.argsort(-start_value)[:columns_per_uav]:
+            if not math.isfinite(start_value[first]) or start_value[first] <= 0:
+                break
+            found.append((i, *relax.route(i, int(first), prices, priced)))
+        return max(0.0, float(np.max(start_value, initial=-np.inf))), found
+
+    uavs = range(relax.problem.n_uavs)
+    answers = list(pool.map(one, uavs) if pool is not None else map(one, uavs))
+    total, found, complete = prices.constant, [], True
+    for i, answer in zip(uavs, answers, strict=True):
+        if answer is None:
+            total += relax.route_cap(i, prices)
+            complete = False
+        else:
+            total += answer[0]
+            found.extend(answer[1])
+    return total, found, complete
+
+
+def _generate(problem: AllocationProblem, base: _Relaxation, started: float, budget: Budget,
+              pricing: Budget, converging: Budget, pool: ThreadPoolExecutor | None,
+              plans: list[Allocation] | tuple[Allocation, ...], columns_per_uav: int,
+              smoothing: float, tolerance: float, plan_time: float, resources: bool
+              ) -> RouteBound:
+    """:func:`route_bound`'s column generation from the relaxation ``base``."""
+    relax = _Relaxation(problem, REWARD_STEP * COARSE_FACTOR, sparse=base.sparse, like=base)
     p = problem
-    n, m_count = p.n_uavs, p.n_targets
+    m_count = p.n_targets
     targets = [j for j in range(m_count) if relax.servable[j]]
     master = _Master(p, targets, 10.0 * (float(relax.reward.sum()) + 1.0), resources)
     for i, j in zip(*np.nonzero(relax.cand), strict=True):
@@ -416,7 +590,21 @@ def route_bound(problem: AllocationProblem, *, budget: Budget = UNLIMITED,
             master.add(i, _route_value(relax, i, visits), visits)
     result = RouteBound(None, grid_points=len(relax.grid), relaxation=relax)
     best, center, scale = math.inf, None, tolerance
-    cut_short = False  # the deadline passed while pricing: that round bounds nothing
+    cut_short = False  # the budget ran out while pricing: that pass's bound is the last
+    warm = _plan_point(p, plans, master) if base.sparse else None
+    if warm is not None:
+        # The master's first duals put every route's value on its UAV's row (lambda = 0) and
+        # price routes through every target: at 50 x 150 such a pass costs 15 s and bounds
+        # 8x the plan. Each target's own term of J in the plan prices its routes at about 0.
+        prices = master.prices(warm)
+        best, found, complete = _pricing_pass(relax, prices, converging, columns_per_uav, pool)
+        result.multipliers, cut_short = prices, not complete
+        if complete:
+            center = warm
+            result.iterations += 1
+            result.history.append((time.perf_counter() - started, best))
+            for i, visits, value in found:
+                master.add(i, value, visits)
     # Phase 0 on the coarse grid, 1 on REWARD_STEP's (both may run until ``converging``),
     # then the finer ones while time remains.
     for phase in range(2 + _FINE_PHASES):
@@ -429,7 +617,8 @@ def route_bound(problem: AllocationProblem, *, budget: Budget = UNLIMITED,
             step = REWARD_STEP / FINE_FACTOR ** (phase - 1)
             if phase > 1 and m_count * len(relax.grid) * FINE_FACTOR > _FINE_CELLS:
                 break
-            relax = base if phase == 1 else _Relaxation(problem, step)
+            relax = base if phase == 1 else _Relaxation(problem, step, sparse=base.sparse,
+                                                        like=base)
             if relax.reason:
                 break
             result.grid_points = len(relax.grid)
@@ -449,29 +638,16 @@ def route_bound(problem: AllocationProblem, *, budget: Budget = UNLIMITED,
             while True:
                 point = duals if center is None else alpha * center + (1 - alpha) * duals
                 prices = master.prices(point)
-                total, found = prices.constant, []
-                for i in range(n):
-                    # One UAV's pricing takes 0.2 s at 6 x 30 targets: check between them.
-                    if stop.expired():
-                        cut_short = True
-                        break
-                    priced = relax.price(i, prices)
-                    if phase == 0 and result.iterations == 0 and i == 0:
-                        # The fixing pass (``excluded``) comes last, with little time left:
-                        # its kernel compiles now (seconds on a machine's first run, which no
-                        # deadline can cut short), on the bound's long share.
-                        relax.through(i, prices, priced)
-                    start_value = priced[4]
-                    total += max(0.0, float(np.max(start_value, initial=-np.inf)))
-                    for first in np.argsort(-start_value)[:columns_per_uav]:
-                        if not math.isfinite(start_value[first]) or start_value[first] <= 0:
-                            break
-                        found.append((i, *relax.route(i, int(first), prices, priced)))
-                if cut_short:
-                    break
+                total, found, complete = _pricing_pass(
+                    relax, prices, stop, columns_per_uav, pool,
+                    compile_fixing=phase == 0 and result.iterations == 0 and not relax.sparse)
                 if total < best:
-                    best, center, result.relaxation = total, point.copy(), relax
-                    result.multipliers = prices
+                    best, result.relaxation, result.multipliers = total, relax, prices
+                    if complete:
+                        center = point.copy()
+                if not complete:
+                    cut_short = True
+                    break
                 result.iterations += 1
                 result.history.append((time.perf_counter() - started, best))
                 added = 0
@@ -511,13 +687,16 @@ def excluded(routes: RouteBound, threshold: float, budget: Budget = UNLIMITED
     ``threshold`` uses: the route bound with that element forced in (the other UAVs at their
     best routes, this one at its best route through the element) is at most ``threshold``.
     ``budget`` (pricing and the paths through take 0.5 s a UAV at 6 x 30) is checked
-    between UAVs: what it leaves out stays unfixed (any subset is as valid to fix)."""
+    between UAVs: what it leaves out stays unfixed (any subset is as valid to fix).
+    Nothing is fixed from a sparse bound (``route_bound(..., sparse=True)``)."""
 
     relax, lam = routes.relaxation, routes.multipliers
     visits: set[tuple[int, int]] = set()
     arcs: set[tuple[int, int, int]] = set()
     starts: set[tuple[int, int]] = set()
-    if relax is None or lam is None:
+    if relax is None or lam is None or relax.sparse:
+        # A sparse relaxation leaves out visits worth at most 0, not plans that make them:
+        # a route without a visit is no bound on the plans through it.
         return visits, arcs, starts
     p = relax.problem
     priced = []
@@ -570,6 +749,29 @@ def _route_value(relax: _Relaxation, i: int, visits: list[tuple[int, bool]]) -> 
         b = int(np.searchsorted(grid, a, side="right")) - 1
         k = m
     return value
+
+
+def _plan_point(problem: AllocationProblem, plans: list[Allocation] | tuple[Allocation, ...],
+                master: _Master) -> np.ndarray | None:
+    """A point of the master's dual space from the first feasible plan: lambda_j is target
+    j's term of J in it (0 unserved, at least 0 without serve_all), nu = rho = 0; None
+    without a feasible plan."""
+    for plan in plans:
+        verdict = evaluate(problem, plan)
+        if not verdict.feasible:
+            continue
+        p = problem
+        lam = np.zeros(p.n_targets)
+        for j, t in verdict.arrival_times.items():
+            members = plan.coalitions.get(j, ())
+            lam[j] = p.w1 * p.value[j] * math.exp(-p.beta * t) - p.w2 * sum(
+                float(p.speed[i]) for i in members) * t / p.length_unit
+        if not p.serve_all:
+            lam = np.maximum(lam, 0.0)
+        point = np.zeros(master.dimension)
+        point[:master.rows] = lam[master.targets]
+        return point
+    return None
 
 
 def _plan_routes(problem: AllocationProblem, plan: Allocation
@@ -641,6 +843,8 @@ class _Master:
                         link += 1
             self.cover = cover
         self.first = self.highs.getNumCol()  # the first route's column
+        # The dual space's dimension (``solve``'s point): lambda, then nu and rho.
+        self.dimension = rows + ((rows + uavs) * types if resources else 0)
 
     def add(self, i: int, value: float, visits: list[tuple[int, bool]]) -> None:
         self.routes.append((i, visits))
