@@ -104,6 +104,10 @@ DEFAULT_NEGOTIATION_FACTOR = 10.0
 # (6 UAVs x 20 targets has 2280). Beyond it Pyomo's per-solve overhead on the whole model
 # (seconds) outweighs what one repair gains.
 MAX_MILP_ARCS = 2500
+# Beyond this many UAVs x targets x targets (20 x 60 has 72,000) candidates are scored by the
+# compiled kernel (Scorer(compiled=True)): one plan of 150 targets costs 0.37 ms in Python,
+# 0.024 ms compiled, and the moves score thousands per iteration.
+COMPILED_CELLS = 20_000
 # A MILP repair is not started with less budget left than this (seconds).
 _MIN_MILP_BUDGET = 0.5
 # Improvements below this (relative) are float noise, not progress.
@@ -163,7 +167,7 @@ class _Search:
         self.resource_check = ResourceCheck(p) if small_enough(p) else None
         # The operator of the latest repair ("milp", "kick" or "greedy").
         self.operator = ""
-        self.scorer = Scorer(p)
+        self.scorer = Scorer(p, compiled=p.n_uavs * p.n_targets ** 2 > COMPILED_CELLS)
         # The kernel's objective (None on deadlock or range excess; resources not checked).
         self.score = self.scorer.sequences
         self.cand = candidate_members(p)
@@ -834,14 +838,17 @@ def _check_lns_options(options: Mapping[str, Any]) -> None:
                     validate=_check_lns_options, honours=ALL_FEATURES, options=(
     *options_from(LnsOptions, "allocator", OPTION_DOCS),
     Option("options", object, None, "an LnsOptions (its fields given as options override it)",
+           nullable=True),
+    Option("start", object, None, "a feasible plan to start from instead of negotiation's",
            nullable=True)))
 def lns(problem: AllocationProblem, *, seed: int | None = None, budget: Budget = UNLIMITED,
-        feedback: Any = None, options: LnsOptions | None = None, **kwargs: Any
-        ) -> AllocatorResult:
+        feedback: Any = None, options: LnsOptions | None = None,
+        start: Allocation | None = None, **kwargs: Any) -> AllocatorResult:
     """Large-neighbourhood search from the negotiation plan (see the module docstring).
 
     ``options`` (:class:`LnsOptions`), or its fields as keyword arguments (which override
-    ``options``' values). ``info["trajectory"]`` lists (seconds since the call, best utility)
+    ``options``' values). ``start``: a plan to search from instead (negotiation's when it is
+    not feasible). ``info["trajectory"]`` lists (seconds since the call, best utility)
     at the start and at each improvement; ``info["operators"]`` has each repair operator's
     calls, seconds (repair and the cheap moves after it) and new best plans;
     ``info["restarts"]`` counts episodes after the first; ``info["stopped"]`` says what ended
@@ -849,7 +856,12 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, budget: Budget =
     """
     opts = LnsOptions.from_kwargs({**(asdict(options) if options else {}), **kwargs})
     started, given = time.perf_counter(), budget.remaining()
-    start, negotiation_time, planning_time = _negotiation_start(problem, feedback)
+    if start is not None and evaluate(problem, start).feasible:
+        begun = AllocatorResult(start, "lns", termination=Termination.OPTIMAL,
+                                solution_status=SolutionStatus.FEASIBLE)
+        negotiation_time = planning_time = 0.0
+    else:
+        begun, negotiation_time, planning_time = _negotiation_start(problem, feedback)
     seconds = _seconds(opts, given, negotiation_time, planning_time)
     searching = (budget if seconds is None
                  else budget.capped(seconds - (time.perf_counter() - started)))
@@ -858,10 +870,10 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, budget: Budget =
     use_milp = arcs <= MAX_MILP_ARCS if opts.milp_repair is None else opts.milp_repair
     n, m = problem.n_uavs, problem.n_targets
 
-    verdict = evaluate(problem, start.allocation)
+    verdict = evaluate(problem, begun.allocation)
     info: dict[str, Any] = {"start_utility": verdict.utility,
-                            "start_termination": start.termination,
-                            "start_solution_status": start.solution_status,
+                            "start_termination": begun.termination,
+                            "start_solution_status": begun.solution_status,
                             "negotiation_seconds": negotiation_time,
                             "planning_seconds": planning_time,
                             "budget": given if seconds is None else seconds,
@@ -870,7 +882,7 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, budget: Budget =
     timings = {"negotiation": negotiation_time}
     current: _Plan | None = None
     if verdict.feasible and verdict.utility is not None:
-        current = _Plan(start.allocation, verdict.utility, dict(verdict.arrival_times))
+        current = _Plan(begun.allocation, verdict.utility, dict(verdict.arrival_times))
     trajectory: list[tuple[float, float]] = []
     if current is not None:
         trajectory.append((negotiation_time, current.utility))
@@ -909,15 +921,15 @@ def lns(problem: AllocationProblem, *, seed: int | None = None, budget: Budget =
     timings["allocate"] = time.perf_counter() - started
     info["trajectory"] = trajectory
     if current is None:
-        return AllocatorResult(start.allocation, "lns", termination=Termination.INFEASIBLE,
+        return AllocatorResult(begun.allocation, "lns", termination=Termination.INFEASIBLE,
                                solution_status=SolutionStatus.NONE, seed=seed,
-                               timings=timings, rounds=start.rounds, info=info,
-                               message=start.message or "no feasible plan found")
+                               timings=timings, rounds=begun.rounds, info=info,
+                               message=begun.message or "no feasible plan found")
     info["utility"] = current.utility
     return AllocatorResult(current.allocation, "lns",
                            termination=_TERMINATIONS[info.get("stopped", "stall")],
                            solution_status=SolutionStatus.FEASIBLE, seed=seed,
-                           timings=timings, rounds=start.rounds, info=info)
+                           timings=timings, rounds=begun.rounds, info=info)
 
 
 # What ended the search (info["stopped"]) as a termination; without a search (nothing to

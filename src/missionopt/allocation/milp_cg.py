@@ -9,6 +9,7 @@ uses, and the MILP (:mod:`missionopt.allocation.milp`) on what is left proves th
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from collections.abc import Mapping
@@ -22,8 +23,9 @@ from ..results import SolutionStatus, Termination, relative_gap
 from ._exact import check_objective_signs, required_members
 from .constraints import UnsupportedModel
 from .evaluate import evaluate
-from .lns import lns
+from .lns import LnsOptions, lns
 from .milp import GAP_TOLERANCE, AllocationMILP, refuse_inexact
+from .negotiation import negotiation
 from .problem import Allocation, AllocationProblem, AllocatorResult, register_allocator
 from .routes import excluded, route_bound
 
@@ -56,13 +58,17 @@ def _check_shares(options: Mapping[str, Any]) -> None:
     "milp_max_arcs": "most sequencing arcs left free by reduced-cost fixing for the milp "
                      "refinement (else lns from further seeds)",
     "gap_tolerance": "stop once the relative gap to the bound is at most this",
-    "start": "a further plan to start from"})
+    "start": "a further plan to start from",
+    "scale": "run the swarm-scale method (the sparse route bound, then lns); none: beyond "
+             "milp_max_cells",
+    "workers": "threads pricing the swarm-scale bound (none: the cores this process may "
+               "use)"})
 def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             budget: Budget = UNLIMITED, lns_share: float = 0.1,
             bound_share: float = 0.35, plan_share: float = 0.1,
             milp_max_cells: int = 20_000, milp_max_arcs: int = 1000,
-            gap_tolerance: float = GAP_TOLERANCE, start: Allocation | None = None
-            ) -> AllocatorResult:
+            gap_tolerance: float = GAP_TOLERANCE, start: Allocation | None = None,
+            scale: bool | None = None, workers: int | None = None) -> AllocatorResult:
     """The exact method at the paper's sizes (``docs/milp.md``): lns's plan as the incumbent
     (its default budget, at most ``lns_share`` of ``budget``'s time), the route bound by column
     generation seeded with it (up to ``bound_share``, or until it converges if that takes
@@ -74,11 +80,19 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     has at most ``milp_max_cells`` UAVs x targets x targets), the ``milp`` refinement from
     that plan runs for the rest, otherwise lns from further seeds (10 runs without a limit).
     The bound is the lower of the two certified ones; the plan the best found. ``start``: a
-    further plan to start from."""
+    further plan to start from.
+
+    ``scale`` (None: when the model has more than ``milp_max_cells`` UAVs x targets x
+    targets, where the MILP is never built) runs the swarm-scale method instead
+    (:func:`_at_scale`): the route bound priced sparsely on ``workers`` threads (None: the
+    cores this process may use) for ``bound_share`` of the budget, then lns for the rest."""
     _check_shares({"lns_share": lns_share, "bound_share": bound_share,
                    "plan_share": plan_share})
     check_objective_signs(problem)
     refuse_inexact(problem, "milp-cg")
+    if problem.n_uavs * problem.n_targets ** 2 > milp_max_cells if scale is None else scale:
+        threads = len(os.sched_getaffinity(0)) if workers is None else max(1, workers)
+        return _at_scale(problem, seed, budget, bound_share, gap_tolerance, start, threads)
     started = time.perf_counter()
     total = budget.remaining()  # the shares are of the time the call was given
 
@@ -213,11 +227,81 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
                            timings=timings, info=info, message=message)
 
 
-def _lns(problem: AllocationProblem, *, seed: int | None, budget: Budget
+def _at_scale(problem: AllocationProblem, seed: int | None, budget: Budget,
+              bound_share: float, gap_tolerance: float, start: Allocation | None,
+              workers: int) -> AllocatorResult:
+    """milp-cg beyond the MILP's sizes: negotiation's plan (or ``start``, when better) seeds
+    the route bound (:func:`route_bound` with sparse pricing on ``workers`` threads, at most
+    ``bound_share`` of the budget; without a deadline until it converges), then lns searches
+    from the best plan for the rest of the budget (its default budget without a deadline). No
+    reduced-cost fixing and no MILP: neither pays at these sizes. With a deadline lns does not
+    stop when it stalls: the bound often converges in a fraction of the time (20 x 60: about
+    20 s of 600), and the rest is lns's."""
+    started = time.perf_counter()
+    total = budget.remaining()
+    timings: dict[str, float] = {}
+    opening = negotiation(problem)
+    timings["negotiation"] = time.perf_counter() - started
+    best: tuple[float, Allocation] | None = None
+    for plan in (opening.allocation, start):
+        verdict = None if plan is None else evaluate(problem, plan)
+        if verdict is not None and verdict.feasible and verdict.utility is not None and (
+                best is None or verdict.utility > best[0]):
+            best = (verdict.utility, plan)
+    info: dict[str, Any] = {"scale": True, "start_utility": None if best is None else best[0],
+                            "workers": workers}
+    tick = time.perf_counter()
+    routes = route_bound(problem, budget=budget,
+                         bound_time=None if total is None else bound_share * total,
+                         plans=[] if best is None else [best[1]], sparse=True,
+                         workers=workers, resources=False)
+    timings["bound"] = time.perf_counter() - tick
+    info["route_bound"] = routes.info()
+    tick = time.perf_counter()
+    if best is not None and not budget.expired():
+        search = _lns(problem, seed=seed, budget=budget, start=best[1],
+                      max_stall=None if total is not None else LnsOptions.max_stall)
+        if search is not None:
+            verdict = evaluate(problem, search.allocation)
+            if verdict.feasible and verdict.utility is not None and verdict.utility > best[0]:
+                best = (verdict.utility, search.allocation)
+            info["lns"] = {k: search.info.get(k) for k in ("iterations", "improvements",
+                                                            "stopped")}
+    timings["lns"] = time.perf_counter() - tick
+    timings["allocate"] = time.perf_counter() - started
+    upper = math.inf if routes.bound is None else routes.bound
+    if best is None:
+        return AllocatorResult(Allocation.empty(problem), "milp-cg",
+                               termination=Termination.TIME_LIMIT if budget.expired()
+                               else Termination.INFEASIBLE,
+                               solution_status=SolutionStatus.NONE,
+                               bound=None if math.isinf(upper) else upper, seed=seed,
+                               timings=timings, info=info,
+                               message=opening.message or "no feasible plan found")
+    upper = max(upper, best[0])  # float noise must not put the bound below the plan
+    gap = relative_gap(upper if math.isfinite(upper) else None, best[0])
+    info["gap"], info["utility"] = gap, best[0]
+    stop, solution = Termination.OPTIMAL, SolutionStatus.FEASIBLE
+    if gap is not None and gap <= gap_tolerance:
+        solution, message = SolutionStatus.OPTIMAL, ""
+    elif total is not None:
+        stop, message = Termination.TIME_LIMIT, "time limit reached before the gap closed"
+    else:
+        message = f"gap {gap:.3g} left" if gap is not None else "no bound"
+    return AllocatorResult(best[1], "milp-cg", termination=stop, solution_status=solution,
+                           bound=upper if math.isfinite(upper) else None, seed=seed,
+                           timings=timings, info=info, message=message)
+
+
+def _lns(problem: AllocationProblem, *, seed: int | None, budget: Budget,
+         start: Allocation | None = None, max_stall: int | None = LnsOptions.max_stall
          ) -> AllocatorResult | None:
     """lns with its default budget (capped by ``budget``), or None when it cannot honour the
-    model."""
+    model; from ``start`` for all of ``budget`` (its default budget without a deadline)."""
     try:
+        if start is not None:
+            return lns(problem, seed=seed, budget=budget, start=start,
+                       default_budget=not budget.limited, max_stall=max_stall)
         return lns(problem, seed=seed, budget=budget, default_budget=True)
     except UnsupportedModel:
         return None
