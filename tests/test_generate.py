@@ -123,7 +123,7 @@ def _regenerate(command: str, out: Path) -> list[Path]:
 
 
 @pytest.mark.parametrize("suite", ["small", "paper-mc", "paper-mc-20", "dynamic",
-                                   "constrained"])
+                                   "constrained", "scale"])
 def test_shipped_suites_match_their_manifests(tmp_path, suite):
     manifest = tomllib.loads((BENCHMARKS / suite / "suite.toml").read_text())
     made = [p for c in manifest["generate"]["commands"] for p in _regenerate(c, tmp_path)]

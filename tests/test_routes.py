@@ -225,3 +225,84 @@ def test_milp_cg_searches_with_lns_when_the_bound_is_far_from_the_plan() -> None
             assert result.termination is Termination.TIME_LIMIT, problem.name
         assert result.bound >= oracle.bound - 1e-9 * max(1.0, abs(oracle.bound))
         assert verdict.utility <= oracle.bound + 1e-9 * max(1.0, abs(oracle.bound))
+
+
+@pytest.mark.parametrize("kind", ["plain", "detours", "scarce-optional", "range-detours"])
+def test_sparse_threaded_bound_and_the_scale_method_are_above_the_optimum(kind: str) -> None:
+    """The swarm-scale configuration forced onto tiny instances: the route bound priced
+    sparsely on two threads, warm-started at the optimum's own terms, is at or above the
+    brute-force optimum (the ``detours`` tables break the triangle inequality: there only the
+    horizon over all targets applies), and milp-cg's scale method returns a feasible plan at
+    or below its bound."""
+    for problem in _tiny(kind, 4):
+        oracle = allocate(problem, "brute")
+        if oracle.status != "optimal":
+            continue
+        opt = oracle.bound
+        for plans in ([], [oracle.allocation]):
+            routes = route_bound(problem, plans=plans, sparse=True, workers=2)
+            assert routes.bound is not None, (problem.name, routes.reason)
+            assert routes.bound >= opt - 1e-9 * max(1.0, abs(opt)), (problem.name, routes.bound)
+        result = allocate(problem, "milp-cg", seed=0, time_limit=0.5, scale=True)
+        assert result.info.get("scale") is True
+        verdict = evaluate(problem, result.allocation)
+        assert verdict.feasible, problem.name
+        assert result.bound is not None and result.bound >= verdict.utility
+        assert result.bound >= opt - 1e-9 * max(1.0, abs(opt)), (problem.name, result.bound)
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_a_bound_stopped_by_its_budget_part_way_through_a_pass_is_valid(
+        monkeypatch: pytest.MonkeyPatch, sparse: bool) -> None:
+    """The deadline passing after the k-th UAV's pricing (a clock that jumps past every limit
+    then) leaves a bound with the UAVs not priced bounded by their route caps: still at or
+    above the optimum, whichever pass and UAV the budget stops."""
+    from missionopt.allocation import routes as module
+
+    real_price, real_clock = module._Relaxation.price, module.time.perf_counter
+    for problem in _tiny("scarce-optional", 4) + _tiny("plain", 4):
+        oracle = allocate(problem, "brute")
+        if oracle.status != "optimal":
+            continue
+        opt = oracle.bound
+        stopped = route_bound(problem, time_limit=0.0, sparse=sparse)  # before any pricing
+        assert stopped.bound is not None and stopped.bound >= opt - 1e-9 * max(1.0, abs(opt))
+        for calls in (1, 2, 5, 11):
+            count = {"priced": 0}
+
+            def price(self, i, prices, count=count):
+                count["priced"] += 1
+                return real_price(self, i, prices)
+
+            def clock(count=count, calls=calls):
+                return real_clock() + (1e6 if count["priced"] >= calls else 0.0)
+
+            monkeypatch.setattr(module._Relaxation, "price", price)
+            monkeypatch.setattr(module.time, "perf_counter", clock)
+            routes = route_bound(problem, time_limit=60.0, sparse=sparse)
+            monkeypatch.undo()
+            assert routes.bound is not None, problem.name
+            assert routes.bound >= opt - 1e-9 * max(1.0, abs(opt)), (problem.name, calls,
+                                                                     routes.bound, opt)
+
+
+def test_scale_bound_is_above_every_plan_on_small_and_paper_mc() -> None:
+    """On three of benchmarks/small's -000 instances and paper-mc's 6x10-000, the bound of the
+    scale method (sparse pricing, a short budget, so often stopped unconverged) is at or above
+    every plan negotiation, cbba, lns and milp-cg find."""
+    paths = [SMALL / f"cf-{n}x{m}-s{n}{m}-000.toml" for n, m in ((4, 3), (5, 4), (6, 4))]
+    paths.append(SMALL.parent / "paper-mc" / "mc-6x10-s10-000.toml")
+    for path in paths:
+        scenario = load_scenario(path)
+        problem = AllocationProblem.from_scenario(scenario, straight_legs(scenario))
+        ours = allocate(problem, "milp-cg", seed=0, time_limit=1.5, scale=True)
+        assert ours.bound is not None, path.name
+        plans = [allocate(problem, name, seed=0, time_limit=1.0).allocation
+                 for name in ("negotiation", "cbba", "lns")]
+        plans += [ours.allocation, allocate(problem, "milp-cg", seed=0, time_limit=1.5,
+                                            **FAST).allocation]
+        for plan in plans:
+            verdict = evaluate(problem, plan)
+            if verdict.feasible:
+                value = verdict.utility
+                assert ours.bound >= value - 1e-9 * max(1.0, abs(value)), (path.name, value)
