@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from itertools import chain
 
+import numba
 import numpy as np
 
 from .problem import RANGE_TOLERANCE, AllocationProblem
@@ -51,11 +53,87 @@ def batch_terms(problem: AllocationProblem, times: np.ndarray, speed_sum: np.nda
     return reward - problem.w2 * speed_sum * times / problem.length_unit
 
 
-class Scorer:
-    """The objective of one problem, for searches (see the module docstring)."""
+@numba.njit(cache=True)
+def _compiled_sequences(flat: np.ndarray, offsets: np.ndarray, n_targets: int,
+                        start: np.ndarray, leg: np.ndarray, speed: np.ndarray,
+                        reward: np.ndarray, beta: float, w2: float, unit: float,
+                        limit: np.ndarray) -> float:
+    """:meth:`Scorer.sequences` on the paper's model, compiled: UAV i's sequence is
+    ``flat[offsets[i]:offsets[i + 1]]``; NaN where that gives None."""
+    n = offsets.shape[0] - 1
+    count = np.zeros(n_targets, dtype=np.int64)
+    for x in flat:
+        count[x] += 1
+    first = np.zeros(n_targets + 1, dtype=np.int64)
+    for j in range(n_targets):
+        first[j + 1] = first[j] + count[j]
+    group = np.empty(flat.shape[0], dtype=np.int64)
+    fill = first[:-1].copy()
+    for i in range(n):  # members in UAV order, as the Python version lists them
+        for r in range(offsets[i], offsets[i + 1]):
+            j = flat[r]
+            group[fill[j]] = i
+            fill[j] += 1
+    at = np.zeros(n_targets, dtype=np.int64)
+    ready = np.empty(flat.shape[0], dtype=np.int64)
+    top = 0
+    for i in range(n):
+        if offsets[i + 1] > offsets[i]:
+            j = flat[offsets[i]]
+            at[j] += 1
+            if at[j] == count[j]:
+                ready[top] = j
+                top += 1
+    avail = np.zeros(n)
+    last = np.full(n, -1, dtype=np.int64)
+    pos = np.zeros(n, dtype=np.int64)
+    terms = np.zeros(n_targets)
+    done, served = 0, 0
+    for j in range(n_targets):
+        served += count[j] > 0
+    while top > 0:
+        top -= 1
+        j = ready[top]
+        t = -np.inf
+        total_speed = 0.0
+        for r in range(first[j], first[j + 1]):
+            i = group[r]
+            arrive = avail[i] + (start[i, j] if last[i] < 0 else leg[i, last[i], j])
+            t = max(t, arrive)
+        for r in range(first[j], first[j + 1]):
+            total_speed += speed[group[r]]
+        done += 1
+        terms[j] = reward[j] * math.exp(-beta * t) - w2 * total_speed * t / unit
+        for r in range(first[j], first[j + 1]):
+            i = group[r]
+            avail[i], last[i] = t, j
+            pos[i] += 1
+            if offsets[i] + pos[i] < offsets[i + 1]:
+                nxt = flat[offsets[i] + pos[i]]
+                at[nxt] += 1
+                if at[nxt] == count[nxt]:
+                    ready[top] = nxt
+                    top += 1
+    if done < served:
+        return np.nan
+    for i in range(n):
+        if speed[i] * avail[i] > limit[i]:
+            return np.nan
+    value = 0.0
+    for j in range(n_targets):
+        value += terms[j]
+    return value
 
-    def __init__(self, problem: AllocationProblem) -> None:
+
+class Scorer:
+    """The objective of one problem, for searches (see the module docstring). ``compiled``:
+    score plans of the paper's model with a compiled kernel (lns at swarm scale, where one
+    plan of 300 targets takes milliseconds in Python); its sums may differ from the Python
+    arithmetic in the last bits, so the searches that must stay bit-identical do not use it."""
+
+    def __init__(self, problem: AllocationProblem, compiled: bool = False) -> None:
         self.problem = problem
+        self.compiled = compiled and problem.plain
         speed = problem.speed.astype(float)
         self.beta = float(problem.beta)
         self.w2 = float(problem.w2)
@@ -65,6 +143,10 @@ class Scorer:
         self.start_time = (problem.start_leg / speed[:, None]).tolist()
         self.leg_time = (problem.leg / speed[:, None, None]).tolist()
         self.range_limit = (problem.max_range * (1 + RANGE_TOLERANCE)).tolist()
+        if self.compiled:
+            self._arrays = (problem.start_leg / speed[:, None], problem.leg / speed[:, None, None],
+                            speed, np.asarray(self.reward), self.beta, self.w2,
+                            self.length_unit, np.asarray(self.range_limit))
 
     def term(self, j: int, arrival_time: float, speed_sum: float) -> float:
         """Target j's term when members of total speed ``speed_sum`` arrive at
@@ -78,6 +160,13 @@ class Scorer:
         rule is broken. Coverage and resources are not checked here."""
         if not self.problem.plain:
             return self._ruled(seqs)
+        if self.compiled:
+            lengths = [len(seq) for seq in seqs]
+            flat = np.fromiter(chain.from_iterable(seqs), dtype=np.int64, count=sum(lengths))
+            offsets = np.zeros(len(seqs) + 1, dtype=np.int64)
+            np.cumsum(lengths, out=offsets[1:])
+            value = _compiled_sequences(flat, offsets, len(self.reward), *self._arrays)
+            return None if math.isnan(value) else float(value)
         members: dict[int, list[int]] = {}
         for i, seq in enumerate(seqs):
             for j in seq:
