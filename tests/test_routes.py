@@ -243,6 +243,8 @@ def test_sparse_threaded_bound_and_the_scale_method_are_above_the_optimum(kind: 
             routes = route_bound(problem, plans=plans, sparse=True, workers=2)
             assert routes.bound is not None, (problem.name, routes.reason)
             assert routes.bound >= opt - 1e-9 * max(1.0, abs(opt)), (problem.name, routes.bound)
+            # Its routes leave out worthless visits, not the plans making them: no fixing.
+            assert excluded(routes, math.inf) == (set(), set(), set())
         result = allocate(problem, "milp-cg", seed=0, time_limit=0.5, scale=True)
         assert result.info.get("scale") is True
         verdict = evaluate(problem, result.allocation)
