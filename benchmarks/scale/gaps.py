@@ -12,8 +12,9 @@ wall seconds, the process's peak RSS, the commit and the load average before and
 machine is shared: the load says what the wall seconds mean). ``table`` takes the last row of
 each (instance, estimator, planner, solver) and prints, per instance and estimator: the
 lowest bound any run certified, the best plan, each solver's certified gap (bound - J) /
-bound, its wall seconds and peak memory; ``--plot`` draws the certified gap against the size
-(N x M) per solver.
+bound, its wall seconds and peak memory (a solver refused by its documented size limit says
+so), milp-cg's planned utility (with a planner) and the load average around its run;
+``--plot`` draws the certified gap against the size (N x M) per solver.
 """
 
 from __future__ import annotations
@@ -98,9 +99,10 @@ def table(args: argparse.Namespace) -> None:
     groups = _rows(args.results)
     solvers = sorted({s for runs in groups.values() for s in runs},
                      key=lambda s: (s != "milp-cg", s))
-    head = ["instance", "estimator", "bound", "best plan"]
+    head = ["instance", "estimator", "bound", "best plan", "planned (milp-cg)"]
     for s in solvers:
         head += [f"{s} gap", f"{s} s", f"{s} MB"]
+    head.append("load (milp-cg run)")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     points: dict[str, list[tuple[int, float]]] = defaultdict(list)
     for (instance, estimator, _), runs in sorted(
@@ -108,17 +110,24 @@ def table(args: argparse.Namespace) -> None:
         bounds = [r["bound"] for r in runs.values() if r.get("bound") is not None]
         bound = min(bounds) if bounds else None
         plans = [r["utility"] for r in runs.values() if r.get("utility") is not None]
+        exact = runs.get("milp-cg", {})
+        planned = exact.get("planned_utility")
         cells = [instance, estimator, "-" if bound is None else f"{bound:.2f}",
-                 f"{max(plans):.2f}" if plans else "-"]
+                 f"{max(plans):.2f}" if plans else "-",
+                 "-" if planned is None else f"{planned:.2f}"]
         for s in solvers:
             r = runs.get(s)
             gap = None if r is None else relative_gap(bound, r.get("utility"))
-            cells += ["-" if gap is None else f"{100 * gap:.2f}%",
+            refused = r is not None and r["exit"] == 2
+            cells += ["refused (size limit)" if refused else
+                      "-" if gap is None else f"{100 * gap:.2f}%",
                       "-" if r is None else f"{r['wall']:.0f}",
                       "-" if r is None else f"{r['peak_rss_mb']:.0f}"]
             if gap is not None:
                 n, m = (int(x) for x in _size(instance).split("x"))
                 points[f"{s} ({estimator})"].append((n * m, 100 * gap))
+        cells.append(f"{exact['load_before'][0]:.1f}-{exact['load_after'][0]:.1f}"
+                     if exact else "-")
         lines.append("| " + " | ".join(cells) + " |")
     print("\n".join(lines))
     if args.plot:
