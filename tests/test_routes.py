@@ -236,7 +236,7 @@ def test_sparse_threaded_bound_and_the_scale_method_are_above_the_optimum(kind: 
     or below its bound."""
     for problem in _tiny(kind, 4):
         oracle = allocate(problem, "brute")
-        if oracle.status != "optimal":
+        if oracle.solution_status is not SolutionStatus.OPTIMAL:
             continue
         opt = oracle.bound
         for plans in ([], [oracle.allocation]):
@@ -264,7 +264,7 @@ def test_a_bound_stopped_by_its_budget_part_way_through_a_pass_is_valid(
     real_price, real_clock = module._Relaxation.price, module.time.perf_counter
     for problem in _tiny("scarce-optional", 4) + _tiny("plain", 4):
         oracle = allocate(problem, "brute")
-        if oracle.status != "optimal":
+        if oracle.solution_status is not SolutionStatus.OPTIMAL:
             continue
         opt = oracle.bound
         stopped = route_bound(problem, time_limit=0.0, sparse=sparse)  # before any pricing
