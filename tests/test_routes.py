@@ -4,6 +4,7 @@ the brute-force optimum on tiny instances, the MILP's optimum on benchmarks/smal
 from __future__ import annotations
 
 import math
+import time
 from itertools import pairwise
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from instances import random_problem
 
 from missionopt.allocation import AllocationProblem, allocate, evaluate, straight_legs
 from missionopt.allocation.routes import excluded, route_bound
+from missionopt.budget import Budget
 from missionopt.results import SolutionStatus, Termination
 from missionopt.scenario import load_scenario
 
@@ -256,18 +258,18 @@ def test_sparse_threaded_bound_and_the_scale_method_are_above_the_optimum(kind: 
 @pytest.mark.parametrize("sparse", [False, True])
 def test_a_bound_stopped_by_its_budget_part_way_through_a_pass_is_valid(
         monkeypatch: pytest.MonkeyPatch, sparse: bool) -> None:
-    """The deadline passing after the k-th UAV's pricing (a clock that jumps past every limit
-    then) leaves a bound with the UAVs not priced bounded by their route caps: still at or
-    above the optimum, whichever pass and UAV the budget stops."""
+    """The deadline passing after the k-th UAV's pricing (a budget whose clock jumps past its
+    deadline then) leaves a bound with the UAVs not priced bounded by their route caps: still
+    at or above the optimum, whichever pass and UAV the budget stops."""
     from missionopt.allocation import routes as module
 
-    real_price, real_clock = module._Relaxation.price, module.time.perf_counter
+    real_price = module._Relaxation.price
     for problem in _tiny("scarce-optional", 4) + _tiny("plain", 4):
         oracle = allocate(problem, "brute")
         if oracle.solution_status is not SolutionStatus.OPTIMAL:
             continue
         opt = oracle.bound
-        stopped = route_bound(problem, time_limit=0.0, sparse=sparse)  # before any pricing
+        stopped = route_bound(problem, budget=Budget.seconds(0.0), sparse=sparse)  # no pricing
         assert stopped.bound is not None and stopped.bound >= opt - 1e-9 * max(1.0, abs(opt))
         for calls in (1, 2, 5, 11):
             count = {"priced": 0}
@@ -277,11 +279,11 @@ def test_a_bound_stopped_by_its_budget_part_way_through_a_pass_is_valid(
                 return real_price(self, i, prices)
 
             def clock(count=count, calls=calls):
-                return real_clock() + (1e6 if count["priced"] >= calls else 0.0)
+                return time.monotonic() + (1e6 if count["priced"] >= calls else 0.0)
 
             monkeypatch.setattr(module._Relaxation, "price", price)
-            monkeypatch.setattr(module.time, "perf_counter", clock)
-            routes = route_bound(problem, time_limit=60.0, sparse=sparse)
+            routes = route_bound(problem, budget=Budget.seconds(60.0, clock=clock),
+                                 sparse=sparse)
             monkeypatch.undo()
             assert routes.bound is not None, problem.name
             assert routes.bound >= opt - 1e-9 * max(1.0, abs(opt)), (problem.name, calls,
