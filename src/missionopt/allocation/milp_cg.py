@@ -235,8 +235,9 @@ def _at_scale(problem: AllocationProblem, seed: int | None, budget: Budget,
     ``bound_share`` of the budget; without a deadline until it converges), then lns searches
     from the best plan for the rest of the budget (its default budget without a deadline). No
     reduced-cost fixing and no MILP: the MILP is beyond its size limit there. With a deadline
-    lns does not stop when it stalls: the bound often converges in a fraction of the time
-    (20 x 60: about 20 s of 600), and the rest is lns's."""
+    lns does not stop when it stalls: the bound can be done in a fraction of the time (at
+    20 x 60 bound and lns together took 32 s of 600 when lns still stopped there), and the
+    rest is lns's."""
     started = time.perf_counter()
     total = budget.remaining()
     timings: dict[str, float] = {}
