@@ -265,9 +265,10 @@ def test_a_target_walled_off_in_flight_is_unserved_with_the_reason() -> None:
 
 def test_a_failed_replan_names_the_file_and_event_and_keeps_the_flight(
         tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    from missionopt.budget import Budget
     from missionopt.dynamic.engine import Engine
 
-    def fail(self: Engine, tau: float, notes: list[str]) -> list[str]:
+    def fail(self: Engine, tau: float, notes: list[str], budget: Budget) -> list[str]:
         raise ScenarioError("<scenario>", "targets[0].position", "something unplannable")
 
     monkeypatch.setattr(Engine, "_residual", fail)
