@@ -212,19 +212,8 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
                                timings=timings, info=info,
                                message=(heuristic.message if heuristic is not None else "")
                                or "no feasible plan found")
-    upper = max(upper, best[0])  # float noise must not put the bound below the plan
-    gap = relative_gap(upper if math.isfinite(upper) else None, best[0])
-    info["gap"], info["utility"] = gap, best[0]
-    stop, solution = Termination.OPTIMAL, SolutionStatus.FEASIBLE
-    if gap is not None and gap <= gap_tolerance:
-        solution, message = SolutionStatus.OPTIMAL, ""
-    elif total is not None and (searched or (budget.remaining() or 0.0) <= 1e-3):
-        stop, message = Termination.TIME_LIMIT, "time limit reached before the gap closed"
-    else:
-        message = f"gap {gap:.3g} left" if gap is not None else "no bound"
-    return AllocatorResult(best[1], "milp-cg", termination=stop, solution_status=solution,
-                           bound=upper if math.isfinite(upper) else None, seed=seed,
-                           timings=timings, info=info, message=message)
+    timed_out = total is not None and (searched or (budget.remaining() or 0.0) <= 1e-3)
+    return _finished(best, upper, timed_out, gap_tolerance, seed, timings, info)
 
 
 def _at_scale(problem: AllocationProblem, seed: int | None, budget: Budget,
@@ -279,13 +268,22 @@ def _at_scale(problem: AllocationProblem, seed: int | None, budget: Budget,
                                bound=None if math.isinf(upper) else upper, seed=seed,
                                timings=timings, info=info,
                                message=opening.message or "no feasible plan found")
+    return _finished(best, upper, total is not None, gap_tolerance, seed, timings, info)
+
+
+def _finished(best: tuple[float, Allocation], upper: float, timed_out: bool,
+              gap_tolerance: float, seed: int | None, timings: dict[str, float],
+              info: dict[str, Any]) -> AllocatorResult:
+    """The result of the best plan ``best`` (utility, plan) under the bound ``upper`` (inf:
+    none): proven within ``gap_tolerance``, else stopped by the time limit when
+    ``timed_out``, else done with a gap left."""
     upper = max(upper, best[0])  # float noise must not put the bound below the plan
     gap = relative_gap(upper if math.isfinite(upper) else None, best[0])
     info["gap"], info["utility"] = gap, best[0]
     stop, solution = Termination.OPTIMAL, SolutionStatus.FEASIBLE
     if gap is not None and gap <= gap_tolerance:
         solution, message = SolutionStatus.OPTIMAL, ""
-    elif total is not None:
+    elif timed_out:
         stop, message = Termination.TIME_LIMIT, "time limit reached before the gap closed"
     else:
         message = f"gap {gap:.3g} left" if gap is not None else "no bound"
