@@ -70,7 +70,6 @@ range is withdrawn, latest award first. Every target left out is listed with why
 
 from __future__ import annotations
 
-import math
 import time
 from collections import defaultdict
 from collections.abc import Mapping
@@ -106,6 +105,7 @@ from .problem import (
     AllocatorResult,
     RoundFeedback,
     RoundPlan,
+    checked_leg_lengths,
     register_allocator,
 )
 from .rounds import NO_COALITION, target_rules
@@ -521,13 +521,7 @@ class _Agent:
             if isinstance(result, RoundPlan):
                 next_legs = {k: np.asarray(v, dtype=float) for k, v in result.next_legs.items()}
                 result = result.leg_lengths
-            planned = {}
-            for k in members:
-                length = result.get(k) if isinstance(result, Mapping) else None
-                if length is None or not math.isfinite(length) or length < 0:
-                    raise ValueError(f"feedback for {p.target_ids[j]} gave no valid leg length "
-                                     f"for {p.uav_ids[k]} (got {length!r})")
-                planned[k] = float(length)
+            planned = checked_leg_lengths(p, j, members, result)
         ident = AwardId(self.round, i, self.heard_bids[i].reward, j)
         award = Award(ident, members, consumption, choice.arrival_time, choice.utility,
                       planned, next_legs)

@@ -348,6 +348,20 @@ class RoundFeedback(Protocol):
                  previous: Mapping[int, int | None]) -> Mapping[int, float] | RoundPlan: ...
 
 
+def checked_leg_lengths(problem: AllocationProblem, target: int, members: Sequence[int],
+                    planned: object) -> dict[int, float]:
+    """Each member's leg length from a feedback's ``leg_lengths`` (or plain mapping);
+    ValueError naming the target and UAV when one is missing, not finite or negative."""
+    lengths = {}
+    for i in members:
+        length = planned.get(i) if isinstance(planned, Mapping) else None
+        if length is None or not math.isfinite(length) or length < 0:
+            raise ValueError(f"feedback for {problem.target_ids[target]} gave no valid leg "
+                             f"length for {problem.uav_ids[i]} (got {length!r})")
+        lengths[i] = float(length)
+    return lengths
+
+
 @dataclass
 class AllocatorResult:
     """What every allocator returns. Its utility comes from :func:`evaluate`, never from here.

@@ -64,6 +64,7 @@ from .problem import (
     AllocatorResult,
     RoundFeedback,
     RoundPlan,
+    checked_leg_lengths,
 )
 from .timing import LATEST_TOLERANCE
 
@@ -447,7 +448,7 @@ class _RoundLoop:
                         record: dict[str, Any]) -> dict[int, float]:
         """The planner hook's leg lengths into the target per member (checked), taking the
         members' next legs it re-estimated from their real arrival poses."""
-        uid, tid = self.problem.uav_ids, self.problem.target_ids
+        uid = self.problem.uav_ids
         planned = feedback(target, members, previous)
         if isinstance(planned, RoundPlan):
             for i, row in planned.next_legs.items():
@@ -456,14 +457,7 @@ class _RoundLoop:
                 record["reestimated"] = sorted(uid[i] for i in {*planned.next_legs,
                                                                 *planned.reposed})
             planned = planned.leg_lengths
-        lengths = {}
-        for i in members:
-            length = planned.get(i) if isinstance(planned, Mapping) else None
-            if length is None or not math.isfinite(length) or length < 0:
-                raise ValueError(f"feedback for {tid[target]} gave no valid leg length for "
-                                 f"{uid[i]} (got {length!r})")
-            lengths[i] = float(length)
-        return lengths
+        return checked_leg_lengths(self.problem, target, members, planned)
 
     def result(self, stopped: bool, seed: int | None,
                info: Mapping[str, Any] | None) -> AllocatorResult:
