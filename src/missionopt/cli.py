@@ -709,6 +709,18 @@ def _names_help(kind: str, no_planner: bool = False) -> str:
             "its options)")
 
 
+def _solver_flags(p: argparse.ArgumentParser, defaults: Any, no_planner: bool) -> None:
+    """--estimator, --allocator and --planner with ``defaults``' solvers (``no_planner``:
+    the planner's help lists ``none``)."""
+    p.add_argument("--estimator", default=defaults.estimator,
+                   help=f"leg-length estimator: {_names_help('estimator')}")
+    p.add_argument("--allocator", default=defaults.allocator,
+                   help=f"allocator: {_names_help('allocator')}")
+    p.add_argument("--planner", default=defaults.planner,
+                   help=f"coalition path planner: "
+                        f"{_names_help('planner', no_planner=no_planner)}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .pipeline.options import SolveOptions
 
@@ -746,12 +758,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("solve", _cmd_solve, "plan a mission: estimate, allocate, plan, evaluate")
     p.add_argument("scenario")
-    p.add_argument("--estimator", default=defaults.estimator,
-                   help=f"leg-length estimator: {_names_help('estimator')}")
-    p.add_argument("--allocator", default=defaults.allocator,
-                   help=f"allocator: {_names_help('allocator')}")
-    p.add_argument("--planner", default=defaults.planner,
-                   help=f"coalition path planner: {_names_help('planner', no_planner=True)}")
+    _solver_flags(p, defaults, no_planner=True)
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator, allocator and planner")
     p.add_argument("--time-limit", type=_positive_float, default=None,
@@ -800,12 +807,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("simulate", _cmd_simulate,
                 "fly a mission with its [[events]], replanning at each (docs/dynamic.md)")
     p.add_argument("scenario")
-    p.add_argument("--estimator", default=defaults.estimator,
-                   help=f"leg-length estimator: {_names_help('estimator')}")
-    p.add_argument("--allocator", default=defaults.allocator,
-                   help=f"allocator: {_names_help('allocator')}")
-    p.add_argument("--planner", default=defaults.planner,
-                   help=f"coalition path planner: {_names_help('planner')}")
+    _solver_flags(p, defaults, no_planner=False)
     p.add_argument("--seed", type=_nonnegative_int, default=0,
                    help="seed of the estimator, allocator and planner")
     p.add_argument("--tracking", default="replay", choices=["replay", "nmpc"],
