@@ -31,23 +31,27 @@ from llvmlite import ir
 from numba import njit, prange, types
 from numba.extending import intrinsic
 
+from ._rules import DEGREE_TOL as _DEGREE_TOL
+from ._rules import EDGES as _EDGES
+from ._rules import FIFTH as _FIFTH
+from ._rules import FITNESS_FIELDS
+from ._rules import GL8_W as _GL8_W
+from ._rules import GL8_X as _GL8_X
+from ._rules import GL16_T as _GL16_T
+from ._rules import GL16_W as _GL16_W
+from ._rules import MAX_LEVELS as _MAX_LEVELS
+from ._rules import THIRD as _THIRD
+from ._rules import UNIFORM_EDGES as _UNIFORM_EDGES
+
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
 # Small helpers are inlined into their callers' numba IR: no separate compile, wrapper and
 # cache entry each (the first run's compile of the paper model's kernels: 2 s less CPU).
 _INLINE = {**_JIT, "inline": "always"}
 
-_GL8_X, _GL8_W = np.polynomial.legendre.leggauss(8)
-_GL16_X, _GL16_W = np.polynomial.legendre.leggauss(16)
-_GL16_T = 0.5 * (_GL16_X + 1.0)
-_GL16_W = 0.5 * _GL16_W
-_UNIFORM_EDGES = np.linspace(0.0, 1.0, 9)
-_MAX_LEVELS = 12
-_DEGREE_TOL = 1e-12
 # Curves per parallel work item: scratch buffers are allocated once per chunk, not per curve.
 _CHUNK = 256
 # Batches smaller than this run in the calling thread.
 PARALLEL_MIN = 4 * _CHUNK
-_EDGES = 9 + 2 * (1 + 2 * _MAX_LEVELS)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -60,8 +64,6 @@ _EDGES = 9 + 2 * (1 + 2 * _MAX_LEVELS)
 # glibc's csqrt, and z / 3.0 is z times the rounded 1/3 (Smith's division by 3 + 0j).
 # ----------------------------------------------------------------------------------------------
 
-_THIRD = 1.0 / 3.0
-_FIFTH = 1.0 / 5.0
 
 
 @intrinsic
@@ -740,11 +742,6 @@ def sample_segments(w, z0, t, exact, boxes, kinds, circles, planes, plane_start,
 # Hermite data from the decision vector, the least-energy branch of every segment, the
 # per-segment numbers of ``sample_segments`` and the per-leg sums, feasibility and fitness.
 # ----------------------------------------------------------------------------------------------
-
-# Columns of ``leg_fitness``'s output, in shape.Evaluation's field order.
-FITNESS_FIELDS = ("length", "energy", "cost", "curvature", "curvature_violation",
-                  "clearance_violation", "region_violation", "join_jump", "join_penalty",
-                  "violation", "feasible", "fitness", "arrival_heading")
 
 
 @njit(**_INLINE)

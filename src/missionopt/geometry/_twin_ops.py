@@ -17,8 +17,9 @@ Array = Any  # numpy arrays (or numpy scalars) of float64 / complex128
 
 def cx(re: Array, im: Array) -> Array:
     """The complex array re + i im, both parts exactly."""
-    re, im = np.broadcast_arrays(np.asarray(re, dtype=float), np.asarray(im, dtype=float))
-    out = np.empty(re.shape, dtype=np.complex128)
+    re, im = np.asarray(re, dtype=float), np.asarray(im, dtype=float)
+    shape = re.shape if re.shape == im.shape else np.broadcast_shapes(re.shape, im.shape)
+    out = np.empty(shape, dtype=np.complex128)
     out.real = re
     out.imag = im
     return out
@@ -122,3 +123,8 @@ def kappa(a0: Array, a1: Array, a2: Array, t: Array) -> Array:
     m = abs2(wt)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.abs(2.0 * (wt.real * dw.imag - wt.imag * dw.real)) / (m * m)
+
+
+def divr(z: Array, x: Array) -> Array:
+    """z / x for real x: divided by x + 0j (the complex algorithm, not a real division)."""
+    return div(z, cx(x, 0.0))
