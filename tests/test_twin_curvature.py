@@ -4,6 +4,9 @@ extreme scales, non-finite w), covering each degree of the extremum polynomial."
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from test_kernels import random_data
@@ -12,9 +15,11 @@ from missionopt.geometry import _kernels, _twin_curvature, ph
 
 
 def same_bits(got, want) -> None:
-    got, want = np.asarray(got), np.asarray(want)
+    """Equal values, signs (zeros and NaNs included) and raw bits (NaN payloads too)."""
+    got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
+    np.testing.assert_array_equal(got.view(np.uint64), want.view(np.uint64))
 
 
 def bernstein(a0, a1, a2):
@@ -82,7 +87,7 @@ def degenerate_w(rng: np.random.Generator) -> np.ndarray:
 
 def scaled_q(w: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
     with np.errstate(all="ignore"):
-        return _twin_curvature._scaled_q(w[:, 0], w[:, 1], w[:, 2])
+        return _twin_curvature._scaled_q(w[:, 0], w[:, 1], w[:, 2])[1:]
 
 
 @pytest.fixture(scope="module")
@@ -144,13 +149,24 @@ def test_candidates_bit_identical(random_w, special_w):
         same_bits(q[i], buffers[0])
         want_deg = max((k for k in range(6) if abs(buffers[0][k]) > 1e-12), default=0)
         assert deg[i] == want_deg
-    for d in range(1, 6):
-        rows = np.flatnonzero(deg == d)
-        with np.errstate(all="ignore"):
-            cand, n = _twin_curvature._unit_roots(list(q[rows].T), d)
-        for r, i in enumerate(rows):
-            count = _kernels._unit_roots(q[i], d, *buffers[1:])
-            assert n[r] == count
-            same_bits(cand[r, :count], buffers[4][:count])
-            checked += count
+    rows = np.flatnonzero(deg >= 1)
+    rows = rows[np.argsort(-deg[rows], kind="stable")]
+    with np.errstate(all="ignore"):
+        cand, n = _twin_curvature._unit_roots(list(q[rows].T), deg[rows])
+    for r, i in enumerate(rows):
+        count = _kernels._unit_roots(q[i], deg[i], *buffers[1:])
+        assert n[r] == count
+        same_bits(cand[r, :count], buffers[4][:count])
+        checked += count
     assert checked > 1000
+
+
+def test_twin_imports_no_numba():
+    """The twin is what a cold run uses while the kernels compile: it must not load numba."""
+    code = ("import sys\n"
+            "import numpy as np\n"
+            "from missionopt.geometry import _twin_curvature\n"
+            "_twin_curvature.max_abs_curvature(np.array([[1 + 1j, 2 + 0j, 3j]]))\n"
+            "print('numba' in sys.modules, 'llvmlite' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
