@@ -12,6 +12,7 @@ import pytest
 from test_kernels import random_data
 
 from missionopt.geometry import _kernels, _twin_curvature, ph
+from missionopt.geometry._rules import DEGREE_TOL
 
 
 def same_bits(got, want) -> None:
@@ -147,7 +148,7 @@ def test_candidates_bit_identical(random_w, special_w):
     for i, row in enumerate(w):
         _kernels._max_curvature(*row, *buffers)
         same_bits(q[i], buffers[0])
-        want_deg = max((k for k in range(6) if abs(buffers[0][k]) > 1e-12), default=0)
+        want_deg = max((k for k in range(6) if abs(buffers[0][k]) > DEGREE_TOL), default=0)
         assert deg[i] == want_deg
     rows = np.flatnonzero(deg >= 1)
     rows = rows[np.argsort(-deg[rows], kind="stable")]

@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._rules import DEGREE_TOL
 from ._twin_ops import hypot_abs, kappa, numer_of, pmax, power, sigma_of
 
 __all__ = ["max_abs_curvature", "max_curvature"]
 
 Floats = NDArray[np.float64]
 
-_DEGREE_TOL = 1e-12  # _kernels._DEGREE_TOL
 _NEWTON_STEPS = 200
 
 
@@ -179,7 +179,7 @@ def _scaled_q(
     deg = np.zeros(w0.shape[0], dtype=np.int64)
     for k in range(6):
         q[k] = q[k] / ref
-        deg[np.abs(q[k]) > _DEGREE_TOL] = k
+        deg[np.abs(q[k]) > DEGREE_TOL] = k
     return a, q, deg
 
 
