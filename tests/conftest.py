@@ -3,6 +3,7 @@ scenario and its world."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,10 @@ from missionopt.scenario import load_scenario
 # Property tests draw the same examples on every run, so CI results do not depend on chance.
 settings.register_profile("missionopt", derandomize=True, print_blob=True)
 settings.load_profile("missionopt")
+
+# The suite's commands compile the kernels in their own process, as the Python API does: no
+# background compile competes with the tests (test_twin sets the mode it tests).
+os.environ.setdefault("MISSIONOPT_COLD_START", "compile")
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 

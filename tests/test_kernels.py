@@ -296,38 +296,34 @@ _ONE_SIGNATURE = """
 import sys
 import numpy as np
 from numba.core.registry import CPUDispatcher
-from missionopt.geometry import World, _kernels, ph
-from missionopt.geometry.ph import KeepOuts
-from missionopt.paths.base import LegQuery
-from missionopt.paths.shape import LegGroup, leg_spec
+from missionopt.geometry import _kernels, kernel_cache
+from missionopt.paths import _swarm_kernels
+from missionopt.pipeline import SolveOptions, plan
 from missionopt.scenario import load_scenario
 
-world = World.from_scenario(load_scenario(sys.argv[1]))
-rows = [((300.0, 200.0), 0.3, (3000.0, 3000.0), 80.0),
-        ((350.0, 150.0), 2.5, (3050.0, 3050.0), 60.0)]
-group = LegGroup([leg_spec(LegQuery(a, h, b, r), world) for a, h, b, r in rows], world)
-lo, hi = group.bounds()
-x = lo[:, None] + np.random.default_rng(17).random((2, 5, group.dim)) * (hi - lo)[:, None]
-with ph.use_backend("numba"):
-    for exact in (False, True):
-        group.evaluate(x, exact=exact)
-    curves, starts, _ = group._curves(x, np.arange(2))
-    ph.sample_segments(curves.reshape(-1, 3), starts.reshape(-1), 16, KeepOuts.from_world(world),
-                       world.region, True)
-    ph._max_abs_curvature(curves.reshape(-1, 3))
-many = {n: [str(s) for s in d.signatures] for n, d in vars(_kernels).items()
-        if isinstance(d, CPUDispatcher) and len(d.signatures) > 1}
+kernel_cache._run_small_problems()
+modules = (_kernels, _swarm_kernels)
+before = {n: d.signatures[:] for m in modules for n, d in vars(m).items()
+          if isinstance(d, CPUDispatcher)}
 assert _kernels._unit_roots.signatures, "a cache was loaded: nothing compiled"
-print(many)
+# A parallel variant compiled for its serial body's types serves a large batch.
+_kernels._length_par.compile(_kernels._length_rows.signatures[0][:-2])
+_kernels.lengths(np.ones((_kernels.PARALLEL_MIN, 3), dtype=np.complex128))
+assert len(_kernels._length_par.signatures) == 1, _kernels._length_par.signatures
+plan(load_scenario(sys.argv[1]), SolveOptions(seed=0))
+after = {n: d.signatures for m in modules for n, d in vars(m).items()
+         if isinstance(d, CPUDispatcher)}
+print({n: [str(s) for s in sigs] for n, sigs in after.items()
+       if len(sigs) > 1 or (n in before and sigs != before[n] and n != "_length_par")})
 """
 
 
-def test_each_kernel_is_compiled_for_one_signature(tmp_path):
-    """A machine's first run (an empty kernel cache) compiles each kernel the fused fitness,
-    the unfused segment sampler and the exact curvature share once: a second specialisation,
-    e.g. for a literal argument, is a second compile. In a process of its own, so that the
-    kernels are compiled, not loaded."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+def test_the_cache_fill_compiles_what_a_solve_calls_once_each(tmp_path):
+    """On an empty kernel cache, the background fill's small problems compile every kernel the
+    paper model's solve then calls, for the same argument types (the solve compiles nothing
+    more), and each kernel once: a second specialisation, e.g. for a literal argument, is a
+    second compile. In a process of its own, so that the kernels are compiled, not loaded."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "MISSIONOPT_COLD_START": "compile"}
     out = subprocess.run([sys.executable, "-c", _ONE_SIGNATURE,
                           str(Path(__file__).resolve().parents[1] / "models" / "paper_5_1.toml")],
                          capture_output=True, text=True, env=env, check=True)

@@ -133,6 +133,20 @@ def _cmd_versions(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _kernels_for_a_command() -> None:
+    """A command's numerical kernels: on a cold numba cache, their numpy twin while they compile
+    in the background (unless $MISSIONOPT_COLD_START says otherwise), and a line when numba
+    compiles in this process."""
+    from .geometry.kernel_cache import COLD_START_ENV, mode
+
+    os.environ.setdefault(COLD_START_ENV, "twin")
+    try:
+        mode()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    announce_compiling()
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     from .pipeline import (
         SolveOptions,
@@ -143,7 +157,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     _distinct_files({"scenario": args.scenario}, {"--json": args.json, "--plot": args.plot})
     scenario = load_scenario(args.scenario)
     _load_plugins(args.plugin)
-    announce_compiling()
+    _kernels_for_a_command()
     stages = {"allocator": args.allocator, "estimator": args.estimator,
               "planner": args.planner}
     given = _solve_option_values(args.option, stages)
@@ -189,7 +203,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     _distinct_files({"scenario": args.scenario}, {"--out": args.out})
     scenario = load_scenario(args.scenario)
-    announce_compiling()
+    _kernels_for_a_command()
     options = SolveOptions(estimator=args.estimator, seed=args.seed,
                            time_limit=args.time_limit, jobs=args.jobs)
     try:
@@ -216,7 +230,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                                                   "--animate": args.animate})
     scenario = load_scenario(args.scenario)
     _load_plugins(args.plugin)
-    announce_compiling()
+    _kernels_for_a_command()
     given = _solve_option_values(args.option, {"allocator": args.allocator,
                                                "estimator": args.estimator,
                                                "planner": args.planner})
@@ -416,6 +430,7 @@ def _cmd_follow(args: argparse.Namespace) -> int:
     if scenario is None:
         raise UsageError(f"{args.result}: scenario: no embedded scenario; pass --scenario")
     check_matches(result, scenario, args.result)
+    _kernels_for_a_command()
     report = follow_result(result, scenario, controller=args.controller, source=args.result,
                            jobs=args.jobs)
     print(follow_summary(report))
@@ -436,6 +451,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     _distinct_files({"scenario": args.scenario, "plan": args.plan}, {"--json": args.json})
     scenario = load_scenario(args.scenario)
     document = parse_document(read_input(args.plan), args.plan, "json")
+    _kernels_for_a_command()
     try:
         with _solve_errors(args.scenario):
             verdict = check_plan(scenario, document, args.estimator)
@@ -479,6 +495,7 @@ def _cmd_waypoints(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     for path in files:
         _distinct_files({"result": args.result}, {"--out": str(path)})
+    _kernels_for_a_command()
     mission = build_mission(result, scenario, args.result, args.tolerance, args.origin)
     with _writing(args.out):
         written = write_mission(mission, args.format, args.out)

@@ -30,7 +30,10 @@ with them to rounding, and the default; the plain numpy kernels stay selectable
 (`MISSIONOPT_PH_BACKEND=numpy` or `with use_backend("numpy"):`) as the reference code path. The
 one rounding-sensitive test, whether a segment ending on an obstacle's corner meets the
 obstacle's bounding box, is made robust by growing the boxes (`KeepOuts`), so both backends give
-the same solve results. The compiled module is imported on its first call only.
+the same solve results. The compiled module is imported on its first call only; while numba's
+cache lacks it, a command line run computes the numba backend's kernels with their numpy twin
+`geometry/_twin.py`, which gives the compiled kernels' results to the bit
+(`geometry/kernel_cache.py`).
 """
 
 from __future__ import annotations
@@ -109,12 +112,14 @@ def use_backend(name: str) -> Iterator[None]:
 
 
 def compiled_kernels() -> ModuleType | None:
-    """The compiled kernels when the numba backend is selected (imported on first use)."""
+    """The kernels of the numba backend when it is selected (imported on first use): the
+    compiled ones, or their numpy twin with the same results while numba's cache is cold
+    (:mod:`missionopt.geometry.kernel_cache`)."""
     if backend() == "numpy":
         return None
-    from . import _kernels
+    from . import kernel_cache
 
-    return _kernels
+    return kernel_cache.kernels()
 
 
 def _c(a: ArrayLike) -> ComplexArray:

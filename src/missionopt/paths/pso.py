@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..budget import UNLIMITED, Budget
+from ..geometry import kernel_cache
 from ..geometry.ph import backend
 from ..registry import OptionValueError
 
@@ -161,8 +162,8 @@ class Swarm:
 
 
 def _compiled() -> ModuleType | None:
-    """The compiled swarm loops with the compiled PH backend (imported on first use)."""
-    if backend() == "numpy":
+    """The compiled swarm loops when the compiled PH kernels serve (imported on first use)."""
+    if backend() == "numpy" or not kernel_cache.compiled():
         return None
     from . import _swarm_kernels
 
