@@ -3,14 +3,19 @@ numba backend while numba's cache is cold (geometry.kernel_cache)."""
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import default_sigint, finish
 from test_kernels import LAYOUT_CASES, random_data
 
 from missionopt.geometry import _kernels, _twin, kernel_cache, ph
@@ -191,3 +196,54 @@ def test_a_second_fill_leaves_at_once(monkeypatch, tmp_path):
     filled = []
     monkeypatch.setattr(kernel_cache, "fill", lambda: filled.append(1))
     assert kernel_cache._fill_under_lock() == 0 and filled == [1]
+
+
+def _fills_started_by(parent: int) -> list[int]:
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
+            stat = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if b"missionopt.geometry.kernel_cache" in cmdline and int(stat[1]) == parent \
+                and stat[0] != "Z":
+            found.append(int(entry))
+    return found
+
+
+def test_an_interrupted_cold_run_stops_its_background_compile(tmp_path):
+    """Ctrl-C on a command that started the fill leaves no process behind."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), kernel_cache.COLD_START_ENV: "twin"}
+    run = subprocess.Popen([sys.executable, "-m", "missionopt", "solve",
+                            str(MODELS / "paper_5_1.toml")], env=env, text=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           preexec_fn=default_sigint, start_new_session=True)
+    try:
+        fills: list[int] = []
+        for _ in range(600):
+            if fills := _fills_started_by(run.pid):
+                break
+            time.sleep(0.05)
+        assert fills, "the cold run started no background compile"
+        run.send_signal(signal.SIGINT)
+        status, err = finish(run, 30.0, "the interrupted solve did not end")
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(run.pid, signal.SIGKILL)
+    assert status == 130 and err.strip().endswith("missionopt: interrupted")
+    for _ in range(200):  # SIGTERM, then numba's unwinding: give it up to 10 s
+        if not _alive(fills[0]):
+            break
+        time.sleep(0.05)
+    assert not _alive(fills[0]), "the background compile outlived the interrupted run"
+
+
+def _alive(pid: int) -> list[int]:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return []
+    return [] if state == "Z" else [pid]

@@ -1,9 +1,10 @@
 """A one-line notice on stderr when numba compiles missionopt's kernels in this process.
 
 The compiled kernels are cached on disk (``cache=True``), so this happens on a machine's
-first run and after the kernels' source changed: the first ``solve models/paper_5_1.toml``
-spends about 14 CPU-s compiling (docs/paths.md). Loading a cached kernel fires no compile
-event, so a warm run prints nothing.
+first run and after the kernels' source changed, where the PH kernels are not served by their
+numpy twin (``MISSIONOPT_COLD_START=compile``): a ``solve models/paper_5_1.toml`` then spends
+about 12 CPU-s compiling (docs/paths.md), and the allocators' route kernels compile this way
+in every mode. Loading a cached kernel fires no compile event, so a warm run prints nothing.
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@ import contextlib
 import hashlib
 import os
 import pickle
+import signal
 import sys
 from types import ModuleType
 from typing import Any, TextIO
@@ -117,11 +118,22 @@ def start_fill() -> int | None:
         return None
     quiet = [(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_RDWR, 0) for fd in (0, 1, 2)]
     try:
-        return os.posix_spawn(sys.executable, [sys.executable, "-m", __name__],
-                              {**os.environ, COLD_START_ENV: "compile"}, file_actions=quiet,
-                              setsid=True)
+        pid = os.posix_spawn(sys.executable, [sys.executable, "-m", __name__],
+                             {**os.environ, COLD_START_ENV: "compile"}, file_actions=quiet,
+                             setsid=True)
     except OSError:
         return None
+    from ..interrupts import on_signal
+
+    on_signal(lambda: _stop(pid))  # an interrupted command leaves no process behind
+    return pid
+
+
+def _stop(pid: int) -> None:
+    """End the fill ``pid`` started by this process, if it still runs (its session's group)."""
+    with contextlib.suppress(OSError):
+        if os.waitpid(pid, os.WNOHANG) == (0, 0):
+            os.killpg(pid, signal.SIGTERM)
 
 
 def _announce(stream: TextIO | None = None) -> None:
