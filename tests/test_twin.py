@@ -7,10 +7,11 @@ import contextlib
 import fcntl
 import json
 import os
+import pty
+import select
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -130,7 +131,9 @@ def test_a_solve_on_a_cold_cache_equals_the_compiled_solve(scenario, cold_cache)
     with ph.use_backend("numba"):
         twin = plan(scenario, options).to_json()
         assert kernel_cache.kernels() is _twin and not kernel_cache.compiled()
-        assert cold_cache == [1]  # one fill started, on the first kernel call
+        assert cold_cache == []  # the background compile waits for the command's end
+        kernel_cache.fill_after_command()
+        assert cold_cache == [1]
         kernel_cache._chosen.clear()
         os.environ[kernel_cache.COLD_START_ENV] = "compile"
         compiled = plan(scenario, options).to_json()
@@ -198,52 +201,61 @@ def test_a_second_fill_leaves_at_once(monkeypatch, tmp_path):
     assert kernel_cache._fill_under_lock() == 0 and filled == [1]
 
 
-def _fills_started_by(parent: int) -> list[int]:
+def _fills_for(cache: Path) -> list[int]:
+    """Live background compiles into the numba cache folder ``cache``."""
     found = []
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
         try:
             cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
-            stat = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            environ = Path(f"/proc/{entry}/environ").read_bytes().split(b"\0")
+            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
         except OSError:
             continue
-        if b"missionopt.geometry.kernel_cache" in cmdline and int(stat[1]) == parent \
-                and stat[0] != "Z":
+        if (b"missionopt.geometry.kernel_cache" in cmdline and state != "Z"
+                and f"NUMBA_CACHE_DIR={cache}".encode() in environ):
             found.append(int(entry))
     return found
 
 
-def test_an_interrupted_cold_run_stops_its_background_compile(tmp_path):
-    """Ctrl-C on a command that started the fill leaves no process behind."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), kernel_cache.COLD_START_ENV: "twin"}
-    run = subprocess.Popen([sys.executable, "-m", "missionopt", "solve",
-                            str(MODELS / "paper_5_1.toml")], env=env, text=True,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                           preexec_fn=default_sigint, start_new_session=True)
+def _cold_solve(cache: Path, **popen: object) -> subprocess.Popen:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), kernel_cache.COLD_START_ENV: "twin"}
+    return subprocess.Popen([sys.executable, "-m", "missionopt", "solve",
+                             str(MODELS / "paper_5_1.toml")], env=env, stdout=subprocess.DEVNULL,
+                            preexec_fn=default_sigint, start_new_session=True, **popen)
+
+
+def test_a_cold_run_leaves_one_background_compile_when_it_ends(tmp_path):
+    run = _cold_solve(tmp_path, stderr=subprocess.PIPE, text=True)
+    status, _ = finish(run, 120.0, "the cold solve did not end")
+    fills = _fills_for(tmp_path)
     try:
-        fills: list[int] = []
-        for _ in range(600):
-            if fills := _fills_started_by(run.pid):
-                break
-            time.sleep(0.05)
-        assert fills, "the cold run started no background compile"
+        assert status == 0 and len(fills) == 1
+        assert os.getsid(fills[0]) == fills[0]  # detached from the run's session
+    finally:
+        for pid in fills:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pid, signal.SIGKILL)
+
+
+def test_an_interrupted_cold_run_starts_no_background_compile(tmp_path):
+    """Ctrl-C leaves no process behind: the compile starts only after a finished command.
+    The run is interrupted once it says (on a terminal) that it computes with the twin."""
+    leader, follower = pty.openpty()
+    run = _cold_solve(tmp_path, stderr=follower)
+    os.close(follower)
+    said = b""
+    try:
+        while b"compile in the background after it" not in said:
+            ready, _, _ = select.select([leader], [], [], 60.0)
+            assert ready, f"no notice from the cold run: {said!r}"
+            said += os.read(leader, 4096)
         run.send_signal(signal.SIGINT)
-        status, err = finish(run, 30.0, "the interrupted solve did not end")
+        status = run.wait(30.0)
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(run.pid, signal.SIGKILL)
-    assert status == 130 and err.strip().endswith("missionopt: interrupted")
-    for _ in range(200):  # SIGTERM, then numba's unwinding: give it up to 10 s
-        if not _alive(fills[0]):
-            break
-        time.sleep(0.05)
-    assert not _alive(fills[0]), "the background compile outlived the interrupted run"
-
-
-def _alive(pid: int) -> list[int]:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return []
-    return [] if state == "Z" else [pid]
+        os.close(leader)
+    assert status == 130
+    assert _fills_for(tmp_path) == []

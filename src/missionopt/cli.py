@@ -944,7 +944,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     with handled():  # SIGTERM unwinds like Ctrl-C; a second signal ends the process
-        return _run(args)
+        status = _run(args)
+    kernels = sys.modules.get("missionopt.geometry.kernel_cache")
+    if kernels is not None and status not in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+        kernels.fill_after_command()  # a run on the twin: compile for the runs after it
+    return status
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -25,7 +25,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 STUCK_AFTER = 1.0  # s the main thread gets to start unwinding after a signal
@@ -34,7 +34,6 @@ _received: list[int] = []  # signals the main thread's handler has seen, first f
 _arrived: list[int] = []  # signals the watcher thread has seen
 _stderr = [2]  # a duplicate of the stderr the command started with
 _session = [0]  # counts the blocks of handled() entered and left: a watcher's is over once moved
-_on_signal: list[Callable[[], None]] = []  # run by the watcher at a command's first signal
 
 
 class Terminated(BaseException):
@@ -68,9 +67,6 @@ def _watch(read_fd: int, session: int) -> None:
                 if _arrived:
                     os._exit(128 + signum)  # a second signal while the first is handled
                 _arrived.append(signum)
-                for callback in _on_signal:
-                    with contextlib.suppress(Exception):
-                        callback()
                 threading.Thread(target=_end_if_stuck, args=(signum, session),
                                  daemon=True, name="missionopt-stuck-watch").start()
 
@@ -129,13 +125,6 @@ def handled() -> Iterator[None]:
         os.close(write_fd)  # the watcher reads EOF and ends
         os.close(_stderr[0])
         _stderr[0] = 2
-
-
-def on_signal(callback: Callable[[], None]) -> None:
-    """Run ``callback`` (in a watcher thread) when the first SIGINT or SIGTERM of a command
-    arrives: for work the command started outside its own process group, which the unwinding
-    does not reach, such as a detached background process."""
-    _on_signal.append(callback)
 
 
 def check() -> None:

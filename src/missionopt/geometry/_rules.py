@@ -1,5 +1,4 @@
-"""The quadrature rules and constants of the PH kernels, one copy for the compiled kernels and
-their numpy twin."""
+"""The quadrature rules and constants of the PH kernels, for the compiled ones and their twin."""
 
 from __future__ import annotations
 

@@ -2,10 +2,10 @@
 
 A machine's first run finds the compiled kernels (``_kernels``, ``paths._swarm_kernels``) not
 yet in numba's cache, and compiling them takes several times as long as the run itself. With
-``MISSIONOPT_COLD_START=twin``, which ``solve``, ``simulate`` and ``export`` set unless the
-user did, such a run computes them with the numpy twin (``_twin``: the same numbers to the
-bit) and starts one background process, at low priority, that compiles them into the cache
-for the runs that follow. With ``compile`` (the Python API's default) the first call compiles
+``MISSIONOPT_COLD_START=twin``, which the commands set unless the user did, such a run computes
+them with the numpy twin (``_twin``: the same numbers to the bit), and when it ends (not
+interrupted) starts one background process, at low priority, that compiles them into the
+cache for the runs that follow. With ``compile`` (the Python API's default) the first call compiles
 in the calling process, as numba does.
 """
 
@@ -15,7 +15,6 @@ import contextlib
 import hashlib
 import os
 import pickle
-import signal
 import sys
 from types import ModuleType
 from typing import Any, TextIO
@@ -43,8 +42,8 @@ def mode() -> str:
 
 def kernels() -> ModuleType:
     """The module that runs the PH kernels on the numba backend: the compiled kernels, or in
-    ``twin`` mode while numba's cache lacks them, the numpy twin (and the background fill is
-    started). Decided once per process and mode."""
+    ``twin`` mode while numba's cache lacks them, the numpy twin. Decided once per process and
+    mode."""
     current = mode()
     if current not in _chosen:
         from . import _kernels
@@ -54,10 +53,17 @@ def kernels() -> ModuleType:
             from . import _twin
 
             module = _twin
-            if start_fill() is not None:
-                _announce()
+            _announce()
         _chosen[current] = module
     return _chosen[current]
+
+
+def fill_after_command() -> int | None:
+    """At the end of a command that ran on the twin: start the background compile for the runs
+    after it (:func:`start_fill`), unless the cache was filled meanwhile. Its pid, or None."""
+    if not any(m.__name__.endswith("._twin") for m in _chosen.values()) or cached():
+        return None
+    return start_fill()
 
 
 def compiled() -> bool:
@@ -123,17 +129,7 @@ def start_fill() -> int | None:
                              setsid=True)
     except OSError:
         return None
-    from ..interrupts import on_signal
-
-    on_signal(lambda: _stop(pid))  # an interrupted command leaves no process behind
     return pid
-
-
-def _stop(pid: int) -> None:
-    """End the fill ``pid`` started by this process, if it still runs (its session's group)."""
-    with contextlib.suppress(OSError):
-        if os.waitpid(pid, os.WNOHANG) == (0, 0):
-            os.killpg(pid, signal.SIGTERM)
 
 
 def _announce(stream: TextIO | None = None) -> None:
@@ -142,8 +138,8 @@ def _announce(stream: TextIO | None = None) -> None:
     if not (hasattr(stream, "isatty") and stream.isatty()):
         return
     print("missionopt: the numerical kernels are not compiled for this machine yet: this run "
-          "computes them with numpy (the same numbers) while they compile in the background, "
-          "once", file=stream, flush=True)
+          "computes them with numpy (the same numbers); they compile in the background after "
+          "it, once", file=stream, flush=True)
 
 
 def fill() -> None:
