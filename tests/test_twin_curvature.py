@@ -120,6 +120,17 @@ def test_degenerate_curves_bit_identical(special_w):
     assert np.isinf(want[0]).any() and np.isnan(want[0]).any()
 
 
+@pytest.mark.parametrize("size", [1, 3, _twin_curvature._ROW_BY_ROW])
+def test_small_batches_row_by_row_bit_identical(random_w, special_w, size):
+    """A few curves at a time take the cascade on Python floats: the same bits."""
+    w = np.concatenate([random_w[:600], special_w])
+    for lo in range(0, w.shape[0], size):
+        got = _twin_curvature.max_abs_curvature(w[lo:lo + size])
+        want = _kernels.max_abs_curvature(w[lo:lo + size])
+        for g, ww in zip(got, want, strict=True):
+            same_bits(g, ww)
+
+
 def test_scalar_kernel_with_reused_buffers(random_w, special_w):
     """max_curvature row by row equals _max_curvature called in turn on shared scratch
     buffers that start out full of junk, as _curvature_rows uses them."""

@@ -13,6 +13,7 @@ inf and NaN propagate without warnings.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,9 @@ __all__ = ["max_abs_curvature", "max_curvature"]
 Floats = NDArray[np.float64]
 
 _NEWTON_STEPS = 200
+# Up to this many curves the cascade runs row by row on Python floats, where the array
+# version's per-step overhead outweighs its batch (a single curve: 0.3 ms against 3 ms).
+_ROW_BY_ROW = 8
 
 
 def _horner(c: list[Floats], deg: int, t: Floats) -> Floats:
@@ -151,6 +155,81 @@ def _unit_roots(q: list[Floats], deg: NDArray[np.int64]) -> tuple[Floats, NDArra
     return cand, n
 
 
+def _root_of_one(c: list[float], deg: int, lo: float, hi: float, flo: float) -> float:
+    """_kernels._root for one polynomial, on Python floats (IEEE doubles, no fused
+    multiply-add: the compiled loop's arithmetic exactly)."""
+    t = 0.5 * (lo + hi)
+    for _ in range(_NEWTON_STEPS):
+        f = c[deg]
+        d = 0.0
+        for k in range(deg - 1, -1, -1):
+            d = d * t + f
+            f = f * t + c[k]
+        if f == 0.0:
+            return t
+        if (f < 0.0) == (flo < 0.0):
+            lo = t
+        else:
+            hi = t
+        step = t - f / d if d != 0.0 else math.nan
+        if not (lo < step < hi):
+            step = 0.5 * (lo + hi)
+        if abs(step - t) <= 1e-16 or hi - lo <= 1e-16:
+            return step
+        t = step
+    return t
+
+
+def _horner_one(c: list[float], deg: int, t: float) -> float:
+    out = c[deg]
+    for k in range(deg - 1, -1, -1):
+        out = out * t + c[k]
+    return out
+
+
+def _unit_roots_of_one(q: list[float], deg: int) -> list[float]:
+    """_kernels._unit_roots for one polynomial (degree >= 1) on Python floats: the roots in
+    [0, 1] of Q' and then of Q, in the kernel's order. Faster than the array cascade for a
+    few curves (the planner's single ones)."""
+    chain = [q[: deg + 1]]
+    for lev in range(1, deg):
+        chain.append([chain[lev - 1][k + 1] * float(k + 1) for k in range(deg - lev + 1)])
+    crit: list[float] = []
+    out: list[float] = []
+    for lev in range(deg - 1, -1, -1):
+        d = deg - lev
+        c = chain[lev]
+        roots = []
+        a = 0.0
+        fa = _horner_one(c, d, a)
+        if fa == 0.0:
+            roots.append(a)
+        for i in range(len(crit) + 1):
+            b = crit[i] if i < len(crit) else 1.0
+            fb = _horner_one(c, d, b)
+            if fb == 0.0:
+                roots.append(b)
+            elif fa != 0.0 and (fa < 0.0) != (fb < 0.0):
+                roots.append(_root_of_one(c, d, a, b, fa))
+            a, fa = b, fb
+        crit = roots
+        if lev <= 1:
+            out.extend(roots)
+    return out
+
+
+def _unit_roots_by_row(q: list[Floats], deg: NDArray[np.int64]) -> tuple[Floats,
+                                                                         NDArray[np.int64]]:
+    """``_unit_roots``'s answer (candidates, counts), one row at a time."""
+    found = [_unit_roots_of_one([float(qk[i]) for qk in q], int(deg[i]))
+             for i in range(deg.shape[0])]
+    n = np.array([len(f) for f in found], dtype=np.int64)
+    cand = np.full((deg.shape[0], int(n.max(initial=0))), np.nan)
+    for i, f in enumerate(found):
+        cand[i, : len(f)] = f
+    return cand, n
+
+
 def _extremum_poly(sig: tuple[Floats, ...], num: tuple[Floats, ...]) -> list[Floats]:
     """Q = N' sigma - 2 N sigma' with the kernel's accumulation order (6 coefficients)."""
     q = [np.zeros(sig[0].shape[0]) for _ in range(6)]
@@ -198,7 +277,8 @@ def max_curvature(w0: NDArray[np.complex128], w1: NDArray[np.complex128],
         best_t[up] = 1.0
         rows = np.flatnonzero(deg >= 1)
         rows = rows[np.argsort(-deg[rows], kind="stable")]
-        cand, n = _unit_roots([qk[rows] for qk in q], deg[rows])
+        cascade = _unit_roots_by_row if rows.size <= _ROW_BY_ROW else _unit_roots
+        cand, n = cascade([qk[rows] for qk in q], deg[rows])
         b0, b1, b2 = a0[rows], a1[rows], a2[rows]
         b, bt = best[rows], best_t[rows]
         for j in range(cand.shape[1]):
