@@ -36,7 +36,11 @@ def travel_times(problem: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
 
 def satisfies_triangle(problem: AllocationProblem) -> np.ndarray:
     """Per UAV: does its leg table obey the triangle inequality (direct never longer than via a
-    target)? Straight-line tables do; path-planner tables may not."""
+    target)? Straight-line tables do; path-planner tables may not. Once per problem."""
+    return problem.derived("satisfies_triangle", lambda: _satisfies_triangle(problem))
+
+
+def _satisfies_triangle(problem: AllocationProblem) -> np.ndarray:
     legs = problem.leg.astype(float).copy()
     idx = np.arange(problem.n_targets)
     legs[:, idx, idx] = 0.0

@@ -112,6 +112,16 @@ class AllocationProblem:
         """The paper's model: no windows, no services, no rules."""
         return not (self.timed or (self.latest < math.inf).any() or self.constraints)
 
+    def derived(self, name: str, compute: Callable[[], np.ndarray]) -> np.ndarray:
+        """``compute()``'s table, computed once per problem and read-only: for what several
+        solvers derive from the same (immutable) problem, e.g. its shortest chains."""
+        store = self.__dict__.setdefault("_derived", {})
+        if name not in store:
+            table = np.asarray(compute())
+            table.setflags(write=False)
+            store[name] = table
+        return store[name]
+
     def allows_member(self, i: int, j: int) -> bool:
         """No rule forbids UAV i at target j."""
         return all(rule.allows_member(self, i, j) for rule in self.constraints)
@@ -206,12 +216,19 @@ class AllocationProblem:
 def shortest_chain_lengths(problem: AllocationProblem) -> np.ndarray:
     """``d[i, j]``: the shortest length UAV i can fly from its start to target j through any
     chain of targets (Floyd-Warshall on its leg table). Any member of j has flown at least this
-    much when it reaches j, whatever the plan, so ``d / V`` bounds t_j from below."""
+    much when it reaches j, whatever the plan, so ``d / V`` bounds t_j from below. Computed
+    once per problem (read-only)."""
+    return problem.derived("shortest_chain_lengths", lambda: _chain_lengths(problem))
+
+
+def _chain_lengths(problem: AllocationProblem) -> np.ndarray:
+    from ._chains import floyd_warshall
+
     dist = problem.leg.astype(float).copy()
     idx = np.arange(problem.n_targets)
     dist[:, idx, idx] = 0.0
-    for k in range(problem.n_targets):
-        dist = np.minimum(dist, dist[:, :, k:k + 1] + dist[:, k:k + 1, :])
+    for table in dist:
+        floyd_warshall(table)
     return np.min(problem.start_leg[:, :, None] + dist, axis=1)
 
 
