@@ -59,3 +59,4 @@ def test_chains_and_triangle_verdicts_are_computed_once_per_problem():
         np.testing.assert_allclose(chains[i], brute_chains(problem.start_leg[i], legs),
                                    rtol=1e-12)
     assert (chains < problem.start_leg - 1e-9).any()  # detours: chains beat some direct legs
+

@@ -25,6 +25,7 @@ from typing import Any
 _CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "PYTHONWARNINGS": "ignore::UserWarning:multiprocessing.resource_tracker"}
 PARENT_POLL = 0.2  # s between a worker's checks that its parent is alive
+_in_worker: list[bool] = []  # set in a pool worker: the pool's processes share the cores
 _STOP_GRACE = 1.0  # s a terminated worker gets before it is killed
 
 
@@ -54,10 +55,17 @@ def _start_worker(parent: int, initializer: Callable[..., Any] | None,
                   initargs: tuple[Any, ...]) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    _in_worker.append(True)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
                      name="missionopt-parent-watch").start()
     if initializer is not None:
         initializer(*initargs)
+
+
+def usable_threads() -> int:
+    """Threads a solver may start: one in a pool worker (the bench's and the leg tables'
+    workers run one to a core), else the cores this process may use."""
+    return 1 if _in_worker else len(os.sched_getaffinity(0))
 
 
 @contextlib.contextmanager

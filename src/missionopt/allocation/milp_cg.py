@@ -9,7 +9,6 @@ uses, and the MILP (:mod:`missionopt.allocation.milp`) on what is left proves th
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 from collections.abc import Mapping
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..budget import UNLIMITED, Budget
+from ..parallel import usable_threads
 from ..registry import ALL_FEATURES, OptionValueError
 from ..results import SolutionStatus, Termination, relative_gap
 from ._exact import check_objective_signs, required_members
@@ -62,7 +62,7 @@ def _check_shares(options: Mapping[str, Any]) -> None:
     "scale": "run the swarm-scale method (the sparse route bound, then lns); none: beyond "
              "milp_max_cells",
     "workers": "threads pricing the swarm-scale bound (none: the cores this process may "
-               "use)"})
+               "use, one in a bench worker)"})
 def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
             budget: Budget = UNLIMITED, lns_share: float = 0.1,
             bound_share: float = 0.35, plan_share: float = 0.1,
@@ -91,7 +91,7 @@ def milp_cg(problem: AllocationProblem, *, seed: int | None = None,
     check_objective_signs(problem)
     refuse_inexact(problem, "milp-cg")
     if problem.n_uavs * problem.n_targets ** 2 > milp_max_cells if scale is None else scale:
-        threads = len(os.sched_getaffinity(0)) if workers is None else max(1, workers)
+        threads = usable_threads() if workers is None else max(1, workers)
         return _at_scale(problem, seed, budget, bound_share, gap_tolerance, start, threads)
     started = time.perf_counter()
     total = budget.remaining()  # the shares are of the time the call was given
