@@ -164,8 +164,8 @@ def test_an_unreadable_cache_counts_as_warm(monkeypatch):
 
 
 def test_the_fill_runs_detached_in_the_background(monkeypatch, tmp_path):
-    """Its own session, its standard streams on /dev/null (a caller reading our output does
-    not wait for it), not in compile mode's twin."""
+    """Its own session, its input /dev/null and its output a log in the cache folder (a
+    caller reading our output does not wait for it), in compile mode."""
     probe = tmp_path / "probe.py"
     report = tmp_path / "report.json"
     probe.write_text(
@@ -178,6 +178,8 @@ def test_the_fill_runs_detached_in_the_background(monkeypatch, tmp_path):
     probe.chmod(0o755)
     probe.write_text(f"#!{sys.base_prefix}/bin/python3\n" + probe.read_text())
     monkeypatch.setenv(kernel_cache.COLD_START_ENV, "twin")
+    folder = tmp_path / "cache"
+    monkeypatch.setattr(kernel_cache, "_cache_folder", lambda: str(folder))
     pid = kernel_cache.start_fill()
     assert pid is not None
     os.waitpid(pid, 0)
@@ -185,7 +187,8 @@ def test_the_fill_runs_detached_in_the_background(monkeypatch, tmp_path):
     assert seen["sid"] == seen["pid"] == pid
     assert seen["argv"] == ["-m", "missionopt.geometry.kernel_cache"]
     assert seen["mode"] == "compile"
-    assert seen["streams"] == [os.devnull] * 3
+    log = str(folder / kernel_cache._LOG_NAME)
+    assert seen["streams"] == [os.devnull, log, log]
 
 
 def test_a_second_fill_leaves_at_once(monkeypatch, tmp_path):
@@ -259,3 +262,17 @@ def test_an_interrupted_cold_run_starts_no_background_compile(tmp_path):
         os.close(leader)
     assert status == 130
     assert _fills_for(tmp_path) == []
+
+
+def test_the_twin_is_used_only_where_numpy_rounds_as_the_compiled_kernels(monkeypatch):
+    from missionopt.geometry import _twin_ops
+
+    assert _twin_ops.faithful_here()  # this machine: the bit-identity tests above hold here
+    real_sin = np.sin
+    monkeypatch.setattr(_twin_ops.np, "sin", lambda x: np.nextafter(real_sin(x), np.inf))
+    assert not _twin_ops.faithful_here()
+    monkeypatch.setattr(_twin_ops, "faithful_here", lambda: False)
+    monkeypatch.setattr(kernel_cache, "_chosen", {})
+    monkeypatch.setattr(kernel_cache, "cached", lambda: False)
+    monkeypatch.setenv(kernel_cache.COLD_START_ENV, "twin")
+    assert kernel_cache.kernels() is _kernels  # numba compiles, as in compile mode

@@ -8,6 +8,10 @@ the sign of zeros, so every mixed operation has its own helper.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import math
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -128,3 +132,36 @@ def kappa(a0: Array, a1: Array, a2: Array, t: Array) -> Array:
 def divr(z: Array, x: Array) -> Array:
     """z / x for real x: divided by x + 0j (the complex algorithm, not a real division)."""
     return div(z, cx(x, 0.0))
+
+
+def faithful_here() -> bool:
+    """Whether this machine's numpy gives, on a fixed sample, what the compiled kernels get:
+    libm's sin, cos, atan2, log2 and hypot (which they call), and the kernels' |z| formula
+    (``sqrt(fma(r, r, 1)) * larger``, fused multiply-add exact). A numpy built for other SIMD
+    paths could round some of them differently; the twin is then not used."""
+    libm = ctypes.CDLL(ctypes.util.find_library("m"))
+    c_hypot = libm.hypot
+    c_hypot.restype = ctypes.c_double
+    c_hypot.argtypes = (ctypes.c_double, ctypes.c_double)
+    rng = np.random.default_rng(20261224)
+    x = np.concatenate([rng.uniform(-10.0, 10.0, 256), rng.uniform(-1e4, 1e4, 64),
+                        10.0 ** rng.uniform(-8.0, 8.0, 64), [0.0, -0.0, 1.0, np.pi]])
+    y = np.concatenate([rng.uniform(-10.0, 10.0, x.size - 4), [0.0, 1.0, -0.0, 2.0]])
+    pairs = list(zip(x.tolist(), y.tolist(), strict=True))
+    checks = [
+        (np.sin(x), [math.sin(a) for a in x.tolist()]),
+        (np.cos(x), [math.cos(a) for a in x.tolist()]),
+        (np.arctan2(y, x), [math.atan2(b, a) for a, b in pairs]),
+        (np.log2(np.abs(x) + 1.0), [math.log2(abs(a) + 1.0) for a in x.tolist()]),
+        (np.hypot(x, y), [c_hypot(a, b) for a, b in pairs]),
+        (cabs(cx(x, y)), [_kernel_cabs(a, b) for a, b in pairs]),
+    ]
+    return all(np.array_equal(np.asarray(got), np.asarray(want)) for got, want in checks)
+
+
+def _kernel_cabs(re: float, im: float) -> float:
+    """The kernels' ``_cabs`` on Python floats, its fused multiply-add exact (by fractions)."""
+    re, im = abs(re), abs(im)
+    larger, smaller = max(re, im), min(im, re)
+    ratio = smaller / larger if larger != 0.0 else 0.0
+    return math.sqrt(float(Fraction(ratio) ** 2 + 1)) * larger

@@ -27,6 +27,7 @@ MODES = ("compile", "twin")
 _BATCH = ("_branches", "_least_energy", "_energy", "_length", "_curvature", "_sample",
           "_fitness", "_curves")
 _LOCK_NAME = "missionopt-fill.lock"
+_LOG_NAME = "missionopt-fill.log"
 _FILL_NICENESS = 10
 
 _chosen: dict[str, ModuleType] = {}
@@ -42,8 +43,8 @@ def mode() -> str:
 
 def kernels() -> ModuleType:
     """The module that runs the PH kernels on the numba backend: the compiled kernels, or in
-    ``twin`` mode while numba's cache lacks them, the numpy twin. Decided once per process and
-    mode."""
+    ``twin`` mode while numba's cache lacks them, the numpy twin (where it gives this machine's
+    compiled numbers, :func:`._twin_ops.faithful_here`). Decided once per process and mode."""
     current = mode()
     if current not in _chosen:
         from . import _kernels
@@ -51,9 +52,11 @@ def kernels() -> ModuleType:
         module: ModuleType = _kernels
         if current == "twin" and not cached():
             from . import _twin
+            from ._twin_ops import faithful_here
 
-            module = _twin
-            _announce()
+            if faithful_here():
+                module = _twin
+                _announce()
         _chosen[current] = module
     return _chosen[current]
 
@@ -117,19 +120,24 @@ def _cache_folder() -> str | None:
 
 def start_fill() -> int | None:
     """Start ``python -m missionopt.geometry.kernel_cache`` in the background and return its
-    pid: in a session of its own, its input and output on /dev/null, so it neither holds a
-    pipe of this process open nor gets the terminal's Ctrl-C. None where the cache cannot be
-    written or no process can be started."""
-    if _cache_folder() is None or not hasattr(os, "posix_spawn"):
+    pid: in a session of its own (the terminal's Ctrl-C is not for it), reading /dev/null and
+    writing to ``missionopt-fill.log`` in the cache folder (so it holds no pipe of this
+    process open, and a failed compile can be read). None where the cache cannot be written
+    or no process can be started."""
+    folder = _cache_folder()
+    if folder is None or not hasattr(os, "posix_spawn"):
         return None
-    quiet = [(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_RDWR, 0) for fd in (0, 1, 2)]
+    log = os.path.join(folder, _LOG_NAME)
+    streams = [(os.POSIX_SPAWN_OPEN, 0, os.devnull, os.O_RDONLY, 0),
+               (os.POSIX_SPAWN_OPEN, 1, log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644),
+               (os.POSIX_SPAWN_DUP2, 1, 2)]
     try:
-        pid = os.posix_spawn(sys.executable, [sys.executable, "-m", __name__],
-                             {**os.environ, COLD_START_ENV: "compile"}, file_actions=quiet,
-                             setsid=True)
+        os.makedirs(folder, exist_ok=True)
+        return os.posix_spawn(sys.executable, [sys.executable, "-m", __name__],
+                              {**os.environ, COLD_START_ENV: "compile"}, file_actions=streams,
+                              setsid=True)
     except OSError:
         return None
-    return pid
 
 
 def _announce(stream: TextIO | None = None) -> None:
