@@ -152,15 +152,20 @@ LAYOUT_CASES = {
 }
 
 
+def layout_group(world, case: str) -> LegGroup:
+    """The legs of ``LAYOUT_CASES[case]``, one after another (150 m flown before each)."""
+    rows, reach = LAYOUT_CASES[case]
+    return LegGroup([leg_spec(LegQuery(a, h, b, r, goal_sector=sector), world,
+                              excursion_reach=reach, length_before=150.0 * k)
+                     for k, (a, h, b, r, sector) in enumerate(rows)], world)
+
+
 @pytest.mark.parametrize("case", sorted(LAYOUT_CASES))
 def test_leg_fitness_matches_reference(backend, world, case):
     """LegGroup.evaluate (what ph-pso and CPSO minimise; one fused compiled call on the numba
     backend) against the frozen numpy evaluate: same feasibility, numbers to 1e-12."""
-    rows, reach = LAYOUT_CASES[case]
-    specs = [leg_spec(LegQuery(a, h, b, r, goal_sector=sector), world, excursion_reach=reach,
-                      length_before=150.0 * k)
-             for k, (a, h, b, r, sector) in enumerate(rows)]
-    group = LegGroup(specs, world)
+    group = layout_group(world, case)
+    specs = group.specs
     lo, hi = group.bounds()
     rng = np.random.default_rng(14)
     x = lo[:, None] + rng.random((len(specs), 300, group.dim)) * (hi - lo)[:, None]

@@ -17,12 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from processes import default_sigint, finish
-from test_kernels import LAYOUT_CASES, random_data
+from test_kernels import LAYOUT_CASES, layout_group, random_data
 
 from missionopt.geometry import _kernels, _twin, kernel_cache, ph
 from missionopt.geometry.ph import KeepOuts
-from missionopt.paths.base import LegQuery
-from missionopt.paths.shape import JOIN_WEIGHT, PENALTY, LegGroup, leg_spec
+from missionopt.paths.shape import JOIN_WEIGHT, PENALTY
 from missionopt.pipeline import SolveOptions, plan
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -90,11 +89,8 @@ def test_segment_sampling_is_bit_identical(world):
 
 @pytest.mark.parametrize("case", sorted(LAYOUT_CASES))
 def test_fused_fitness_is_bit_identical(world, case):
-    rows, reach = LAYOUT_CASES[case]
-    specs = [leg_spec(LegQuery(a, h, b, r, goal_sector=sector), world, excursion_reach=reach,
-                      length_before=150.0 * k)
-             for k, (a, h, b, r, sector) in enumerate(rows)]
-    group = LegGroup(specs, world)
+    group = layout_group(world, case)
+    specs = group.specs
     lo, hi = group.bounds()
     x = lo[:, None] + np.random.default_rng(23).random((len(specs), 400, group.dim)) * (hi - lo)[
         :, None]
