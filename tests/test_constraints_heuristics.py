@@ -47,8 +47,8 @@ ALLOCATORS: dict[str, dict] = {
     "cbba": {},
     "negotiation-dist": {},
     "brute": {},
-    "milp": {"time_limit": 2},
-    "milp-cg": {"time_limit": 2},
+    "milp": {"time_limit": 1},
+    "milp-cg": {"time_limit": 1},
 }
 
 

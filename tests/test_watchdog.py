@@ -73,18 +73,21 @@ def test_simulate_stops_an_allocator_past_its_cap_in_one_line() -> None:
 
 
 @needs_proc
-@pytest.mark.parametrize("jobs", ["1", "2"])
+# With --jobs 1 the overruns are killed one after another (each at its cap, about 11 s):
+# there the one stuck in native code, the hardest to stop, stands for all three.
+@pytest.mark.parametrize(("jobs", "overrunning"), [
+    ("1", ("test-stuck",)), ("2", ("test-sleepy", "test-stuck", "test-spinner"))])
 def test_bench_records_an_overrunning_plugin_as_time_limit_and_moves_on(
-        tmp_path: Path, jobs: str) -> None:
+        tmp_path: Path, jobs: str, overrunning: tuple[str, ...]) -> None:
     out = tmp_path / "out"
     process = _missionopt("bench", "--instances", MODEL, "--plugin", "watchdog_plugins",
-                          "--solvers", "test-sleepy,test-stuck,test-spinner,negotiation",
+                          "--solvers", ",".join((*overrunning, "negotiation")),
                           "--time-limit", "0.5", "--jobs", jobs, "--out", str(out),
                           "--no-progress")
     code, err = _finish(process, timeout=180)
     assert code == 0, err
     rows = {r["solver"]: r for r in _rows(out)}
-    for solver in ("test-sleepy", "test-stuck", "test-spinner"):
+    for solver in overrunning:
         row = rows[solver]
         assert (row["status"], row["termination"]) == ("time_limit", "time_limit"), row
         assert not row["feasible"] and row["coalitions"] is None
