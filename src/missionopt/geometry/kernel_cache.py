@@ -51,10 +51,11 @@ def kernels() -> ModuleType:
 
         module: ModuleType = _kernels
         if current == "twin" and not cached():
-            from . import _twin
             from ._twin_ops import faithful_here
 
             if faithful_here():
+                from . import _twin
+
                 module = _twin
                 _announce()
         _chosen[current] = module
@@ -167,6 +168,8 @@ def fill() -> None:
 
 
 def _run_small_problems() -> None:
+    """Each serial entry point and the swarm loops called once, through the functions a solve
+    calls them by, so that they compile for the argument types a solve passes."""
     from ..paths.base import LegQuery
     from ..paths.pso import PSOOptions, minimize
     from ..paths.shape import LegGroup, leg_spec
