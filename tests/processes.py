@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -15,14 +16,15 @@ def default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def alive_in_session(session: int) -> list[int]:
-    """Live (not zombie) processes of ``session``: the CLI and anything it started."""
+def alive_where(wanted: Callable[[int], bool]) -> list[int]:
+    """Live (not zombie) processes whose pid ``wanted`` accepts (it may raise OSError: the
+    process is gone, or not ours to read)."""
     alive = []
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
         try:
-            if os.getsid(int(entry)) != session:
+            if not wanted(int(entry)):
                 continue
             state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
         except (OSError, IndexError):
@@ -30,6 +32,11 @@ def alive_in_session(session: int) -> list[int]:
         if state != "Z":
             alive.append(int(entry))
     return alive
+
+
+def alive_in_session(session: int) -> list[int]:
+    """Live (not zombie) processes of ``session``: the CLI and anything it started."""
+    return alive_where(lambda pid: os.getsid(pid) == session)
 
 
 def finish(process: subprocess.Popen, timeout: float, hung: str) -> tuple[int, str]:

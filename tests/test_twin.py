@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from processes import default_sigint, finish
+from processes import alive_where, default_sigint, finish
 from test_kernels import LAYOUT_CASES, layout_group, random_data
 
 from missionopt.geometry import _kernels, _twin, kernel_cache, ph
@@ -202,20 +202,14 @@ def test_a_second_fill_leaves_at_once(monkeypatch, tmp_path):
 
 def _fills_for(cache: Path) -> list[int]:
     """Live background compiles into the numba cache folder ``cache``."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
-            environ = Path(f"/proc/{entry}/environ").read_bytes().split(b"\0")
-            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if (b"missionopt.geometry.kernel_cache" in cmdline and state != "Z"
-                and f"NUMBA_CACHE_DIR={cache}".encode() in environ):
-            found.append(int(entry))
-    return found
+
+    def fill(pid: int) -> bool:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        return (b"missionopt.geometry.kernel_cache" in cmdline
+                and f"NUMBA_CACHE_DIR={cache}".encode() in environ)
+
+    return alive_where(fill)
 
 
 def _cold_solve(cache: Path, **popen: object) -> subprocess.Popen:
