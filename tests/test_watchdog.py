@@ -73,10 +73,11 @@ def test_simulate_stops_an_allocator_past_its_cap_in_one_line() -> None:
 
 
 @needs_proc
-# With --jobs 1 the overruns are killed one after another (each at its cap, about 11 s):
-# there the one stuck in native code, the hardest to stop, stands for all three.
+# Each overrun is killed at its cap (about 11 s), so each kind runs once: the one stuck in
+# native code, the hardest to stop, alone with --jobs 1; the sleeping and the spinning one at
+# once with --jobs 2 (two workers killed while both run).
 @pytest.mark.parametrize(("jobs", "overrunning"), [
-    ("1", ("test-stuck",)), ("2", ("test-sleepy", "test-stuck", "test-spinner"))])
+    ("1", ("test-stuck",)), ("2", ("test-sleepy", "test-spinner"))])
 def test_bench_records_an_overrunning_plugin_as_time_limit_and_moves_on(
         tmp_path: Path, jobs: str, overrunning: tuple[str, ...]) -> None:
     out = tmp_path / "out"
