@@ -31,6 +31,7 @@ from llvmlite import ir
 from numba import njit, prange, types
 from numba.extending import intrinsic
 
+from ._polynomials import bracketed_root, horner
 from ._rules import DEGREE_TOL as _DEGREE_TOL
 from ._rules import EDGES as _EDGES
 from ._rules import FIFTH as _FIFTH
@@ -333,38 +334,8 @@ def _kappa(a0, a1, a2, t: float) -> float:
     return abs(2.0 * (wt.real * dw.imag - wt.imag * dw.real)) / (m * m)
 
 
-@njit(**_INLINE)
-def _horner_deg(c, deg: int, t: float) -> float:
-    out = c[deg]
-    for k in range(deg - 1, -1, -1):
-        out = out * t + c[k]
-    return out
-
-
-@njit(**_JIT)
-def _root(c, deg: int, lo: float, hi: float, flo: float) -> float:
-    """The root of the polynomial c (ascending, degree deg) in [lo, hi], where it changes sign
-    once (flo = c(lo)): Newton steps, bisection whenever a step leaves the bracket."""
-    t = 0.5 * (lo + hi)
-    for _ in range(200):
-        f = c[deg]
-        d = 0.0
-        for k in range(deg - 1, -1, -1):
-            d = d * t + f
-            f = f * t + c[k]
-        if f == 0.0:
-            return t
-        if (f < 0.0) == (flo < 0.0):
-            lo = t
-        else:
-            hi = t
-        step = t - f / d if d != 0.0 else math.nan
-        if not (lo < step < hi):
-            step = 0.5 * (lo + hi)
-        if abs(step - t) <= 1e-16 or hi - lo <= 1e-16:
-            return step
-        t = step
-    return t
+_horner_deg = njit(**_INLINE)(horner)
+_root = njit(**_JIT)(bracketed_root)
 
 
 @njit(**_JIT)

@@ -17,6 +17,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from . import _rules as R
+from ._polynomials import horner
 from ._twin_curvature import max_abs_curvature as _max_abs_curvature
 from ._twin_curvature import max_curvature as _max_curvature
 from ._twin_ops import (
@@ -184,13 +185,6 @@ def _w_zero(num: Array, den: Array) -> Array:
     return np.where(keep, z, 1e6 + 0j)
 
 
-def _horner(c: tuple[Array, ...], t: Array) -> Array:
-    out = c[-1]
-    for k in range(len(c) - 2, -1, -1):
-        out = out * t + c[k]
-    return out
-
-
 def _graded_energy(w0: Array, w1: Array, w2: Array) -> Array:
     """``_kernels._graded_energy``: N^2 / sigma^3 integrated on the graded partition."""
     a0, a1, a2 = power(w0, w1, w2)
@@ -227,8 +221,8 @@ def _graded_energy(w0: Array, w1: Array, w2: Array) -> Array:
         terms[:, 0] = 0.0
         for j in range(8):
             t = mid + half * R.GL8_X[j]
-            s = _horner(s_rows, t)
-            v = _horner(n_rows, t)
+            s = horner(s_rows, 4, t)
+            v = horner(n_rows, 2, t)
             terms[:, 1 + j::8] = v * v / (s * s * s) * (half * R.GL8_W[j])
         # Term by term, as the compiled loop adds them (a cumulative sum is sequential).
         total[rows] = np.cumsum(terms, axis=1)[:, -1]

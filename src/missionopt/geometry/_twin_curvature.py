@@ -13,12 +13,12 @@ inf and NaN propagate without warnings.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ._polynomials import NEWTON_STEPS, bracketed_root, horner
 from ._rules import DEGREE_TOL
 from ._twin_ops import hypot_abs, kappa, numer_of, pmax, power, sigma_of
 
@@ -26,29 +26,21 @@ __all__ = ["max_abs_curvature", "max_curvature"]
 
 Floats = NDArray[np.float64]
 
-_NEWTON_STEPS = 200
 # Up to this many curves the cascade runs row by row on Python floats, where the array
 # version's per-step overhead outweighs its batch (a single curve: 0.3 ms against 3 ms).
 _ROW_BY_ROW = 8
 
 
-def _horner(c: list[Floats], deg: int, t: Floats) -> Floats:
-    """_kernels._horner_deg: c[deg], then out * t + c[k] down to k = 0."""
-    out = c[deg]
-    for k in range(deg - 1, -1, -1):
-        out = out * t + c[k]
-    return out
-
-
 def _root(c: list[Floats], deg: int, lo: Floats, hi: Floats, flo: Floats) -> Floats:
-    """_kernels._root per row: Newton with bisection fallback. A row's answer is taken at the
-    step where the kernel returns; finished rows are dropped once they are half the arrays."""
+    """``bracketed_root`` per row, on arrays: Newton with bisection fallback. A row's answer
+    is taken at the step where the scalar loop returns; finished rows are dropped once they
+    are half the arrays."""
     out = np.empty(lo.shape[0])
     rows = np.arange(lo.shape[0])
     alive = np.ones(lo.shape[0], dtype=bool)
     lo_neg = flo < 0.0
     t = 0.5 * (lo + hi)
-    for _ in range(_NEWTON_STEPS):
+    for _ in range(NEWTON_STEPS):
         f = c[deg]
         d = np.zeros(t.shape[0])
         for k in range(deg - 1, -1, -1):
@@ -92,13 +84,13 @@ def _level_roots(c: list[Floats], d: int, crit: Floats,
     roots = np.full((m, crit.shape[1] + 2), np.nan)
     n_roots = np.zeros(m, dtype=np.int64)
     a = np.zeros(m)
-    fa = _horner(c, d, a)
+    fa = horner(c, d, a)
     _append(roots, n_roots, fa == 0.0, a)
     brackets = []
     for i in range(crit.shape[1] + 1):
         live = i <= n_crit
         b = np.where(i < n_crit, crit[:, i], 1.0) if i < crit.shape[1] else np.ones(m)
-        fb = _horner(c, d, b)
+        fb = horner(c, d, b)
         zero = live & (fb == 0.0)
         cross = np.flatnonzero(live & ~zero & (fa != 0.0) & ((fa < 0.0) != (fb < 0.0)))
         brackets.append((cross, n_roots[cross], a[cross], b[cross], fa[cross]))
@@ -155,38 +147,6 @@ def _unit_roots(q: list[Floats], deg: NDArray[np.int64]) -> tuple[Floats, NDArra
     return cand, n
 
 
-def _root_of_one(c: list[float], deg: int, lo: float, hi: float, flo: float) -> float:
-    """_kernels._root for one polynomial, on Python floats (IEEE doubles, no fused
-    multiply-add: the compiled loop's arithmetic exactly)."""
-    t = 0.5 * (lo + hi)
-    for _ in range(_NEWTON_STEPS):
-        f = c[deg]
-        d = 0.0
-        for k in range(deg - 1, -1, -1):
-            d = d * t + f
-            f = f * t + c[k]
-        if f == 0.0:
-            return t
-        if (f < 0.0) == (flo < 0.0):
-            lo = t
-        else:
-            hi = t
-        step = t - f / d if d != 0.0 else math.nan
-        if not (lo < step < hi):
-            step = 0.5 * (lo + hi)
-        if abs(step - t) <= 1e-16 or hi - lo <= 1e-16:
-            return step
-        t = step
-    return t
-
-
-def _horner_one(c: list[float], deg: int, t: float) -> float:
-    out = c[deg]
-    for k in range(deg - 1, -1, -1):
-        out = out * t + c[k]
-    return out
-
-
 def _unit_roots_of_one(q: list[float], deg: int) -> list[float]:
     """_kernels._unit_roots for one polynomial (degree >= 1) on Python floats: the roots in
     [0, 1] of Q' and then of Q, in the kernel's order. Faster than the array cascade for a
@@ -201,16 +161,16 @@ def _unit_roots_of_one(q: list[float], deg: int) -> list[float]:
         c = chain[lev]
         roots = []
         a = 0.0
-        fa = _horner_one(c, d, a)
+        fa = horner(c, d, a)
         if fa == 0.0:
             roots.append(a)
         for i in range(len(crit) + 1):
             b = crit[i] if i < len(crit) else 1.0
-            fb = _horner_one(c, d, b)
+            fb = horner(c, d, b)
             if fb == 0.0:
                 roots.append(b)
             elif fa != 0.0 and (fa < 0.0) != (fb < 0.0):
-                roots.append(_root_of_one(c, d, a, b, fa))
+                roots.append(bracketed_root(c, d, a, b, fa))
             a, fa = b, fb
         crit = roots
         if lev <= 1:
